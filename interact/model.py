@@ -1,0 +1,263 @@
+"""InteRACT: a transformer that forecasts a person's motion conditioned on the partner's future action.
+
+Read top to bottom: config, fixed DCT matrices, attention blocks, the model. Shapes in comments use
+B = batch, K = candidates (planned partner actions), T = 15 history frames, F = 15 forecast frames,
+D = d_model.
+
+The model builds on the Multi-Range Transformer: a *local* encoder over the person's own frame-to-frame
+displacements, a *global* encoder over both agents' histories, and a decoder that reads the two
+encodings. InteRACT's change is the decoder's query: the other agent's pose one second ahead (for a
+robot, its planned end-effector keypoints). The decoder has cross-attention and feed-forward layers
+only, no self-attention, so every query token is decoded independently. That is what lets one forward
+pass answer K candidate robot actions: the candidates ride the decoder's query axis, the encoders run
+once per scene.
+
+Variants, all from one class:
+- ``interact``: both histories, the other agent's future pose as the query;
+- ``marginal``: the person's own history only, a learned constant query;
+- ``marginal_hist``: both histories, a learned constant query.
+("Only FineTuned" is ``marginal`` trained without pre-training: a training choice, not a model.)
+
+Every normalisation lives inside ``forward``: the scene is offset by the person's last observed pose,
+transformed, and the offset is added back, so callers (and the exported ONNX graph) work in world
+coordinates only.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import asdict, dataclass
+
+import torch
+import torch.nn as nn
+import torch.nn.functional as F
+
+from interact import contract as C
+
+VARIANTS = ("interact", "marginal", "marginal_hist")
+PARTNERS = ("human", "robot")
+
+
+@dataclass
+class ModelConfig:
+    variant: str = "interact"
+    d_model: int = 128
+    d_inner: int = 1024
+    n_layers: int = 3
+    n_heads: int = 8
+    d_k: int = 64
+    d_v: int = 64
+    dropout: float = 0.2
+    attn_dropout: float = 0.1
+    history: int = C.HISTORY_FRAMES
+    horizon: int = C.HORIZON_FRAMES
+
+    def __post_init__(self):
+        if self.variant not in VARIANTS:
+            raise ValueError(f"variant must be one of {VARIANTS}, got {self.variant!r}")
+
+    @property
+    def uses_partner_history(self) -> bool:
+        return self.variant in ("interact", "marginal_hist")
+
+    @property
+    def uses_candidates(self) -> bool:
+        return self.variant == "interact"
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+
+# ----------------------------------------------------------------------------------------------
+# Fixed transforms
+
+def dct_matrix(n: int) -> torch.Tensor:
+    """Orthonormal DCT-II matrix [n, n]: ``coeffs = M @ x`` along time, ``x = M.T @ coeffs``.
+
+    The paper (after Mao et al. 2019) transforms along *time*, which is what this project does. The
+    authors' published code applies its DCT along the last axis of a [T, features] array, i.e. across
+    the 27 joint coordinates rather than across frames. Both are fixed orthonormal matrices, so
+    either exports to ONNX as a plain matrix product (no FFT) and is exactly invertible.
+    """
+    k = torch.arange(n, dtype=torch.float64)[:, None]
+    t = torch.arange(n, dtype=torch.float64)[None, :]
+    m = torch.cos(math.pi * (2 * t + 1) * k / (2 * n)) * math.sqrt(2.0 / n)
+    m[0] /= math.sqrt(2.0)
+    return m.float()
+
+
+def sinusoid_table(n: int, d: int) -> torch.Tensor:
+    """Sinusoidal positional encodings [n, d] (Vaswani et al.)."""
+    pos = torch.arange(n, dtype=torch.float64)[:, None]
+    i = torch.arange(d, dtype=torch.float64)[None, :]
+    angle = pos / torch.pow(10000.0, 2 * torch.div(i, 2, rounding_mode="floor") / d)
+    table = torch.where(i % 2 == 0, torch.sin(angle), torch.cos(angle))
+    return table.float()
+
+
+# ----------------------------------------------------------------------------------------------
+# Blocks (post-LayerNorm residuals, as in the original Transformer and MRT)
+
+class MultiHeadAttention(nn.Module):
+    def __init__(self, cfg: ModelConfig):
+        super().__init__()
+        self.h, self.d_k, self.d_v = cfg.n_heads, cfg.d_k, cfg.d_v
+        self.w_q = nn.Linear(cfg.d_model, cfg.n_heads * cfg.d_k, bias=False)
+        self.w_k = nn.Linear(cfg.d_model, cfg.n_heads * cfg.d_k, bias=False)
+        self.w_v = nn.Linear(cfg.d_model, cfg.n_heads * cfg.d_v, bias=False)
+        self.fc = nn.Linear(cfg.n_heads * cfg.d_v, cfg.d_model, bias=False)
+        self.attn_drop = nn.Dropout(cfg.attn_dropout)
+        self.drop = nn.Dropout(cfg.dropout)
+        self.norm = nn.LayerNorm(cfg.d_model, eps=1e-6)
+
+    def forward(self, q: torch.Tensor, kv: torch.Tensor) -> torch.Tensor:
+        # q [B, Lq, D], kv [B, Lk, D] -> [B, Lq, D]
+        B, Lq, _ = q.shape
+        Lk = kv.shape[1]
+        Q = self.w_q(q).view(B, Lq, self.h, self.d_k).transpose(1, 2)  # [B, h, Lq, d_k]
+        K = self.w_k(kv).view(B, Lk, self.h, self.d_k).transpose(1, 2)  # [B, h, Lk, d_k]
+        V = self.w_v(kv).view(B, Lk, self.h, self.d_v).transpose(1, 2)  # [B, h, Lk, d_v]
+        att = (Q @ K.transpose(-2, -1)) / math.sqrt(self.d_k)  # [B, h, Lq, Lk]
+        att = self.attn_drop(F.softmax(att, dim=-1))
+        out = (att @ V).transpose(1, 2).reshape(B, Lq, self.h * self.d_v)  # [B, Lq, h*d_v]
+        return self.norm(q + self.drop(self.fc(out)))
+
+
+class FeedForward(nn.Module):
+    def __init__(self, cfg: ModelConfig):
+        super().__init__()
+        self.w_1 = nn.Linear(cfg.d_model, cfg.d_inner)
+        self.w_2 = nn.Linear(cfg.d_inner, cfg.d_model)
+        self.drop = nn.Dropout(cfg.dropout)
+        self.norm = nn.LayerNorm(cfg.d_model, eps=1e-6)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return self.norm(x + self.drop(self.w_2(F.relu(self.w_1(x)))))
+
+
+class EncoderLayer(nn.Module):
+    def __init__(self, cfg: ModelConfig):
+        super().__init__()
+        self.attn = MultiHeadAttention(cfg)
+        self.ff = FeedForward(cfg)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return self.ff(self.attn(x, x))
+
+
+class DecoderLayer(nn.Module):
+    """Cross-attention and feed-forward only: queries never see each other."""
+
+    def __init__(self, cfg: ModelConfig):
+        super().__init__()
+        self.cross = MultiHeadAttention(cfg)
+        self.ff = FeedForward(cfg)
+
+    def forward(self, q: torch.Tensor, memory: torch.Tensor) -> torch.Tensor:
+        return self.ff(self.cross(q, memory))
+
+
+# ----------------------------------------------------------------------------------------------
+# The model
+
+class InteRACT(nn.Module):
+    def __init__(self, cfg: ModelConfig = ModelConfig()):
+        super().__init__()
+        self.cfg = cfg
+        D, T, Fh = cfg.d_model, cfg.history, cfg.horizon
+        self.register_buffer("dct_hist", dct_matrix(T), persistent=False)  # [T, T]
+        self.register_buffer("dct_disp", dct_matrix(T - 1), persistent=False)  # [T-1, T-1]
+        self.register_buffer("idct_future", dct_matrix(Fh).T.contiguous(), persistent=False)  # [F, F]
+        self.register_buffer("pos", sinusoid_table(T, D), persistent=False)  # [T, D]
+
+        # input layers: the person, and the other agent (one layer for a human partner, one for a robot)
+        self.embed_local = nn.Linear(C.HUMAN_DIM, D)
+        self.embed_human = nn.Linear(C.HUMAN_DIM, D)
+        self.embed_other = nn.ModuleDict({p: nn.Linear(C.OTHER_DIM, D) for p in PARTNERS})
+        self.embed_query = nn.ModuleDict({p: nn.Linear(C.OTHER_DIM, D) for p in PARTNERS})
+        self.drop = nn.Dropout(cfg.dropout)
+
+        self.local_encoder = nn.ModuleList(EncoderLayer(cfg) for _ in range(cfg.n_layers))
+        self.global_encoder = nn.ModuleList(EncoderLayer(cfg) for _ in range(cfg.n_layers))
+        self.decoder = nn.ModuleList(DecoderLayer(cfg) for _ in range(cfg.n_layers))
+
+        # output head: one token -> F tokens -> F poses (DCT coefficients of displacements)
+        self.head_in = nn.Linear(D, D)
+        self.head_time = nn.Linear(1, Fh)
+        self.head_out = nn.Linear(D, C.HUMAN_DIM)
+
+    # -- embeddings, exposed for the alignment loss --------------------------------------------
+    def embed_history(self, other: torch.Tensor, partner: str) -> torch.Tensor:
+        """Embed an other-agent history [..., 6] (already offset) with the partner's layer."""
+        return self.embed_other[partner](other)
+
+    def embed_future(self, action: torch.Tensor, partner: str) -> torch.Tensor:
+        """Embed an other-agent future action [..., 6] (already offset) with the partner's layer."""
+        return self.embed_query[partner](action)
+
+    def offsets(self, human_history: torch.Tensor):
+        """The scene's origin: the person's last pose [B,1,27] and its two hands [B,1,6]."""
+        last = human_history[:, -1]  # [B, 9, 3]
+        hands = last[:, list(C.PARTNER_JOINT_INDICES)]  # [B, 2, 3]
+        return last.reshape(-1, 1, C.HUMAN_DIM), hands.reshape(-1, 1, C.OTHER_DIM)
+
+    def encode(self, human_history, other_history, partner: str = "robot") -> torch.Tensor:
+        """Encode one scene: the memory the decoder reads, [B, (T-1) + T (+ T), D]."""
+        cfg = self.cfg
+        B, T = human_history.shape[:2]
+        h_off, o_off = self.offsets(human_history)
+        h = human_history.reshape(B, T, C.HUMAN_DIM) - h_off  # [B, T, 27]
+        disp = h[:, 1:] - h[:, :-1]  # [B, T-1, 27]
+
+        # local encoder: the person's displacements, DCT along time
+        x = self.embed_local(self.dct_disp @ disp) + self.pos[: T - 1]  # [B, T-1, D]
+        x = self.drop(x)
+        for layer in self.local_encoder:
+            x = layer(x)
+
+        # global encoder: both agents' poses, DCT along time, positions restart per agent, and a
+        # distance term exp(-||x_t - x_last||) that tells each token how far it is from "now"
+        # (x_last is zero after the offset, so the term is exp(-||x_t||))
+        g = self.embed_human(self.dct_hist @ h) + self.pos[:T]  # [B, T, D]
+        g = g + torch.exp(-h.norm(dim=-1, keepdim=True))
+        tokens = [g]
+        if cfg.uses_partner_history:
+            o = other_history.reshape(B, T, C.OTHER_DIM) - o_off  # [B, T, 6]
+            go = self.embed_history(self.dct_hist @ o, partner) + self.pos[:T]  # [B, T, D]
+            o_last = o[:, -1:]
+            go = go + torch.exp(-(o - o_last).norm(dim=-1, keepdim=True))
+            tokens.append(go)
+        y = self.drop(torch.cat(tokens, dim=1))  # [B, T or 2T, D]
+        for layer in self.global_encoder:
+            y = layer(y)
+        return torch.cat([x, y], dim=1)  # [B, L, D]
+
+    def decode(self, memory, human_history, candidates, partner: str = "robot") -> torch.Tensor:
+        """Decode one forecast per query token: [B, K, F, 9, 3] in world coordinates."""
+        B = human_history.shape[0]
+        h_off, o_off = self.offsets(human_history)
+        if self.cfg.uses_candidates:
+            K = candidates.shape[1]
+            a = candidates.reshape(B, K, C.OTHER_DIM) - o_off  # [B, K, 6]
+        else:
+            a = torch.zeros(B, 1, C.OTHER_DIM, dtype=memory.dtype, device=memory.device)
+        q = self.embed_future(a, partner)  # [B, K, D]
+        for layer in self.decoder:
+            q = layer(q, memory)
+        z = self.head_in(q)  # [B, K, D]
+        z = self.head_time(z.unsqueeze(-1)).transpose(-1, -2)  # [B, K, F, D]
+        coeffs = self.head_out(z)  # [B, K, F, 27], DCT coefficients of per-frame displacements
+        disp = self.idct_future @ coeffs  # [B, K, F, 27]
+        future = torch.cumsum(disp, dim=2) + h_off.unsqueeze(1)  # [B, K, F, 27]
+        return future.reshape(B, -1, self.cfg.horizon, C.N_JOINTS, 3)
+
+    def forward(self, human_history, other_history, candidates, partner: str = "robot"):
+        """human_history [B,T,9,3], other_history [B,T,2,3], candidates [B,K,2,3] -> [B,K,F,9,3].
+
+        Marginal variants ignore the candidates and return the same forecast K times.
+        """
+        memory = self.encode(human_history, other_history, partner)
+        future = self.decode(memory, human_history, candidates, partner)
+        if not self.cfg.uses_candidates:
+            future = future.expand(-1, candidates.shape[1], -1, -1, -1)
+        return future

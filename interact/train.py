@@ -1,0 +1,313 @@
+"""Staged training: pre-train on two-person data, fine-tune on human-human, transfer to human-robot.
+
+A run is a list of stages from a TOML config (``configs/*.toml``). Each stage starts from the weights
+of the stage it names, trains on one data source with one partner kind (a human partner or the robot),
+and may add the alignment loss of the paper (Eq. 4-5):
+
+    L = lambda_p * MPJPE + lambda_h * (1 - cos(f_R(s_R), f_H(s_H))) + lambda_f * (same for the query layers)
+
+where (s_R, s_H) are paired robot and tele-operator poses. Each stage writes a checkpoint per epoch
+(resumable), a JSON-lines log, and a final checkpoint that ``interact export`` turns into a model.
+
+Runs on one process or several under ``torchrun`` (DistributedDataParallel over gloo on CPU): each
+rank trains on its shard of every epoch's permutation and gradients are averaged.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import time
+import tomllib
+from dataclasses import asdict, dataclass, field, fields
+from pathlib import Path
+
+import numpy as np
+import torch
+import torch.distributed as dist
+import torch.nn.functional as F
+
+from interact import contract as C
+from interact.checkpoint import load_state, save_checkpoint
+from interact.model import InteRACT, ModelConfig
+
+T = C.HISTORY_FRAMES
+
+
+@dataclass
+class StageConfig:
+    name: str
+    data: str  # a data source name: see interact.datasets.SOURCES
+    partner: str = "human"  # which input layers the other agent uses: "human" or "robot"
+    init: str | None = None  # the stage whose final weights this stage starts from
+    epochs: int = 30
+    lr: float = 3e-4
+    weight_decay: float = 1e-5
+    batch_size: int = 256
+    milestones: list[int] = field(default_factory=lambda: [15, 25])
+    gamma: float = 0.1
+    align: bool = False
+    lambda_p: float = 1.0
+    lambda_h: float = 0.1
+    lambda_f: float = 0.1
+    max_windows: int | None = None  # cap the data (tiny CI configs)
+
+
+@dataclass
+class RunConfig:
+    name: str
+    model: ModelConfig
+    stages: list[StageConfig]
+    seed: int = 0
+    data: dict = field(default_factory=dict)  # options for the data sources (sizes, seeds)
+    rotate_augment: bool = True  # random rotation of each scene about the vertical axis
+
+    @staticmethod
+    def from_toml(path: Path) -> "RunConfig":
+        raw = tomllib.loads(Path(path).read_text())
+        return RunConfig.from_dict(raw)
+
+    @staticmethod
+    def from_dict(raw: dict) -> "RunConfig":
+        known = {f.name for f in fields(StageConfig)}
+        stages = []
+        for s in raw["stages"]:
+            unknown = set(s) - known
+            if unknown:
+                raise ValueError(f"stage {s.get('name')!r}: unknown keys {sorted(unknown)}")
+            stages.append(StageConfig(**s))
+        return RunConfig(
+            name=raw["name"], model=ModelConfig(**raw.get("model", {})), stages=stages,
+            seed=raw.get("seed", 0), data=raw.get("data", {}),
+            rotate_augment=raw.get("rotate_augment", True),
+        )
+
+    def to_dict(self) -> dict:
+        return {"name": self.name, "model": self.model.to_dict(),
+                "stages": [asdict(s) for s in self.stages], "seed": self.seed, "data": self.data,
+                "rotate_augment": self.rotate_augment}
+
+
+# ----------------------------------------------------------------------------------------------
+# distributed helpers (no-ops on one process)
+
+def world() -> tuple[int, int]:
+    if dist.is_available() and dist.is_initialized():
+        return dist.get_rank(), dist.get_world_size()
+    return 0, 1
+
+
+def maybe_init_distributed() -> None:
+    if int(os.environ.get("WORLD_SIZE", "1")) > 1 and not dist.is_initialized():
+        dist.init_process_group("gloo")
+
+
+def seed_everything(seed: int) -> None:
+    torch.manual_seed(seed)
+    np.random.seed(seed)
+    torch.use_deterministic_algorithms(True, warn_only=True)
+
+
+# ----------------------------------------------------------------------------------------------
+# the loss
+
+def mpjpe(pred: torch.Tensor, truth: torch.Tensor) -> torch.Tensor:
+    """Mean per-joint position error over all frames, metres: [..., F, 9, 3] -> scalar."""
+    return (pred - truth).norm(dim=-1).mean()
+
+
+def rotate_z(batch: dict[str, torch.Tensor], generator: torch.Generator) -> dict[str, torch.Tensor]:
+    """Rotate each scene (tele-operator included, so pairs stay paired) about the vertical axis
+    through its person's last back-top position."""
+    n = batch["human"].shape[0]
+    theta = torch.rand(n, generator=generator) * 2 * math.pi
+    c, s = torch.cos(theta), torch.sin(theta)
+    R = torch.zeros(n, 3, 3)
+    R[:, 0, 0], R[:, 0, 1], R[:, 1, 0], R[:, 1, 1], R[:, 2, 2] = c, -s, s, c, 1.0
+    pivot = batch["human"][:, T - 1, 0].clone()  # [N, 3]
+    pivot[:, 2] = 0.0
+    out = {}
+    for k, v in batch.items():
+        if v.dim() >= 3 and v.shape[-1] == 3:
+            shape = v.shape
+            flat = v.reshape(n, -1, 3) - pivot[:, None]
+            out[k] = (flat @ R.transpose(1, 2) + pivot[:, None]).reshape(shape)
+        else:
+            out[k] = v
+    return out
+
+
+class TrainStep(torch.nn.Module):
+    """The whole loss inside one forward, so DistributedDataParallel sees every parameter's use."""
+
+    def __init__(self, model: InteRACT, stage: StageConfig):
+        super().__init__()
+        self.model, self.stage = model, stage
+
+    def forward(self, batch: dict[str, torch.Tensor]) -> tuple[torch.Tensor, dict[str, float]]:
+        st, m = self.stage, self.model
+        human, other = batch["human"], batch["other"]  # [B, 30, 9, 3], [B, 30, 2, 3]
+        query = other[:, -1:]  # the other agent at t + 1 s: [B, 1, 2, 3]
+        pred = m(human[:, :T], other[:, :T], query, partner=st.partner)[:, 0]  # [B, F, 9, 3]
+        pred_loss = mpjpe(pred, human[:, T:])
+        loss = st.lambda_p * pred_loss
+        parts = {"mpjpe": float(pred_loss.detach())}
+        if st.align and "teleop" in batch:
+            a_h, a_f = self.alignment(batch)
+            loss = loss + st.lambda_h * a_h + st.lambda_f * a_f
+            parts.update(align_hist=float(a_h.detach()), align_fut=float(a_f.detach()))
+        return loss, parts
+
+    def alignment(self, batch: dict[str, torch.Tensor]) -> tuple[torch.Tensor, torch.Tensor]:
+        """1 - cosine similarity between robot and paired human embeddings (paper Eq. 4).
+
+        The tele-operator stands elsewhere, so their wrist and hand are first moved into the scene
+        by the translation that puts their centroid over the window on the robot keypoints'
+        centroid; then both are offset by the scene origin exactly as the model offsets its inputs.
+        """
+        m = self.model
+        mask = batch["has_teleop"]
+        if not bool(mask.any()):
+            zero = torch.zeros((), requires_grad=True)
+            return zero, zero
+        robot = batch["other"][mask]  # [M, 30, 2, 3]
+        teleop = batch["teleop"][mask]
+        teleop = teleop - teleop.mean((1, 2), keepdim=True) + robot.mean((1, 2), keepdim=True)
+        _, origin = m.offsets(batch["human"][mask][:, :T])  # [M, 1, 6]
+        s_r = robot.reshape(*robot.shape[:2], C.OTHER_DIM) - origin  # [M, 30, 6]
+        s_h = teleop.reshape(*teleop.shape[:2], C.OTHER_DIM) - origin
+        hist = 1 - F.cosine_similarity(m.embed_history(s_r, "robot"), m.embed_history(s_h, "human"), dim=-1)
+        fut = 1 - F.cosine_similarity(m.embed_future(s_r, "robot"), m.embed_future(s_h, "human"), dim=-1)
+        return hist.mean(), fut.mean()
+
+
+def to_batch(windows, idx: np.ndarray) -> dict[str, torch.Tensor]:
+    batch = {
+        "human": torch.from_numpy(np.ascontiguousarray(windows.human[idx], np.float32)),
+        "other": torch.from_numpy(np.ascontiguousarray(windows.other[idx], np.float32)),
+    }
+    if getattr(windows, "teleop", None) is not None:
+        batch["teleop"] = torch.from_numpy(np.ascontiguousarray(windows.teleop[idx], np.float32))
+        batch["has_teleop"] = torch.from_numpy(np.asarray(windows.has_teleop[idx], bool))
+    return batch
+
+
+# ----------------------------------------------------------------------------------------------
+# one stage
+
+def train_stage(model: InteRACT, stage: StageConfig, windows, out_dir: Path, seed: int,
+                rotate_augment: bool = True, progress: bool = True, log=None) -> InteRACT:
+    """Train ``model`` in place on ``windows`` for one stage; resumes from the stage's last epoch."""
+    rank, size = world()
+    out_dir = Path(out_dir)
+    opt = torch.optim.Adam(model.parameters(), lr=stage.lr, weight_decay=stage.weight_decay)
+    sched = torch.optim.lr_scheduler.MultiStepLR(opt, milestones=stage.milestones, gamma=stage.gamma)
+    start_epoch = 0
+    resume = out_dir / f"{stage.name}.last.pt"
+    if resume.exists():
+        state = load_state(resume)
+        model.load_state_dict(state["model"])
+        opt.load_state_dict(state["optimizer"])
+        sched.load_state_dict(state["scheduler"])
+        start_epoch = state["epoch"] + 1
+
+    step_module = TrainStep(model, stage)
+    if size > 1:
+        step_module = torch.nn.parallel.DistributedDataParallel(step_module, find_unused_parameters=True)
+
+    n = len(windows.human)
+    if stage.max_windows:
+        n = min(n, stage.max_windows)
+    steps_per_epoch = max(1, n // (stage.batch_size * size))
+    for epoch in range(start_epoch, stage.epochs):
+        model.train()
+        rng = np.random.default_rng([seed, epoch])
+        perm = rng.permutation(n)[rank::size]
+        gen = torch.Generator().manual_seed(seed * 1000 + epoch * 10 + rank)
+        bar = _progress(steps_per_epoch, f"{stage.name} {epoch + 1}/{stage.epochs}", progress and rank == 0)
+        t0, seen, total = time.perf_counter(), 0, 0.0
+        for step in range(steps_per_epoch):
+            idx = np.sort(perm[step * stage.batch_size:(step + 1) * stage.batch_size])
+            batch = to_batch(windows, idx)
+            if rotate_augment:
+                batch = rotate_z(batch, gen)
+            loss, parts = step_module(batch)
+            opt.zero_grad(set_to_none=True)
+            loss.backward()
+            opt.step()
+            seen += len(idx)
+            total += parts["mpjpe"]
+            rate = seen * size / max(time.perf_counter() - t0, 1e-9)
+            if bar is not None:
+                bar.set_postfix(mpjpe_mm=f"{parts['mpjpe'] * 1000:.1f}", win_s=f"{rate:.0f}")
+                bar.update(1)
+            if log is not None and rank == 0:
+                log({"stage": stage.name, "epoch": epoch, "step": step, "lr": sched.get_last_lr()[0],
+                     "loss": float(loss.detach()), **parts, "windows_per_s": rate})
+        if bar is not None:
+            bar.close()
+        sched.step()
+        if rank == 0:
+            save_checkpoint(resume, model, {}, optimizer=opt, scheduler=sched, epoch=epoch)
+    return model
+
+
+def _progress(total: int, desc: str, enabled: bool):
+    if not enabled:
+        return None
+    try:
+        from tqdm import tqdm
+    except ImportError:
+        return None
+    return tqdm(total=total, desc=desc, leave=False, dynamic_ncols=True)
+
+
+# ----------------------------------------------------------------------------------------------
+# a whole run
+
+def run(cfg: RunConfig, out_dir: Path, sources=None, progress: bool = True) -> dict[str, Path]:
+    """Train every stage of ``cfg`` in order; returns the final checkpoint of each stage.
+
+    ``sources``: data source name -> Windows (default: built by interact.datasets from cfg.data).
+    """
+    maybe_init_distributed()
+    rank, _ = world()
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    if sources is None:
+        from interact.datasets import build_sources
+        sources = build_sources(cfg.data, needed={s.data for s in cfg.stages}, seed=cfg.seed)
+    log_path = out_dir / "log.jsonl"
+
+    def log(record: dict) -> None:
+        with open(log_path, "a") as f:
+            f.write(json.dumps(record) + "\n")
+
+    if rank == 0:
+        (out_dir / "config.json").write_text(json.dumps(cfg.to_dict(), indent=2))
+    finals: dict[str, Path] = {}
+    for stage in cfg.stages:
+        final = out_dir / f"{stage.name}.pt"
+        finals[stage.name] = final
+        if final.exists():  # resumable at stage granularity too
+            continue
+        seed_everything(cfg.seed)
+        model = InteRACT(cfg.model)
+        history: list[dict] = []
+        if stage.init:
+            init_state = load_state(finals[stage.init])
+            model.load_state_dict(init_state["model"])
+            history = list(init_state["info"].get("training", {}).get("stages", []))
+        windows = sources[stage.data]
+        t0 = time.perf_counter()
+        train_stage(model, stage, windows, out_dir, cfg.seed, cfg.rotate_augment, progress, log)
+        history.append({**asdict(stage), "windows": int(min(len(windows.human), stage.max_windows or 1 << 62)),
+                        "seconds": round(time.perf_counter() - t0, 1)})
+        if rank == 0:
+            info = {"partner": stage.partner,
+                    "training": {"run": cfg.name, "seed": cfg.seed, "data": cfg.data, "stages": history}}
+            save_checkpoint(final, model, info)
+        if dist.is_initialized():
+            dist.barrier()
+    return finals
