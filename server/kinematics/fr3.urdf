@@ -1,0 +1,80 @@
+<?xml version="1.0"?>
+<!-- Franka Research 3: kinematic chain only (no meshes, no inertias).
+     Joint origins from Franka's published modified-DH parameters (identical for FR3 and Panda):
+       joint  a [m]    d [m]   alpha
+       1      0        0.333   0
+       2      0        0       -pi/2
+       3      0        0.316   pi/2
+       4      0.0825   0       pi/2
+       5      -0.0825  0.384   -pi/2
+       6      0        0       pi/2
+       7      0.088    0       pi/2
+       flange 0        0.107   0
+     each joint origin is xyz = (a, -sin(alpha) d, cos(alpha) d), rpy = (alpha, 0, 0).
+     Position limits [rad] and velocity limits [rad/s]: Franka's published Franka Research 3 limits.
+     Frames: panda_link0 (base) .. panda_link7, panda_link8 = the flange (fixed joint panda_joint8). -->
+<robot name="fr3">
+  <link name="panda_link0"/>
+  <link name="panda_link1"/>
+  <joint name="panda_joint1" type="revolute">
+    <parent link="panda_link0"/>
+    <child link="panda_link1"/>
+    <origin xyz="0 0 0.333" rpy="0 0 0"/>
+    <axis xyz="0 0 1"/>
+    <limit lower="-2.7437" upper="2.7437" effort="87" velocity="2.62"/>
+  </joint>
+  <link name="panda_link2"/>
+  <joint name="panda_joint2" type="revolute">
+    <parent link="panda_link1"/>
+    <child link="panda_link2"/>
+    <origin xyz="0 0 0" rpy="-1.5707963267948966 0 0"/>
+    <axis xyz="0 0 1"/>
+    <limit lower="-1.7837" upper="1.7837" effort="87" velocity="2.62"/>
+  </joint>
+  <link name="panda_link3"/>
+  <joint name="panda_joint3" type="revolute">
+    <parent link="panda_link2"/>
+    <child link="panda_link3"/>
+    <origin xyz="0 -0.316 0" rpy="1.5707963267948966 0 0"/>
+    <axis xyz="0 0 1"/>
+    <limit lower="-2.9007" upper="2.9007" effort="87" velocity="2.62"/>
+  </joint>
+  <link name="panda_link4"/>
+  <joint name="panda_joint4" type="revolute">
+    <parent link="panda_link3"/>
+    <child link="panda_link4"/>
+    <origin xyz="0.0825 0 0" rpy="1.5707963267948966 0 0"/>
+    <axis xyz="0 0 1"/>
+    <limit lower="-3.0421" upper="-0.1518" effort="87" velocity="2.62"/>
+  </joint>
+  <link name="panda_link5"/>
+  <joint name="panda_joint5" type="revolute">
+    <parent link="panda_link4"/>
+    <child link="panda_link5"/>
+    <origin xyz="-0.0825 0.384 0" rpy="-1.5707963267948966 0 0"/>
+    <axis xyz="0 0 1"/>
+    <limit lower="-2.8065" upper="2.8065" effort="12" velocity="5.26"/>
+  </joint>
+  <link name="panda_link6"/>
+  <joint name="panda_joint6" type="revolute">
+    <parent link="panda_link5"/>
+    <child link="panda_link6"/>
+    <origin xyz="0 0 0" rpy="1.5707963267948966 0 0"/>
+    <axis xyz="0 0 1"/>
+    <limit lower="0.5445" upper="4.5169" effort="12" velocity="4.18"/>
+  </joint>
+  <link name="panda_link7"/>
+  <joint name="panda_joint7" type="revolute">
+    <parent link="panda_link6"/>
+    <child link="panda_link7"/>
+    <origin xyz="0.088 0 0" rpy="1.5707963267948966 0 0"/>
+    <axis xyz="0 0 1"/>
+    <limit lower="-3.0159" upper="3.0159" effort="12" velocity="5.26"/>
+  </joint>
+  <link name="panda_link8"/>
+  <joint name="panda_joint8" type="fixed">
+    <parent link="panda_link7"/>
+    <child link="panda_link8"/>
+    <origin xyz="0 0 0.107" rpy="0 0 0"/>
+  </joint>
+</robot>
