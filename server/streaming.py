@@ -1,0 +1,261 @@
+"""Per-stream state for planners that send observations at their own sensor rate.
+
+The model wants a fixed window: 15 frames at 15 Hz, oldest first, ending at the newest observation.
+Sensors run at 10-1000 Hz with jitter, so each stream keeps a short, time-stamped history and
+resamples it by linear interpolation at ``t_now - k/15 s`` (k = 14..0) whenever a forecast is due.
+Protocol-free and pure numpy: the gRPC layer maps the rejections below onto its status messages.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Generic, TypeVar
+
+import numpy as np
+
+RATE_HZ = 15.0
+WINDOW_FRAMES = 15
+DEFAULT_MAX_GAP_S = 0.5
+# Timestamps closer than this count as the same instant (float rounding of client clocks).
+TIME_EPS_S = 1e-9
+
+
+class Rejected(Exception):
+    """An observation the history cannot take; the history is left as it was."""
+
+    def __init__(self, code: str, field: str, message: str):
+        super().__init__(f"{field}: {message}")
+        self.code = code
+        self.field = field
+        self.message = message
+
+
+OUT_OF_ORDER = "OUT_OF_ORDER"
+DUPLICATE_TIMESTAMP = "DUPLICATE_TIMESTAMP"
+INVALID_ARGUMENT = "INVALID_ARGUMENT"
+
+
+class InsufficientHistory(Exception):
+    """The history does not yet cover the model's window."""
+
+    def __init__(self, have_s: float, need_s: float):
+        super().__init__(f"{have_s:.3f} s of history observed, {need_s:.3f} s needed")
+        self.have_s = have_s
+        self.need_s = need_s
+
+
+def window_times(t_now: float, frames: int = WINDOW_FRAMES, rate_hz: float = RATE_HZ) -> np.ndarray:
+    """The model's sample times for a window ending at ``t_now``, oldest first."""
+    return t_now - np.arange(frames - 1, -1, -1, dtype=np.float64) / rate_hz
+
+
+def interpolate(times: np.ndarray, values: np.ndarray, targets: np.ndarray) -> np.ndarray:
+    """Linear interpolation of ``values[i]`` (any trailing shape) at ``targets``, clamped at the ends."""
+    n = len(times)
+    if n == 1:
+        return np.repeat(values[:1], len(targets), axis=0)
+    lo = np.clip(np.searchsorted(times, targets, side="right") - 1, 0, n - 2)
+    w = np.clip((targets - times[lo]) / (times[lo + 1] - times[lo]), 0.0, 1.0)
+    w = w.reshape((-1,) + (1,) * (values.ndim - 1))
+    return values[lo] * (1.0 - w) + values[lo + 1] * w
+
+
+@dataclass
+class Window:
+    """One resampled model input: what a unary request would carry as its histories."""
+
+    t: float
+    human: np.ndarray  # (15, 9, 3)
+    robot: np.ndarray  # (15, 2, 3) keypoints or (15, 7) joint positions
+    robot_kind: str
+
+
+class History:
+    """The recent observations of one stream, trimmed to what the next window needs.
+
+    Timestamps must increase strictly; a gap longer than ``max_gap_s`` clears the history (stale
+    motion must not be interpolated across), and the observation after the gap starts a new one.
+    The robot's representation (keypoints or joint positions) is fixed while the history lasts.
+    """
+
+    def __init__(
+        self,
+        max_gap_s: float = DEFAULT_MAX_GAP_S,
+        frames: int = WINDOW_FRAMES,
+        rate_hz: float = RATE_HZ,
+        human_shape: tuple[int, ...] = (9, 3),
+        robot_shapes: dict[str, tuple[int, ...]] | None = None,
+    ):
+        self.max_gap_s = float(max_gap_s)
+        self.frames = frames
+        self.rate_hz = rate_hz
+        self.span_s = (frames - 1) / rate_hz
+        self.human_shape = tuple(human_shape)
+        self.robot_shapes = robot_shapes or {"keypoints": (2, 3), "joint_positions": (7,)}
+        self.clear()
+
+    def clear(self) -> None:
+        self._t = np.empty(0)
+        self._human = np.empty((0,) + self.human_shape)
+        self._robot = np.empty((0,))
+        self.robot_kind: str | None = None
+        self._start = 0  # observations live in [_start, _end) of the buffers
+        self._end = 0
+
+    def __len__(self) -> int:
+        return self._end - self._start
+
+    @property
+    def times(self) -> np.ndarray:
+        return self._t[self._start: self._end]
+
+    @property
+    def last_t(self) -> float | None:
+        return float(self._t[self._end - 1]) if len(self) else None
+
+    @property
+    def covered_s(self) -> float:
+        return float(self._t[self._end - 1] - self._t[self._start]) if len(self) else 0.0
+
+    def check(self, t: float, human: np.ndarray, robot: np.ndarray, robot_kind: str, prefix: str = "") -> bool:
+        """Raise `Rejected` if the observation cannot be added; return whether it would reset."""
+        p = f"{prefix}." if prefix else ""
+        if not np.isfinite(t):
+            raise Rejected(INVALID_ARGUMENT, f"{p}t", "must be a finite number of seconds")
+        if human.shape != self.human_shape:
+            raise Rejected(INVALID_ARGUMENT, f"{p}human", f"expected shape {list(self.human_shape)}, got {list(human.shape)}")
+        if not np.all(np.isfinite(human)):
+            raise Rejected(INVALID_ARGUMENT, f"{p}human", "must be finite")
+        if robot_kind not in self.robot_shapes:
+            raise Rejected(INVALID_ARGUMENT, f"{p}robot", f"unknown kind {robot_kind!r}")
+        robot_field = f"{p}robot_{robot_kind}"
+        if robot.shape != self.robot_shapes[robot_kind]:
+            raise Rejected(
+                INVALID_ARGUMENT, robot_field,
+                f"expected shape {list(self.robot_shapes[robot_kind])}, got {list(robot.shape)}",
+            )
+        if not np.all(np.isfinite(robot)):
+            raise Rejected(INVALID_ARGUMENT, robot_field, "must be finite")
+        last = self.last_t
+        if last is None:
+            return False
+        if abs(t - last) <= TIME_EPS_S:
+            raise Rejected(DUPLICATE_TIMESTAMP, f"{p}t", f"t={t!r} repeats the previous observation's time")
+        if t < last:
+            raise Rejected(OUT_OF_ORDER, f"{p}t", f"t={t!r} is older than the previous observation (t={last!r})")
+        if t - last > self.max_gap_s:
+            return True
+        if robot_kind != self.robot_kind:
+            raise Rejected(
+                INVALID_ARGUMENT, robot_field,
+                f"this stream's robot history is {self.robot_kind}; keep sending {self.robot_kind}",
+            )
+        return False
+
+    def add(self, t: float, human: np.ndarray, robot: np.ndarray, robot_kind: str, prefix: str = "") -> bool:
+        """Append one observation; return True if a gap made it start a new history."""
+        human = np.asarray(human, dtype=np.float64)
+        robot = np.asarray(robot, dtype=np.float64)
+        t = float(t)
+        reset = self.check(t, human, robot, robot_kind, prefix)
+        if reset or not len(self):
+            self.clear()
+            self.robot_kind = robot_kind
+            self._robot = np.empty((0,) + robot.shape)
+        self._append(t, human, robot)
+        self._trim()
+        return reset
+
+    def _append(self, t: float, human: np.ndarray, robot: np.ndarray) -> None:
+        if self._end == len(self._t):
+            n = len(self)
+            if 0 < n <= self._start:  # half the buffer or more is dead: move the live part down
+                for a in (self._t, self._human, self._robot):
+                    a[:n] = a[self._start: self._end]
+            else:  # grow geometrically: amortised O(1) appends
+                cap = max(16, 2 * n)
+                self._t, self._human, self._robot = (
+                    _grow(a[self._start: self._end], cap) for a in (self._t, self._human, self._robot)
+                )
+            self._start, self._end = 0, n
+        self._t[self._end] = t
+        self._human[self._end] = human
+        self._robot[self._end] = robot
+        self._end += 1
+
+    def _trim(self) -> None:
+        """Forget observations before the last one at or before the window's oldest sample time."""
+        t = self.times
+        self._start += max(0, int(np.searchsorted(t, t[-1] - self.span_s - TIME_EPS_S, side="right")) - 1)
+
+    def window(self) -> Window:
+        """The 15 Hz window ending at the newest observation; `InsufficientHistory` if it is short."""
+        if not len(self):
+            raise InsufficientHistory(0.0, self.span_s)
+        t = self.times
+        targets = window_times(t[-1], self.frames, self.rate_hz)
+        if t[0] > targets[0] + TIME_EPS_S:
+            raise InsufficientHistory(self.covered_s, self.span_s)
+        return Window(
+            t=float(t[-1]),
+            human=interpolate(t, self._human[self._start: self._end], targets),
+            robot=interpolate(t, self._robot[self._start: self._end], targets),
+            robot_kind=self.robot_kind,
+        )
+
+
+def _grow(a: np.ndarray, capacity: int) -> np.ndarray:
+    out = np.empty((capacity,) + a.shape[1:], dtype=a.dtype)
+    out[: len(a)] = a
+    return out
+
+
+class RateGate:
+    """Decides which observations are due a forecast: all of them, or at most ``max_rate_hz``.
+
+    Measured on the observations' own clock, so the output rate follows the sensor time the planner
+    reasons in, not the network's timing.
+    """
+
+    def __init__(self, max_rate_hz: float = 0.0):
+        self.max_rate_hz = float(max_rate_hz)
+        self._last: float | None = None
+
+    def due(self, t: float) -> bool:
+        if self.max_rate_hz <= 0 or self._last is None or t < self._last:
+            return True
+        return t - self._last >= 1.0 / self.max_rate_hz - TIME_EPS_S
+
+    def mark(self, t: float) -> None:
+        self._last = t
+
+    def reset(self) -> None:
+        self._last = None
+
+
+T = TypeVar("T")
+
+
+@dataclass
+class LatestSlot(Generic[T]):
+    """Holds the newest due job only: a newer one replaces it (latest wins) and is counted as a skip."""
+
+    _item: T | None = None
+    skipped: int = field(default=0)
+
+    def put(self, item: T) -> bool:
+        """Store ``item``; return True if it superseded one that was never taken."""
+        superseded = self._item is not None
+        if superseded:
+            self.skipped += 1
+        self._item = item
+        return superseded
+
+    def take(self) -> tuple[T | None, int]:
+        """The newest job and how many were skipped before it; empties the slot."""
+        item, skipped = self._item, self.skipped
+        self._item, self.skipped = None, 0
+        return item, skipped
+
+    def __bool__(self) -> bool:
+        return self._item is not None

@@ -1,0 +1,150 @@
+"""The stream history: resampling to the model's 15 Hz window, ordering rules, gaps, rate, latest wins."""
+
+import numpy as np
+import pytest
+
+from server.streaming import (
+    DUPLICATE_TIMESTAMP,
+    INVALID_ARGUMENT,
+    OUT_OF_ORDER,
+    History,
+    InsufficientHistory,
+    LatestSlot,
+    RateGate,
+    Rejected,
+    window_times,
+)
+
+
+def linear_pose(t, shape, seed=0):
+    """A pose moving linearly in time: linear interpolation must reproduce it exactly."""
+    rng = np.random.default_rng(seed)
+    a, b = rng.normal(size=shape), rng.normal(size=shape)
+    return a + b * t
+
+
+def feed(history, times, robot_kind="keypoints"):
+    shape = (2, 3) if robot_kind == "keypoints" else (7,)
+    for t in times:
+        history.add(t, linear_pose(t, (9, 3)), linear_pose(t, shape, seed=1), robot_kind)
+
+
+def test_regular_120hz_window_is_every_eighth_frame():
+    rng = np.random.default_rng(3)
+    human = rng.normal(size=(200, 9, 3))
+    robot = rng.normal(size=(200, 2, 3))
+    h = History()
+    for i in range(200):
+        h.add(i / 120, human[i], robot[i], "keypoints")
+    w = h.window()
+    assert w.t == pytest.approx(199 / 120)
+    np.testing.assert_allclose(w.human, human[199 - 8 * np.arange(14, -1, -1)], atol=1e-12)
+    np.testing.assert_allclose(w.robot, robot[199 - 8 * np.arange(14, -1, -1)], atol=1e-12)
+
+
+def test_jittered_timestamps_interpolate_linear_motion_exactly():
+    rng = np.random.default_rng(4)
+    times = np.cumsum(rng.uniform(0.002, 0.03, size=200)) + 1000.0
+    h = History()
+    feed(h, times, "joint_positions")
+    w = h.window()
+    targets = window_times(times[-1])
+    np.testing.assert_allclose(w.human, linear_pose(targets[:, None, None], (9, 3)), atol=1e-9)
+    np.testing.assert_allclose(w.robot, linear_pose(targets[:, None], (7,), seed=1), atol=1e-9)
+    assert w.robot.shape == (15, 7) and w.robot_kind == "joint_positions"
+
+
+def test_window_needs_fourteen_fifteenths_of_a_second():
+    h = History()
+    feed(h, np.arange(112) / 120)  # covers 111/120 s < 14/15 s
+    with pytest.raises(InsufficientHistory) as e:
+        h.window()
+    assert e.value.need_s == pytest.approx(14 / 15)
+    feed(h, [112 / 120])
+    assert h.window().human.shape == (15, 9, 3)
+
+
+def test_out_of_order_and_duplicate_are_rejected_without_changing_state():
+    h = History()
+    feed(h, np.arange(130) / 120)
+    before = h.window()
+    for t, code in [(129 / 120, DUPLICATE_TIMESTAMP), (100 / 120, OUT_OF_ORDER)]:
+        with pytest.raises(Rejected) as e:
+            h.add(t, np.zeros((9, 3)), np.zeros((2, 3)), "keypoints", prefix="observation")
+        assert e.value.code == code and e.value.field == "observation.t"
+    after = h.window()
+    np.testing.assert_array_equal(before.human, after.human)
+    assert after.t == before.t
+
+
+def test_gap_longer_than_limit_resets_history():
+    h = History(max_gap_s=0.5)
+    feed(h, np.arange(130) / 120)
+    assert h.add(130 / 120 + 0.6, np.zeros((9, 3)), np.zeros((2, 3)), "keypoints") is True
+    assert len(h) == 1
+    with pytest.raises(InsufficientHistory):
+        h.window()
+    # A gap within the limit is interpolated across.
+    assert h.add(h.last_t + 0.4, np.zeros((9, 3)), np.zeros((2, 3)), "keypoints") is False
+
+
+@pytest.mark.parametrize(
+    "human, robot, kind, field",
+    [
+        (np.zeros((8, 3)), np.zeros((2, 3)), "keypoints", "observation.human"),
+        (np.full((9, 3), np.nan), np.zeros((2, 3)), "keypoints", "observation.human"),
+        (np.zeros((9, 3)), np.zeros((6,)), "keypoints", "observation.robot_keypoints"),
+        (np.zeros((9, 3)), np.zeros((2, 3)), "joint_positions", "observation.robot_joint_positions"),
+        (np.zeros((9, 3)), np.array([0, 0, np.inf, 0, 0, 0, 0.0]), "joint_positions",
+         "observation.robot_joint_positions"),
+    ],
+)
+def test_malformed_observations_name_their_field(human, robot, kind, field):
+    h = History()
+    with pytest.raises(Rejected) as e:
+        h.add(0.0, human, robot, kind, prefix="observation")
+    assert e.value.code == INVALID_ARGUMENT and e.value.field == field
+    assert len(h) == 0
+
+
+def test_robot_representation_is_fixed_while_history_lasts():
+    h = History()
+    feed(h, np.arange(10) / 120)
+    with pytest.raises(Rejected) as e:
+        h.add(10 / 120, np.zeros((9, 3)), np.zeros(7), "joint_positions", prefix="observation")
+    assert e.value.field == "observation.robot_joint_positions" and "keypoints" in e.value.message
+    # After a gap the history restarts, and with it the choice of representation.
+    assert h.add(5.0, np.zeros((9, 3)), np.zeros(7), "joint_positions") is True
+
+
+def test_memory_stays_bounded_at_high_rates():
+    h = History()
+    feed(h, np.arange(20000) / 1000.0)
+    assert len(h) <= 14 / 15 * 1000 + 2
+    assert len(h._t) <= 4096
+    w = h.window()
+    targets = window_times(19.999)
+    np.testing.assert_allclose(w.human, linear_pose(targets[:, None, None], (9, 3)), atol=1e-9)
+
+
+def test_rate_gate_limits_by_observation_time():
+    gate = RateGate(max_rate_hz=10)
+    due = []
+    for i in range(120):  # 1 s at 120 Hz
+        t = i / 120
+        if gate.due(t):
+            gate.mark(t)
+            due.append(i)
+    assert due == list(range(0, 120, 12))
+    every = RateGate(0)
+    assert all(every.due(i / 120) for i in range(5))
+
+
+def test_latest_slot_keeps_only_the_newest_and_counts_skips():
+    slot = LatestSlot()
+    assert not slot and slot.take() == (None, 0)
+    assert slot.put(1) is False
+    assert slot.put(2) is True
+    assert slot.put(3) is True
+    assert slot.take() == (3, 2)
+    assert not slot and slot.take() == (None, 0)
