@@ -1,0 +1,36 @@
+"""The committed stubs are exactly what the generator makes from proto/ (no hand edits, no drift)."""
+
+from pathlib import Path
+
+import pytest
+
+pytest.importorskip("grpc_tools")
+
+from server.grpc_api import generate  # noqa: E402
+
+
+def test_regenerated_stubs_match_committed(tmp_path):
+    written = generate.generate(tmp_path / "gen")
+    fresh = {p.relative_to(tmp_path / "gen") for p in written}
+    committed = {p.relative_to(generate.PACKAGE_DIR) for p in generate.PACKAGE_DIR.rglob("*.py")}
+    assert fresh == committed, "stub files differ: run `python -m server.grpc_api.generate`"
+    for rel in sorted(fresh):
+        assert (tmp_path / "gen" / rel).read_text() == (generate.PACKAGE_DIR / rel).read_text(), (
+            f"{rel} is stale: run `python -m server.grpc_api.generate`"
+        )
+
+
+def test_stubs_import_under_the_server_package_only():
+    for path in generate.PACKAGE_DIR.rglob("*_pb2*.py"):
+        text = path.read_text()
+        assert "from interact" not in text and "import interact" not in text, path
+        assert "torch" not in text, path
+
+
+def test_every_proto_is_generated():
+    names = {p.with_suffix("").as_posix() for p in generate.proto_files()}
+    assert names == {"interact/v1/forecast", "inference/grpc_predict_v2"}
+    for name in names:
+        assert (generate.PACKAGE_DIR / f"{name}_pb2.py").is_file()
+        assert (generate.PACKAGE_DIR / f"{name}_pb2_grpc.py").is_file()
+        assert Path(generate.PROTO_ROOT / f"{name}.proto").is_file()
