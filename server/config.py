@@ -1,0 +1,156 @@
+"""Server settings: one plain dataclass, filled from defaults, then environment variables, then CLI flags.
+
+Every setting has an ``INTERACT_*`` environment variable and a ``--flag`` (the field name with dashes).
+Flags win over the environment, the environment over the defaults, so a container can be configured
+by its environment and a developer can still override one thing on the command line.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import os
+from dataclasses import dataclass, field, fields
+from pathlib import Path
+from typing import Mapping, Sequence
+
+REPO_ROOT = Path(__file__).resolve().parents[1]
+ENV_PREFIX = "INTERACT_"
+
+
+def _parse_pose(text: str) -> tuple[float, ...] | None:
+    """"x,y,z,qx,qy,qz,qw" (quaternion xyzw) or "" / "none" for the world origin."""
+    text = text.strip()
+    if text.lower() in ("", "none", "identity"):
+        return None
+    values = tuple(float(v) for v in text.replace(" ", ",").split(",") if v)
+    if len(values) != 7:
+        raise ValueError(f"a pose needs 7 numbers x,y,z,qx,qy,qz,qw, got {len(values)}")
+    return values
+
+
+def _parse_bool(text: str) -> bool:
+    lowered = text.strip().lower()
+    if lowered in ("1", "true", "yes", "on"):
+        return True
+    if lowered in ("0", "false", "no", "off", ""):
+        return False
+    raise ValueError(f"not a boolean: {text!r}")
+
+
+def _optional_float(text: str) -> float | None:
+    return None if text.strip().lower() in ("", "none") else float(text)
+
+
+@dataclass
+class Settings:
+    """Everything the runtime can be told. Field docs are the ``--help`` text."""
+
+    http_host: str = field(default="127.0.0.1", metadata={"help": "address the HTTP server binds"})
+    http_port: int = field(default=8000, metadata={"help": "HTTP port (0: any free port)"})
+    grpc_port: int = field(default=50051, metadata={"help": "gRPC port (used by server.grpc)"})
+    model_store: Path = field(default=REPO_ROOT / "model_store", metadata={"help": "model store root"})
+    default_model: str = field(default="interact", metadata={"help": "model used when a request names none"})
+    max_candidates: int = field(default=256, metadata={"help": "most candidates one request may carry"})
+    max_batch: int = field(default=64, metadata={"help": "largest batch of one KServe infer request"})
+    max_queue: int = field(
+        default=32, metadata={"help": "requests that may wait for a worker; more are refused at once"}
+    )
+    workers: int = field(default=1, metadata={"help": "inference threads (concurrent ORT runs)"})
+    ort_intra_threads: int = field(default=1, metadata={"help": "ONNX Runtime intra-op threads per session"})
+    ort_inter_threads: int = field(default=1, metadata={"help": "ONNX Runtime inter-op threads per session"})
+    max_body_bytes: int = field(default=4 * 1024 * 1024, metadata={"help": "largest request body accepted"})
+    max_coordinate_m: float = field(
+        default=100.0, metadata={"help": "coordinates farther than this from the origin are refused"}
+    )
+    default_deadline_ms: float | None = field(
+        default=None, metadata={"help": "deadline for requests that set none (none: no deadline)"}
+    )
+    retry_after_s: float = field(default=0.05, metadata={"help": "back-off suggested to refused clients"})
+    warmup_runs: int = field(default=3, metadata={"help": "warm-up runs per session at K=1 and K=max"})
+    warmup_delay_s: float = field(
+        default=0.0, metadata={"help": "extra wait before reporting ready (for probes and tests)"}
+    )
+    robot: str = field(default="fr3", metadata={"help": "arm for joint and pose inputs: fr3 or panda"})
+    robot_base_pose: tuple[float, ...] | None = field(
+        default=None,
+        metadata={"help": "robot base in the world, x,y,z,qx,qy,qz,qw (default: world origin)"},
+    )
+    stats_window_s: float = field(default=60.0, metadata={"help": "sliding window of /v1/stats"})
+    stats_window_requests: int = field(default=10000, metadata={"help": "most samples kept per window"})
+    shutdown_grace_s: float = field(default=10.0, metadata={"help": "time to finish in-flight work on SIGTERM"})
+    log_level: str = field(default="info", metadata={"help": "logging level"})
+    access_log: bool = field(default=False, metadata={"help": "log every HTTP request"})
+
+    @property
+    def default_deadline_s(self) -> float | None:
+        return None if self.default_deadline_ms is None else self.default_deadline_ms / 1000.0
+
+    def validate(self) -> "Settings":
+        """Refuse settings that cannot work, naming the setting."""
+        positive = ("max_candidates", "max_batch", "workers", "ort_intra_threads", "ort_inter_threads", "max_body_bytes")
+        for name in positive:
+            if getattr(self, name) < 1:
+                raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
+        for name in ("max_queue", "warmup_runs", "warmup_delay_s", "http_port", "grpc_port"):
+            if getattr(self, name) < 0:
+                raise ValueError(f"{name} must be >= 0, got {getattr(self, name)}")
+        if self.max_coordinate_m <= 0:
+            raise ValueError("max_coordinate_m must be > 0")
+        if self.default_deadline_ms is not None and self.default_deadline_ms <= 0:
+            raise ValueError("default_deadline_ms must be > 0")
+        return self
+
+    # --- loading --------------------------------------------------------------------------------
+
+    @classmethod
+    def from_env(cls, environ: Mapping[str, str] | None = None, **overrides) -> "Settings":
+        """Defaults overridden by ``INTERACT_<FIELD>`` variables, then by ``overrides``."""
+        environ = os.environ if environ is None else environ
+        values = {}
+        for f in fields(cls):
+            key = ENV_PREFIX + f.name.upper()
+            if key in environ:
+                try:
+                    values[f.name] = _convert(f, environ[key])
+                except ValueError as error:
+                    raise ValueError(f"{key}: {error}") from None
+        values.update(overrides)
+        return cls(**values).validate()
+
+    @classmethod
+    def from_args(cls, argv: Sequence[str] | None = None, environ: Mapping[str, str] | None = None) -> "Settings":
+        """Settings from the environment, then command-line flags (``--http-port 8001``)."""
+        base = cls.from_env(environ)
+        parser = argparse.ArgumentParser(
+            prog="interact-server", description="InteRACT forecasting server (HTTP, and gRPC when enabled)"
+        )
+        for f in fields(cls):
+            flag = "--" + f.name.replace("_", "-")
+            parser.add_argument(
+                flag,
+                dest=f.name,
+                default=argparse.SUPPRESS,
+                type=lambda text, f=f: _convert(f, text),
+                help=f"{f.metadata.get('help', '')} (env {ENV_PREFIX}{f.name.upper()}; now {getattr(base, f.name)!r})",
+            )
+        overrides = vars(parser.parse_args(argv))
+        return dataclasses.replace(base, **overrides).validate()
+
+
+def _convert(f: dataclasses.Field, text: str):
+    """One setting from its text form, by the field's declared type."""
+    kind = f.type if isinstance(f.type, str) else getattr(f.type, "__name__", str(f.type))
+    if kind == "bool":
+        return _parse_bool(text)
+    if kind == "int":
+        return int(text)
+    if kind == "float":
+        return float(text)
+    if kind == "float | None":
+        return _optional_float(text)
+    if kind == "Path":
+        return Path(text).expanduser()
+    if kind == "tuple[float, ...] | None":
+        return _parse_pose(text)
+    return text

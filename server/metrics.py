@@ -1,0 +1,133 @@
+"""Prometheus metrics in the style of Triton's: one registry per runtime, units in the names.
+
+- ``interact_requests_total{model,version,protocol,code}``: every request, ``code`` = "ok" or the
+  error code (``invalid_input``, ``model_not_found``, ``overloaded``, ...); failures are code != "ok".
+- ``interact_request_duration_seconds``, ``interact_queue_duration_seconds``,
+  ``interact_compute_duration_seconds``: histograms of successful requests.
+- ``interact_candidates_per_request``: histogram of K.
+- ``interact_queue_depth``, ``interact_inflight_requests``: executor gauges, read at scrape time.
+- ``interact_model_load_state{model,version,state}``: 1 for the version's current state, else 0.
+- ``interact_server_ready``: 1 when the server takes requests.
+
+Requests that fail before a model is known (a malformed body, an unknown model) are counted with
+``model=""`` so that clients cannot grow the label space with made-up names.
+"""
+
+from __future__ import annotations
+
+from typing import Callable
+
+from prometheus_client import CollectorRegistry, Counter, Gauge, Histogram, disable_created_metrics, generate_latest
+from prometheus_client import CONTENT_TYPE_LATEST  # noqa: F401  (re-exported for the /metrics route)
+
+from server.model_store import LoadState, ModelVersion
+
+# Seconds: the hot path lives between 1 ms and 100 ms.
+LATENCY_BUCKETS_S = (
+    0.0005, 0.001, 0.002, 0.003, 0.005, 0.0075, 0.01, 0.015, 0.02, 0.03, 0.05, 0.075, 0.1, 0.25, 0.5, 1.0, 2.5,
+)
+CANDIDATE_BUCKETS = (1, 2, 4, 8, 16, 32, 64, 128, 256, 512, 1024)
+
+# The *_created series double every metric for no use here.
+disable_created_metrics()
+
+
+class Metrics:
+    """The runtime's metrics; ``observe_request`` is the one call the request path makes."""
+
+    def __init__(self, registry: CollectorRegistry | None = None):
+        self.registry = registry or CollectorRegistry()
+        r = self.registry
+        self.requests = Counter(
+            "interact_requests", "Requests by outcome", ["model", "version", "protocol", "code"], registry=r
+        )
+        self.request_duration = Histogram(
+            "interact_request_duration_seconds",
+            "Time from receiving a request to its answer being ready (successful requests)",
+            ["model", "version", "protocol"],
+            buckets=LATENCY_BUCKETS_S,
+            registry=r,
+        )
+        self.queue_duration = Histogram(
+            "interact_queue_duration_seconds",
+            "Time a request waited for an inference worker",
+            ["model", "version"],
+            buckets=LATENCY_BUCKETS_S,
+            registry=r,
+        )
+        self.compute_duration = Histogram(
+            "interact_compute_duration_seconds",
+            "Time of the ONNX Runtime call",
+            ["model", "version"],
+            buckets=LATENCY_BUCKETS_S,
+            registry=r,
+        )
+        self.candidates = Histogram(
+            "interact_candidates_per_request",
+            "Candidate actions per request",
+            ["model", "version"],
+            buckets=CANDIDATE_BUCKETS,
+            registry=r,
+        )
+        self.queue_depth = Gauge("interact_queue_depth", "Requests waiting for an inference worker", registry=r)
+        self.in_flight = Gauge("interact_inflight_requests", "Requests waiting or running", registry=r)
+        self.model_state = Gauge(
+            "interact_model_load_state",
+            "1 for the current load state of each model version",
+            ["model", "version", "state"],
+            registry=r,
+        )
+        self.ready = Gauge("interact_server_ready", "1 when the server is ready for requests", registry=r)
+        self._children: dict[tuple, tuple] = {}
+
+    def bind(self, *, queue_depth: Callable[[], float], in_flight: Callable[[], float], ready: Callable[[], bool]) -> None:
+        """Gauges read at scrape time from the live objects."""
+        self.queue_depth.set_function(queue_depth)
+        self.in_flight.set_function(in_flight)
+        self.ready.set_function(lambda: 1.0 if ready() else 0.0)
+
+    def observe_request(
+        self,
+        *,
+        model: str,
+        version: str,
+        protocol: str,
+        code: str,
+        total_s: float,
+        queue_s: float | None = None,
+        compute_s: float | None = None,
+        candidates: int | None = None,
+    ) -> None:
+        """Count one request; durations and K are recorded for successful ones."""
+        self.requests.labels(model, version, protocol, code).inc()
+        if code != "ok":
+            return
+        key = (model, version, protocol)
+        children = self._children.get(key)
+        if children is None:
+            children = (
+                self.request_duration.labels(model, version, protocol),
+                self.queue_duration.labels(model, version),
+                self.compute_duration.labels(model, version),
+                self.candidates.labels(model, version),
+            )
+            self._children[key] = children
+        request, queue, compute, per_request = children
+        request.observe(total_s)
+        if queue_s is not None:
+            queue.observe(queue_s)
+        if compute_s is not None:
+            compute.observe(compute_s)
+        if candidates is not None:
+            per_request.observe(candidates)
+
+    def set_model_state(self, entry: ModelVersion) -> None:
+        """Store listener: flip the state-set gauge of one version."""
+        for state in LoadState:
+            self.model_state.labels(entry.name, str(entry.version), state.value).set(
+                1.0 if entry.state is state else 0.0
+            )
+
+    def exposition(self) -> bytes:
+        """The Prometheus text format of every metric."""
+        return generate_latest(self.registry)

@@ -1,0 +1,512 @@
+"""The model store: ``<store>/<model>/<version>/{model.json, model.onnx}`` folders, checked and loaded.
+
+The card (``model.json``) is the contract between training and serving. Before a version is served its
+card is checked for the fields the server relies on, the graph's bytes are checked against the card's
+sha256, and the graph's own inputs and outputs are checked against the card's tensors. A version that
+fails any check is refused with one log line and a recorded reason; the other versions keep serving.
+Only JSON and ONNX are read: nothing is ever unpickled.
+
+Each version has a load state (loading, warming, ready, failed) that health checks, ``/v1/models`` and
+the load-state metric report. "Latest" is the highest version that is ready.
+"""
+
+from __future__ import annotations
+
+import enum
+import hashlib
+import logging
+import re
+import threading
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Callable, Iterable, Mapping
+
+import numpy as np
+import onnxruntime as ort
+import orjson
+
+from server.errors import ModelNotFound
+
+log = logging.getLogger("server.model_store")
+
+CARD_FILE = "model.json"
+SUPPORTED_SCHEMA_VERSIONS = (1,)
+SUPPORTED_PLATFORMS = ("onnxruntime_onnx",)
+_NAME_RE = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.-]{0,127}$")
+
+# KServe datatype -> (numpy dtype, ONNX Runtime type string)
+DATATYPES = {
+    "FP32": (np.float32, "tensor(float)"),
+    "FP64": (np.float64, "tensor(double)"),
+    "INT64": (np.int64, "tensor(int64)"),
+    "INT32": (np.int32, "tensor(int32)"),
+}
+
+
+class LoadState(str, enum.Enum):
+    """Where a model version is in its life. Only READY versions take requests."""
+
+    LOADING = "loading"
+    WARMING = "warming"
+    READY = "ready"
+    FAILED = "failed"
+
+
+class CardError(ValueError):
+    """A model card or graph is broken; the reason says what, for the log and /v1/models."""
+
+
+@dataclass(frozen=True)
+class TensorSpec:
+    """One graph tensor as the card declares it; -1 marks a dynamic axis."""
+
+    name: str
+    datatype: str
+    shape: tuple[int, ...]
+    axes: tuple[str, ...] = ()
+    description: str = ""
+
+    @property
+    def dtype(self) -> np.dtype:
+        return np.dtype(DATATYPES[self.datatype][0])
+
+    def public(self) -> dict[str, Any]:
+        """KServe v2 tensor metadata."""
+        return {"name": self.name, "datatype": self.datatype, "shape": list(self.shape)}
+
+
+@dataclass(frozen=True)
+class ModelCard:
+    """A validated ``model.json``. ``document`` is the card as written, for reporting."""
+
+    name: str
+    version: int
+    platform: str
+    variant: str
+    conditional: bool
+    inputs: tuple[TensorSpec, ...]
+    outputs: tuple[TensorSpec, ...]
+    contract: Mapping[str, Any]
+    graph_file: str
+    graph_sha256: str
+    document: Mapping[str, Any]
+
+    @property
+    def rate_hz(self) -> float:
+        return self.contract["rate_hz"]
+
+    @property
+    def history_frames(self) -> int:
+        return int(self.contract["history_frames"])
+
+    @property
+    def horizon_frames(self) -> int:
+        return int(self.contract["horizon_frames"])
+
+    @property
+    def human_joints(self) -> list[str]:
+        return list(self.contract["human_joints"])
+
+    @property
+    def robot_keypoints(self) -> list[str]:
+        return list(self.contract["robot_keypoints"])
+
+    @property
+    def keypoint_offsets_m(self) -> tuple[float, ...] | None:
+        offsets = self.contract.get("robot_keypoint_offsets_m")
+        return None if offsets is None else tuple(float(v) for v in offsets)
+
+    def input(self, name: str) -> TensorSpec:
+        for spec in self.inputs:
+            if spec.name == name:
+                return spec
+        raise KeyError(name)
+
+    def public(self) -> dict[str, Any]:
+        """The card without internals (file names inside the store)."""
+        document = dict(self.document)
+        graph = dict(document.get("graph", {}))
+        graph.pop("file", None)
+        document["graph"] = graph
+        return document
+
+
+@dataclass
+class ModelVersion:
+    """One ``<model>/<version>`` folder: its state, and once loaded its card and session.
+
+    ``run(feeds)`` is what the executor calls: it takes arrays for the card's inputs (batch-first, so
+    several requests can later share one call) and feeds the graph only the inputs it declares.
+    """
+
+    name: str
+    version: int
+    path: Path
+    state: LoadState = LoadState.LOADING
+    reason: str | None = None
+    card: ModelCard | None = None
+    session: ort.InferenceSession | None = None
+    graph_inputs: tuple[str, ...] = ()
+    output_names: tuple[str, ...] = ()
+    loaded_at: float | None = None
+    _listeners: list[Callable[["ModelVersion"], None]] = field(default_factory=list, repr=False)
+
+    @property
+    def key(self) -> tuple[str, int]:
+        return (self.name, self.version)
+
+    @property
+    def ready(self) -> bool:
+        return self.state is LoadState.READY
+
+    def run(self, feeds: Mapping[str, np.ndarray]) -> dict[str, np.ndarray]:
+        """One ONNX Runtime call (blocking; releases the GIL). Inputs the graph does not take are dropped."""
+        outputs = self.session.run(self.output_names, {name: feeds[name] for name in self.graph_inputs})
+        return dict(zip(self.output_names, outputs))
+
+    def set_state(self, state: LoadState, reason: str | None = None) -> None:
+        self.state = state
+        self.reason = reason
+        for listener in self._listeners:
+            listener(self)
+
+
+def session_options(intra_threads: int = 1, inter_threads: int = 1) -> ort.SessionOptions:
+    """Session options with explicit thread counts (ORT's default takes every core per session)."""
+    options = ort.SessionOptions()
+    options.intra_op_num_threads = intra_threads
+    options.inter_op_num_threads = inter_threads
+    options.execution_mode = ort.ExecutionMode.ORT_SEQUENTIAL
+    options.graph_optimization_level = ort.GraphOptimizationLevel.ORT_ENABLE_ALL
+    options.log_severity_level = 3
+    return options
+
+
+# --- card validation -------------------------------------------------------------------------------
+
+
+def _require(document: Mapping[str, Any], key: str, kind, where: str = ""):
+    if key not in document:
+        raise CardError(f"card is missing {where}{key}")
+    value = document[key]
+    if not isinstance(value, kind) or (kind is int and isinstance(value, bool)):
+        names = kind.__name__ if isinstance(kind, type) else "/".join(k.__name__ for k in kind)
+        raise CardError(f"card field {where}{key} must be {names}, got {type(value).__name__}")
+    return value
+
+
+def _tensor_specs(document: Mapping[str, Any], key: str) -> tuple[TensorSpec, ...]:
+    entries = _require(document, key, list)
+    if not entries:
+        raise CardError(f"card declares no {key}")
+    specs = []
+    for i, entry in enumerate(entries):
+        where = f"{key}[{i}]."
+        if not isinstance(entry, dict):
+            raise CardError(f"card field {key}[{i}] must be an object")
+        name = _require(entry, "name", str, where)
+        datatype = _require(entry, "datatype", str, where)
+        if datatype not in DATATYPES:
+            raise CardError(f"card field {where}datatype {datatype!r} is not one of {', '.join(DATATYPES)}")
+        shape = _require(entry, "shape", list, where)
+        if not all(isinstance(n, int) and not isinstance(n, bool) and (n == -1 or n > 0) for n in shape):
+            raise CardError(f"card field {where}shape must be positive integers or -1, got {shape}")
+        specs.append(
+            TensorSpec(
+                name=name,
+                datatype=datatype,
+                shape=tuple(shape),
+                axes=tuple(entry.get("axes", ())),
+                description=str(entry.get("description", "")),
+            )
+        )
+    names = [s.name for s in specs]
+    if len(set(names)) != len(names):
+        raise CardError(f"card {key} repeat a name: {names}")
+    return tuple(specs)
+
+
+def parse_card(document: Any, *, folder_name: str, folder_version: int) -> ModelCard:
+    """A ModelCard from a parsed ``model.json``, or CardError saying what is wrong."""
+    if not isinstance(document, dict):
+        raise CardError("card must be a JSON object")
+    schema = _require(document, "schema_version", int)
+    if schema not in SUPPORTED_SCHEMA_VERSIONS:
+        raise CardError(f"card schema_version {schema} is not supported (supported: {SUPPORTED_SCHEMA_VERSIONS})")
+    name = _require(document, "name", str)
+    if name != folder_name:
+        raise CardError(f"card name {name!r} does not match its folder {folder_name!r}")
+    version = _require(document, "version", int)
+    if version != folder_version:
+        raise CardError(f"card version {version} does not match its folder {folder_version}")
+    platform = _require(document, "platform", str)
+    if platform not in SUPPORTED_PLATFORMS:
+        raise CardError(f"card platform {platform!r} is not supported (supported: {SUPPORTED_PLATFORMS})")
+    variant = _require(document, "variant", str)
+    conditional = _require(document, "conditional", bool)
+    graph = _require(document, "graph", dict)
+    graph_file = _require(graph, "file", str, "graph.")
+    if Path(graph_file).name != graph_file or graph_file in ("", ".", ".."):
+        raise CardError(f"card graph.file must be a file name in the version folder, got {graph_file!r}")
+    sha256 = _require(graph, "sha256", str, "graph.")
+    if not re.fullmatch(r"[0-9a-f]{64}", sha256):
+        raise CardError("card graph.sha256 must be 64 lowercase hex digits")
+    inputs = _tensor_specs(document, "inputs")
+    outputs = _tensor_specs(document, "outputs")
+    contract = _require(document, "contract", dict)
+    for key, kind in (
+        ("rate_hz", (int, float)),
+        ("history_frames", int),
+        ("horizon_frames", int),
+        ("human_joints", list),
+        ("robot_keypoints", list),
+    ):
+        _require(contract, key, kind, "contract.")
+    card = ModelCard(
+        name=name,
+        version=version,
+        platform=platform,
+        variant=variant,
+        conditional=conditional,
+        inputs=inputs,
+        outputs=outputs,
+        contract=contract,
+        graph_file=graph_file,
+        graph_sha256=sha256,
+        document=document,
+    )
+    _check_forecast_contract(card)
+    return card
+
+
+def _check_forecast_contract(card: ModelCard) -> None:
+    """The forecasting API's assumptions about the tensors: names and fixed axes from the contract."""
+    history, horizon = card.history_frames, card.horizon_frames
+    joints, keypoints = len(card.human_joints), len(card.robot_keypoints)
+    expected_inputs = {
+        "human_history": (-1, history, joints, 3),
+        "robot_history": (-1, history, keypoints, 3),
+        "candidates": (-1, -1, keypoints, 3),
+    }
+    expected_outputs = {"human_future": (-1, -1, horizon, joints, 3)}
+    for specs, expected, kind in ((card.inputs, expected_inputs, "input"), (card.outputs, expected_outputs, "output")):
+        declared = {s.name: s for s in specs}
+        for name, shape in expected.items():
+            if name not in declared:
+                raise CardError(f"card has no {kind} {name!r}")
+            spec = declared[name]
+            if spec.datatype != "FP32":
+                raise CardError(f"card {kind} {name!r} must be FP32, got {spec.datatype}")
+            if spec.shape != shape:
+                raise CardError(f"card {kind} {name!r} has shape {list(spec.shape)}, the contract needs {list(shape)}")
+        extra = set(declared) - set(expected)
+        if extra:
+            raise CardError(f"card declares {kind}s the server does not know: {sorted(extra)}")
+
+
+def _check_graph_against_card(session: ort.InferenceSession, card: ModelCard) -> tuple[str, ...]:
+    """The graph's own tensors must agree with the card. Returns the inputs the graph takes.
+
+    Exporters drop inputs a graph does not use (a marginal model ignores the robot), so the graph may
+    take fewer inputs than the card declares, never more; every output the card declares must exist.
+    """
+    declared_inputs = {s.name: s for s in card.inputs}
+    graph_inputs = []
+    for node in session.get_inputs():
+        spec = declared_inputs.get(node.name)
+        if spec is None:
+            raise CardError(f"graph input {node.name!r} is not declared in the card")
+        _compare(node, spec, "input")
+        graph_inputs.append(node.name)
+    graph_outputs = {node.name: node for node in session.get_outputs()}
+    for spec in card.outputs:
+        if spec.name not in graph_outputs:
+            raise CardError(f"card output {spec.name!r} is not an output of the graph")
+        _compare(graph_outputs[spec.name], spec, "output")
+    return tuple(graph_inputs)
+
+
+def _compare(node, spec: TensorSpec, kind: str) -> None:
+    expected_type = DATATYPES[spec.datatype][1]
+    if node.type != expected_type:
+        raise CardError(f"graph {kind} {node.name!r} is {node.type}, the card says {spec.datatype}")
+    if len(node.shape) != len(spec.shape):
+        raise CardError(f"graph {kind} {node.name!r} has rank {len(node.shape)}, the card says {len(spec.shape)}")
+    for axis, (actual, declared) in enumerate(zip(node.shape, spec.shape)):
+        # The graph's axis is a number (fixed) or a name / None (dynamic).
+        if isinstance(actual, int) and declared != -1 and actual != declared:
+            raise CardError(f"graph {kind} {node.name!r} axis {axis} is {actual}, the card says {declared}")
+        if isinstance(actual, int) and declared == -1 and actual > 0:
+            raise CardError(f"graph {kind} {node.name!r} axis {axis} is fixed at {actual}, the card says dynamic")
+
+
+# --- the store ---------------------------------------------------------------------------------------
+
+
+class ModelStore:
+    """All model versions under one root folder, their states and sessions.
+
+    ``discover()`` lists the folders (state LOADING); ``load(version)`` checks and loads one (state
+    WARMING on success, FAILED with a reason otherwise); the runtime warms it up and marks it READY.
+    ``get(name, version)`` is the lookup every request makes. Thread-safe: loading runs in a worker
+    thread while requests are served.
+    """
+
+    def __init__(
+        self,
+        root: Path,
+        *,
+        options_factory: Callable[[], ort.SessionOptions] = session_options,
+        providers: Iterable[str] = ("CPUExecutionProvider",),
+    ):
+        self.root = Path(root)
+        self._options_factory = options_factory
+        self._providers = list(providers)
+        self._versions: dict[tuple[str, int], ModelVersion] = {}
+        self._lock = threading.Lock()
+        self._listeners: list[Callable[[ModelVersion], None]] = []
+
+    def add_listener(self, listener: Callable[[ModelVersion], None]) -> None:
+        """``listener(version)`` is called on every state change (e.g. to update a metric)."""
+        self._listeners.append(listener)
+        for version in self.versions():
+            version._listeners.append(listener)
+            listener(version)
+
+    # --- discovery and loading ----------------------------------------------------------------------
+
+    def discover(self) -> list[ModelVersion]:
+        """Register every ``<model>/<version>`` folder found; returns them, by name then version."""
+        if not self.root.is_dir():
+            log.error("model store %s does not exist or is not a folder", self.root)
+            return []
+        found = []
+        for model_dir in sorted(p for p in self.root.iterdir() if p.is_dir() and not p.name.startswith(".")):
+            if not _NAME_RE.match(model_dir.name):
+                log.warning("model store: skipping %s: not a valid model name", model_dir)
+                continue
+            for version_dir in sorted(p for p in model_dir.iterdir() if p.is_dir()):
+                if not version_dir.name.isdigit() or int(version_dir.name) < 1:
+                    log.warning("model store: skipping %s: a version folder is a positive integer", version_dir)
+                    continue
+                key = (model_dir.name, int(version_dir.name))
+                with self._lock:
+                    entry = self._versions.get(key)
+                    if entry is None:
+                        entry = ModelVersion(name=key[0], version=key[1], path=version_dir)
+                        entry._listeners.extend(self._listeners)
+                        self._versions[key] = entry
+                found.append(entry)
+        for entry in found:
+            entry.set_state(entry.state, entry.reason)  # tell listeners about new entries
+        return found
+
+    def load(self, entry: ModelVersion) -> bool:
+        """Check and load one version. True if it loaded; otherwise it is FAILED with a reason."""
+        started = time.perf_counter()
+        try:
+            card, session, graph_inputs = self._load(entry)
+        except (CardError, OSError) as error:
+            reason = str(error) or type(error).__name__
+            log.error("model %s version %d refused: %s (%s)", entry.name, entry.version, reason, entry.path)
+            entry.set_state(LoadState.FAILED, reason)
+            return False
+        except Exception as error:  # anything unforeseen still refuses only this version
+            reason = f"{type(error).__name__}: {error}"
+            log.error("model %s version %d refused: %s (%s)", entry.name, entry.version, reason, entry.path)
+            entry.set_state(LoadState.FAILED, reason)
+            return False
+        entry.card = card
+        entry.session = session
+        entry.graph_inputs = graph_inputs
+        entry.output_names = tuple(spec.name for spec in card.outputs)
+        entry.loaded_at = time.time()
+        unused = [s.name for s in card.inputs if s.name not in graph_inputs]
+        log.info(
+            "model %s version %d loaded in %.0f ms (variant %s%s)",
+            entry.name,
+            entry.version,
+            (time.perf_counter() - started) * 1e3,
+            card.variant,
+            f"; graph ignores {', '.join(unused)}" if unused else "",
+        )
+        entry.set_state(LoadState.WARMING)
+        return True
+
+    def _load(self, entry: ModelVersion) -> tuple[ModelCard, ort.InferenceSession, tuple[str, ...]]:
+        card_path = entry.path / CARD_FILE
+        if not card_path.is_file():
+            raise CardError(f"no {CARD_FILE}")
+        try:
+            document = orjson.loads(card_path.read_bytes())
+        except orjson.JSONDecodeError as error:
+            raise CardError(f"{CARD_FILE} is not valid JSON: {error}") from None
+        card = parse_card(document, folder_name=entry.name, folder_version=entry.version)
+        graph_path = entry.path / card.graph_file
+        if not graph_path.is_file():
+            raise CardError(f"graph file {card.graph_file} is missing")
+        # Hash the very bytes the session is built from, so what runs is what was checked.
+        graph_bytes = graph_path.read_bytes()
+        digest = hashlib.sha256(graph_bytes).hexdigest()
+        if digest != card.graph_sha256:
+            raise CardError(f"graph sha256 {digest} does not match the card's {card.graph_sha256}")
+        declared_bytes = card.document["graph"].get("bytes")
+        if isinstance(declared_bytes, int) and declared_bytes != len(graph_bytes):
+            raise CardError(f"graph is {len(graph_bytes)} bytes, the card says {declared_bytes}")
+        try:
+            session = ort.InferenceSession(graph_bytes, self._options_factory(), providers=self._providers)
+        except Exception as error:
+            raise CardError(f"ONNX Runtime cannot load the graph: {error}") from None
+        graph_inputs = _check_graph_against_card(session, card)
+        return card, session, graph_inputs
+
+    # --- lookup -------------------------------------------------------------------------------------
+
+    def versions(self, name: str | None = None) -> list[ModelVersion]:
+        """Every known version (of one model if ``name``), by name then version."""
+        with self._lock:
+            entries = sorted(self._versions.values(), key=lambda v: v.key)
+        return [v for v in entries if name is None or v.name == name]
+
+    def names(self) -> list[str]:
+        return sorted({v.name for v in self.versions()})
+
+    def get(self, name: str, version: int | str | None = None, *, ready_only: bool = True) -> ModelVersion:
+        """The version to serve: an exact version, or the latest ready one. ModelNotFound otherwise.
+
+        ``version`` may be an int, a decimal string, "", None or "latest".
+        """
+        entries = self.versions(name)
+        if not entries:
+            raise ModelNotFound(f"unknown model {name!r}; known: {', '.join(self.names()) or 'none'}")
+        if version is None or version == "" or version == "latest":
+            ready = [v for v in entries if v.ready] if ready_only else entries
+            if not ready:
+                states = ", ".join(f"{v.version}: {v.state.value}" for v in entries)
+                raise ModelNotFound(f"model {name!r} has no ready version ({states})")
+            return ready[-1]
+        number = parse_version(version)
+        for entry in entries:
+            if entry.version == number:
+                if ready_only and not entry.ready:
+                    detail = f": {entry.reason}" if entry.reason else ""
+                    raise ModelNotFound(f"model {name!r} version {number} is {entry.state.value}{detail}")
+                return entry
+        known = ", ".join(str(v.version) for v in entries)
+        raise ModelNotFound(f"model {name!r} has no version {number}; versions: {known}")
+
+
+def parse_version(version: int | str) -> int:
+    """A version number from an int or a decimal string; ModelNotFound for anything else."""
+    if isinstance(version, bool):
+        raise ModelNotFound(f"version must be a positive integer, got {version!r}")
+    if isinstance(version, int):
+        number = version
+    elif isinstance(version, str) and version.isdigit():
+        number = int(version)
+    else:
+        raise ModelNotFound(f"version must be a positive integer or 'latest', got {version!r}")
+    if number < 1:
+        raise ModelNotFound(f"version must be a positive integer, got {number}")
+    return number

@@ -1,0 +1,155 @@
+"""Request checks that turn loosely typed input (parsed JSON, protobuf fields, arrays) into numpy.
+
+Every check raises ``InvalidInput(field, reason)`` with the path of the first offending value, written
+the way a client would index its own request: ``human_history[3][2][1]``, ``candidates[1].keypoints``.
+The fast path is a single ``np.array`` call per field; the slow walk that pins down exactly where a
+nested list went wrong runs only once a field is already known to be bad.
+"""
+
+from __future__ import annotations
+
+from typing import Any, Mapping, Sequence
+
+import numpy as np
+
+from server.errors import InvalidInput
+
+MAX_ID_LENGTH = 128
+
+
+class MalformedBody(InvalidInput):
+    """The body is not a JSON document at all (HTTP 400 rather than 422)."""
+
+
+def index_path(field: str, index: Sequence[int]) -> str:
+    return field + "".join(f"[{int(i)}]" for i in index)
+
+
+def describe(value: Any) -> str:
+    if isinstance(value, bool):
+        return "a boolean"
+    if value is None:
+        return "null"
+    if isinstance(value, str):
+        return "a string"
+    if isinstance(value, Mapping):
+        return "an object"
+    if isinstance(value, (list, tuple)):
+        return f"a list of {len(value)}"
+    return type(value).__name__
+
+
+def _explain_layout(value: Any, shape: Sequence[int], field: str, names: Sequence[str]) -> InvalidInput:
+    """Walk a nested list and say where it departs from ``shape`` (error path only)."""
+
+    def walk(node: Any, depth: int, path: str) -> InvalidInput | None:
+        if depth == len(shape):
+            if isinstance(node, bool) or not isinstance(node, (int, float, np.number)):
+                return InvalidInput(path, f"must be a number, got {describe(node)}")
+            return None
+        what = names[depth] if depth < len(names) else "values"
+        if isinstance(node, np.ndarray):
+            node = node.tolist()
+        if not isinstance(node, (list, tuple)):
+            return InvalidInput(path, f"expected a list of {shape[depth]} {what}, got {describe(node)}")
+        if len(node) != shape[depth]:
+            return InvalidInput(path, f"expected {shape[depth]} {what}, got {len(node)}")
+        for i, child in enumerate(node):
+            error = walk(child, depth + 1, f"{path}[{i}]")
+            if error is not None:
+                return error
+        return None
+
+    error = walk(value, 0, field)
+    expected = "x".join(str(n) for n in shape)
+    return error or InvalidInput(field, f"expected an array of shape {expected}")
+
+
+def array(
+    value: Any,
+    shape: Sequence[int],
+    field: str,
+    *,
+    names: Sequence[str] = (),
+    bound: float | None = None,
+    dtype=np.float32,
+) -> np.ndarray:
+    """``value`` as a C-contiguous array of ``shape``, every entry a finite number within ``bound``.
+
+    ``names`` names each axis in errors ("frames", "joints", "coordinates"). Checks run on float64
+    so that a huge number is reported as out of bounds rather than silently becoming inf in float32.
+    """
+    shape = tuple(shape)
+    if value is None:
+        raise InvalidInput(field, f"is required (an array of shape {'x'.join(map(str, shape))})")
+    try:
+        raw = np.asarray(value)
+    except (ValueError, TypeError):
+        raise _explain_layout(value, shape, field, names) from None
+    if raw.shape != shape or raw.dtype.kind not in "fiu":
+        raise _explain_layout(value, shape, field, names)
+    values = raw.astype(np.float64, copy=False)
+    finite = np.isfinite(values)
+    if not finite.all():
+        where = tuple(np.argwhere(~finite)[0])
+        raise InvalidInput(index_path(field, where), f"must be a finite number, got {values[where]}")
+    if bound is not None:
+        outside = np.abs(values) > bound
+        if outside.any():
+            where = tuple(np.argwhere(outside)[0])
+            raise InvalidInput(
+                index_path(field, where), f"{values[where]:.6g} is beyond the {bound:g} m bound on coordinates"
+            )
+    return np.ascontiguousarray(values, dtype=dtype)
+
+
+def obj(value: Any, field: str, *, allowed: Sequence[str], required: Sequence[str] = ()) -> Mapping[str, Any]:
+    """``value`` as a JSON object with only ``allowed`` keys and all ``required`` ones."""
+    if not isinstance(value, Mapping):
+        raise InvalidInput(field, f"must be an object, got {describe(value)}")
+    for key in value:
+        if key not in allowed:
+            raise InvalidInput(_join(field, str(key)), f"unknown field; allowed: {', '.join(allowed)}")
+    for key in required:
+        if key not in value or value[key] is None:
+            raise InvalidInput(_join(field, key), "is required")
+    return value
+
+
+def one_of(value: Mapping[str, Any], field: str, choices: Sequence[str]) -> str:
+    """The single key of ``choices`` present in ``value``."""
+    present = [key for key in choices if value.get(key) is not None]
+    if len(present) != 1:
+        got = f"got {', '.join(present)}" if present else "got none"
+        raise InvalidInput(field, f"give exactly one of {', '.join(choices)} ({got})")
+    return present[0]
+
+
+def identifier(value: Any, field: str) -> str:
+    if not isinstance(value, str) or not value:
+        raise InvalidInput(field, f"must be a non-empty string, got {describe(value)}")
+    if len(value) > MAX_ID_LENGTH:
+        raise InvalidInput(field, f"is {len(value)} characters long; at most {MAX_ID_LENGTH}")
+    return value
+
+
+def positive_number(value: Any, field: str, *, maximum: float | None = None) -> float:
+    if isinstance(value, bool) or not isinstance(value, (int, float)) or not np.isfinite(value) or value <= 0:
+        raise InvalidInput(field, f"must be a positive number, got {value!r}")
+    if maximum is not None and value > maximum:
+        raise InvalidInput(field, f"must be at most {maximum:g}, got {value!r}")
+    return float(value)
+
+
+def pose(value: Any, field: str, *, bound: float | None) -> tuple[np.ndarray, np.ndarray]:
+    """``{"position": [x, y, z], "quaternion": [x, y, z, w]}`` as float64 arrays (quaternion unnormalised)."""
+    obj(value, field, allowed=("position", "quaternion"), required=("position", "quaternion"))
+    position = array(value["position"], (3,), f"{field}.position", names=("coordinates",), bound=bound, dtype=np.float64)
+    quaternion = array(value["quaternion"], (4,), f"{field}.quaternion", names=("components (x, y, z, w)",), dtype=np.float64)
+    if np.linalg.norm(quaternion) < 1e-6:
+        raise InvalidInput(f"{field}.quaternion", "has zero norm; a rotation needs a non-zero quaternion (xyzw)")
+    return position, quaternion
+
+
+def _join(field: str, key: str) -> str:
+    return key if not field else f"{field}.{key}"
