@@ -48,7 +48,12 @@ class Settings:
 
     http_host: str = field(default="127.0.0.1", metadata={"help": "address the HTTP server binds"})
     http_port: int = field(default=8000, metadata={"help": "HTTP port (0: any free port)"})
-    grpc_port: int = field(default=50051, metadata={"help": "gRPC port (used by server.grpc)"})
+    grpc_port: int = field(default=50051, metadata={"help": "gRPC port (0: any free port)"})
+    grpc_host: str = field(default="127.0.0.1", metadata={"help": "address the gRPC server binds"})
+    max_streams: int = field(default=64, metadata={"help": "most open gRPC forecast streams; more are refused"})
+    stream_max_gap_s: float = field(
+        default=0.5, metadata={"help": "a longer gap between a stream's observations resets its history"}
+    )
     model_store: Path = field(default=REPO_ROOT / "model_store", metadata={"help": "model store root"})
     default_model: str = field(default="interact", metadata={"help": "model used when a request names none"})
     max_candidates: int = field(default=256, metadata={"help": "most candidates one request may carry"})
@@ -88,13 +93,16 @@ class Settings:
 
     def validate(self) -> "Settings":
         """Refuse settings that cannot work, naming the setting."""
-        positive = ("max_candidates", "max_batch", "workers", "ort_intra_threads", "ort_inter_threads", "max_body_bytes")
+        positive = ("max_candidates", "max_batch", "workers", "ort_intra_threads", "ort_inter_threads", "max_body_bytes",
+                    "max_streams")
         for name in positive:
             if getattr(self, name) < 1:
                 raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
         for name in ("max_queue", "warmup_runs", "warmup_delay_s", "http_port", "grpc_port"):
             if getattr(self, name) < 0:
                 raise ValueError(f"{name} must be >= 0, got {getattr(self, name)}")
+        if not self.stream_max_gap_s > 0:
+            raise ValueError("stream_max_gap_s must be > 0")
         if self.max_coordinate_m <= 0:
             raise ValueError("max_coordinate_m must be > 0")
         if self.default_deadline_ms is not None and self.default_deadline_ms <= 0:
