@@ -75,7 +75,11 @@ def export_onnx(model: InteRACT, path: Path, partner: str = "robot") -> None:
             self.m = m
 
         def forward(self, human_history, robot_history, candidates):
-            return self.m(human_history, robot_history, candidates, partner=partner)
+            out = self.m(human_history, robot_history, candidates, partner=partner)
+            if not self.m.cfg.uses_partner_history:
+                # keep every input in the graph, so that all models share one signature
+                out = out + 0.0 * robot_history[:, :1, :1, :1].unsqueeze(1)
+            return out
 
     model = model.eval()
     T = C.HISTORY_FRAMES

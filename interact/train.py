@@ -277,7 +277,13 @@ def run(cfg: RunConfig, out_dir: Path, sources=None, progress: bool = True) -> d
     out_dir.mkdir(parents=True, exist_ok=True)
     if sources is None:
         from interact.datasets import build_sources
+
+        # rank 0 generates any missing data first; the others then read what it wrote
+        if rank != 0:
+            dist.barrier()
         sources = build_sources(cfg.data, needed={s.data for s in cfg.stages}, seed=cfg.seed)
+        if rank == 0 and dist.is_initialized():
+            dist.barrier()
     log_path = out_dir / "log.jsonl"
 
     def log(record: dict) -> None:

@@ -1,0 +1,210 @@
+"""The accuracy benchmark: train every variant through the paper's stages and tabulate FDE/ADE.
+
+    make accuracy        # = python -m interact.cli accuracy --out benchmarks/results
+
+One config (``configs/accuracy.toml``) gives the model size, the data and the per-stage budget. Three
+runs, one per architecture, share the stage plan
+
+    pretrain (synthetic pairs) -> hh (H-H fine-tune) -> hr (H-R transfer) [-> hr_align]
+
+plus the ablations of the paper: ``hr_only`` (H-R data only: "Only FineTuned" for the marginal model,
+"no H-H pre-training" for InteRACT) and ``hh_scratch`` (H-H without the synthetic pre-training).
+The table in ``accuracy.md`` answers the paper's observations O1-O4 on this data, with standard
+errors, next to zero- and constant-velocity baselines.
+"""
+
+from __future__ import annotations
+
+import copy
+import json
+import time
+import tomllib
+from pathlib import Path
+
+import numpy as np
+
+from interact.checkpoint import load_checkpoint
+from interact.datasets import DataOptions, build_sources
+from interact.evaluate import predict, table
+from interact.train import RunConfig, StageConfig, run
+
+# (label, run, stage) of every model in each table, in display order
+HH_ROWS = [
+    ("Marginal", "marginal", "hh"),
+    ("Marginal + Hist", "marginal_hist", "hh"),
+    ("InteRACT", "interact", "hh"),
+    ("InteRACT, no synthetic pre-training", "interact", "hh_scratch"),
+]
+HR_ROWS = [
+    ("Only FineTuned", "marginal", "hr_only"),
+    ("Marginal", "marginal", "hr"),
+    ("Marginal + Hist", "marginal_hist", "hr"),
+    ("InteRACT", "interact", "hr"),
+    ("InteRACT + Align", "interact", "hr_align"),
+    ("InteRACT, no H-H pre-training", "interact", "hr_only"),
+]
+
+
+def stage_plan(variant: str, budget: dict) -> list[StageConfig]:
+    """The stages of one architecture's run; epochs and sizes from the config's [budget]."""
+    common = dict(batch_size=budget["batch_size"], max_windows=budget.get("max_windows"))
+    ep = budget["epochs"]
+    ms = [max(1, int(ep * 0.6)), max(2, int(ep * 0.85))]
+    stages = [
+        StageConfig(name="pretrain", data="pretrain", partner="human", epochs=ep, lr=3e-4, milestones=ms, **common),
+        StageConfig(name="hh", data="hh", partner="human", init="pretrain", epochs=ep, lr=1e-4, milestones=ms, **common),
+        StageConfig(name="hr", data="hr", partner="robot", init="hh", epochs=ep, lr=1e-4, milestones=ms, **common),
+        StageConfig(name="hr_only", data="hr", partner="robot", epochs=ep, lr=3e-4, milestones=ms, **common),
+    ]
+    if variant == "interact":
+        stages.append(StageConfig(name="hr_align", data="hr", partner="robot", init="hh", epochs=ep, lr=1e-4,
+                                  milestones=ms, align=True, **common))
+        stages.append(StageConfig(name="hh_scratch", data="hh", partner="human", epochs=ep, lr=3e-4,
+                                  milestones=ms, **common))
+    return stages
+
+
+def load_config(path: Path, quick: bool = False) -> dict:
+    raw = tomllib.loads(Path(path).read_text())
+    if quick:
+        raw = copy.deepcopy(raw)
+        raw["budget"].update(raw.get("quick", {}).get("budget", {}))
+        raw["data"].update(raw.get("quick", {}).get("data", {}))
+    return raw
+
+
+def train_all(raw: dict, out: Path, progress: bool = True) -> dict[str, dict[str, Path]]:
+    finals = {}
+    for variant in ("marginal", "marginal_hist", "interact"):
+        cfg = RunConfig.from_dict({
+            "name": f"accuracy-{variant}", "seed": raw.get("seed", 0),
+            "model": {**raw.get("model", {}), "variant": variant},
+            "data": raw["data"], "stages": [],
+        })
+        cfg.stages = stage_plan(variant, raw["budget"])
+        finals[variant] = run(cfg, out / variant, progress=progress)
+    return finals
+
+
+def evaluate_all(finals, raw: dict) -> dict:
+    tests = build_sources(raw["data"], {"hh_test", "hr_test"}, seed=raw.get("seed", 0))
+    results = {}
+    for setting, rows, partner in (("H-H", HH_ROWS, "human"), ("H-R", HR_ROWS, "robot")):
+        windows = tests["hh_test" if setting == "H-H" else "hr_test"]
+        preds = {}
+        for label, variant, stage in rows:
+            model, _ = load_checkpoint(finals[variant][stage])
+            preds[label] = predict(model, windows, partner)
+        results[setting] = {"report": table(preds, windows), "windows": len(windows.human)}
+    return results
+
+
+def fmt(s: dict, key: str) -> str:
+    return f"{s[key]:.1f} ± {s[key + '_se']:.1f}" if np.isfinite(s[key]) else "–"
+
+
+def markdown(results: dict, raw: dict, seconds: float, command: str) -> str:
+    opts = DataOptions.from_dict(raw["data"])
+    lines = [
+        "# Accuracy: the paper's observations on the generated data",
+        "",
+        f"Command: `{command}` (2-core CPU, {seconds / 60:.0f} min in all).  ",
+        f"Data: {opts.describe()}.  ",
+        f"Model: {json.dumps(raw.get('model', {}))}; budget per stage: {json.dumps(raw['budget'])}.  ",
+        "Errors in mm, mean ± standard error over test windows. FDE: all 9 joints at 1 s; wrist FDE: wrists "
+        "and hands at 1 s; ADE: all joints over the 15 forecast frames. *moving*: the person's wrists/hands "
+        "travel more than 10 cm over the horizon; *partner acts*: moving, and the partner's keypoints also "
+        "travel more than 10 cm.",
+        "",
+    ]
+    for setting, res in results.items():
+        report = res["report"]
+        lines += [f"## {setting} ({res['windows']} test windows)", "",
+                  "| method | FDE | wrist FDE | ADE | FDE moving | FDE partner acts | windows (moving / acts) |",
+                  "|---|---|---|---|---|---|---|"]
+        for method, subsets in report.items():
+            a, m, p = (subsets[k]["all tasks"] for k in ("all", "moving", "partner_acts"))
+            lines.append(f"| {method} | {fmt(a, 'fde_mm')} | {fmt(a, 'fde_wrist_mm')} | {fmt(a, 'ade_mm')} | "
+                         f"{fmt(m, 'fde_mm')} | {fmt(p, 'fde_mm')} | {m['windows']} / {p['windows']} |")
+        tasks = [t for t in next(iter(report.values()))["all"] if t != "all tasks"]
+        lines += ["", f"FDE per task ({setting}, all windows):", "",
+                  "| method | " + " | ".join(tasks) + " |", "|---|" + "---|" * len(tasks)]
+        for method, subsets in report.items():
+            lines.append(f"| {method} | " + " | ".join(fmt(subsets["all"][t], "fde_mm") for t in tasks) + " |")
+        lines.append("")
+    lines += observations(results)
+    return "\n".join(lines) + "\n"
+
+
+def observations(results: dict) -> list[str]:
+    """The paper's claims, each checked against this table."""
+    def fde(setting, method, subset="all"):
+        return results[setting]["report"][method][subset]["all tasks"]["fde_mm"]
+
+    def check(claim: str, ok: bool, detail: str) -> str:
+        return f"- {'holds' if ok else 'does NOT hold'}: {claim} ({detail})"
+
+    hh, hr = "H-H", "H-R"
+    out = ["## The paper's observations, checked", ""]
+    for setting in (hh, hr):
+        i, m, mh = fde(setting, "InteRACT"), fde(setting, "Marginal"), fde(setting, "Marginal + Hist")
+        out.append(check(f"O1 ({setting}): InteRACT beats Marginal and Marginal + Hist", i < m and i < mh,
+                         f"{i:.1f} vs {m:.1f} and {mh:.1f} mm"))
+    a, i = fde(hr, "InteRACT + Align"), fde(hr, "InteRACT")
+    out.append(check("O2: the alignment loss lowers H-R FDE further", a < i, f"{a:.1f} vs {i:.1f} mm"))
+    n, i = fde(hr, "InteRACT, no H-H pre-training"), fde(hr, "InteRACT")
+    out.append(check("O3: H-H pre-training is critical for the H-R transfer", i < n, f"{i:.1f} vs {n:.1f} mm"))
+    o = fde(hr, "Only FineTuned")
+    others = [fde(hr, k) for k in ("Marginal", "Marginal + Hist", "InteRACT", "InteRACT + Align")]
+    out.append(check("Only FineTuned is the worst learned model in H-R", o > max(others),
+                     f"{o:.1f} vs at most {max(others):.1f} mm"))
+    s, i = fde(hh, "InteRACT, no synthetic pre-training"), fde(hh, "InteRACT")
+    out.append(check("O4: synthetic two-person pre-training helps", i < s, f"{i:.1f} vs {s:.1f} mm"))
+    for setting in (hh, hr):
+        best_learned = fde(setting, "InteRACT + Align" if setting == hr else "InteRACT")
+        cv, zv = fde(setting, "constant velocity"), fde(setting, "zero velocity")
+        out.append(check(f"the conditional model beats both non-learned baselines ({setting})",
+                         best_learned < min(cv, zv), f"{best_learned:.1f} vs {zv:.1f} (zero) and {cv:.1f} (constant)"))
+    return out
+
+
+def plot(results: dict, path: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(1, 2, figsize=(13, 4.8))
+    for ax, (setting, res) in zip(axes, results.items()):
+        report = res["report"]
+        methods = list(report)
+        tasks = ["all tasks"] + [t for t in report[methods[0]]["all"] if t != "all tasks"]
+        width = 0.8 / len(methods)
+        for j, method in enumerate(methods):
+            vals = [report[method]["all"][t]["fde_mm"] for t in tasks]
+            errs = [report[method]["all"][t]["fde_mm_se"] for t in tasks]
+            ax.bar(np.arange(len(tasks)) + j * width, vals, width, yerr=errs, label=method, capsize=2)
+        ax.set_xticks(np.arange(len(tasks)) + 0.4 - width / 2, tasks)
+        ax.set_ylabel("FDE at 1 s (mm)")
+        ax.set_title(f"{setting}: FDE per variant and task")
+        ax.legend(fontsize=7)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def main(out: Path, config: Path, quick: bool = False) -> int:
+    t0 = time.perf_counter()
+    raw = load_config(config, quick)
+    runs = Path(raw.get("runs_dir", "runs/accuracy" + ("-quick" if quick else "")))
+    finals = train_all(raw, runs)
+    results = evaluate_all(finals, raw)
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    stem = "accuracy-quick" if quick else "accuracy"
+    command = "make accuracy" if not quick else "python -m interact.cli accuracy --quick"
+    (out / f"{stem}.md").write_text(markdown(results, raw, time.perf_counter() - t0, command))
+    (out / f"{stem}.json").write_text(json.dumps(results, indent=1) + "\n")
+    plot(results, out / f"{stem}.png")
+    print(out / f"{stem}.md")
+    return 0

@@ -1,0 +1,123 @@
+"""Named data sources for training and evaluation, built from a run config's ``[data]`` table.
+
+A stage names its source (``pretrain``, ``hh``, ``hr``; evaluation uses ``hh_test``, ``hr_test``).
+Every source goes through the same loader path: CoMaD-layout episodes on disk, read by
+``interact.data.comad`` and cut into windows by ``interact.data.windows``. With ``comad_root`` set,
+that is the real CoMaD data set; without it, episodes are generated once into ``generated_root``
+(procedural stand-ins, see ``interact.data.generate``) and read back from there.
+
+``pretrain`` is synthetic two-person data made from single-person motion: people from separately
+generated episodes (or AMASS-style clips), paired at random offsets, so the partner carries no
+intent, only motion, as in the paper's AMASS pre-training.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+from dataclasses import asdict, dataclass, fields
+from pathlib import Path
+
+import numpy as np
+
+from interact.data import comad, windows as W
+
+REPO = Path(__file__).resolve().parents[1]
+
+
+@dataclass
+class DataOptions:
+    comad_root: str = ""  # a real CoMaD root ({train,test}/{task}/{HH,HR}/...); empty: generate
+    generated_root: str = str(REPO / "runs" / "data")
+    hh_episodes_per_task: int = 40
+    hr_episodes_per_task: int = 12  # the human-robot set is small, as in the paper
+    pretrain_episodes_per_task: int = 40  # single-person sources for the synthetic pairs
+    pretrain_pairs: int = 20000  # windows of synthetic two-person data
+    train_phases: int = 8  # 15 Hz streams per 120 Hz episode used for training (1..8)
+    generator_seed: int = 0
+    hh_tasks: tuple[str, ...] = ()  # empty: all
+    hr_tasks: tuple[str, ...] = ()
+
+    @staticmethod
+    def from_dict(raw: dict) -> "DataOptions":
+        known = {f.name for f in fields(DataOptions)}
+        unknown = set(raw) - known
+        if unknown:
+            raise ValueError(f"[data]: unknown keys {sorted(unknown)}")
+        raw = {k: tuple(v) if isinstance(v, list) else v for k, v in raw.items()}
+        return DataOptions(**raw)
+
+    def describe(self) -> str:
+        if self.comad_root:
+            return f"CoMaD from {self.comad_root}"
+        return (f"procedurally generated CoMaD-format episodes (interact.data.generate, seed "
+                f"{self.generator_seed}): {self.hh_episodes_per_task} H-H and {self.hr_episodes_per_task} "
+                f"H-R episodes per task; pre-training on {self.pretrain_pairs} synthetic two-person "
+                f"windows paired from {self.pretrain_episodes_per_task} single-person episodes per task")
+
+
+def _generated(opts: DataOptions, kind: str, per_task: int, seed: int) -> Path:
+    """Generate (once) a CoMaD-layout folder for one kind; the folder name fingerprints its inputs."""
+    from interact.data.generate import generate_dataset
+
+    key = hashlib.sha1(json.dumps([kind, per_task, seed], sort_keys=True).encode()).hexdigest()[:10]
+    root = Path(opts.generated_root) / f"{kind.lower()}-{per_task}-s{seed}-{key}"
+    done = root / "summary.json"
+    if not done.exists():
+        summary = generate_dataset(root, per_task, seed=seed, kinds=(kind,))
+        done.write_text(json.dumps(summary, indent=2))
+    return root
+
+
+def _episodes(opts: DataOptions, kind: str, split: str, seed_offset: int = 0,
+              per_task: int | None = None) -> list[comad.Episode]:
+    """Episodes of one kind and split ("train", "val", "test"); val is carved from train by episode."""
+    tasks = (opts.hh_tasks if kind == "HH" else opts.hr_tasks) or None
+    if opts.comad_root:
+        root = Path(opts.comad_root)
+    else:
+        if per_task is None:
+            per_task = opts.hh_episodes_per_task if kind == "HH" else opts.hr_episodes_per_task
+        root = _generated(opts, kind, per_task, opts.generator_seed + seed_offset)
+    if split == "test":
+        return list(comad.iter_episodes(root, "test", kind, tasks))
+    train = list(comad.iter_episodes(root, "train", kind, tasks))
+    parts = W.split_episodes(train, seed=opts.generator_seed, ratios=(8, 1, 0))
+    return parts["train" if split == "train" else "val"]
+
+
+def _windows(episodes, phases: int, role_swap: bool) -> W.Windows:
+    return W.make_windows(episodes, phases=tuple(range(phases)), role_swapped=role_swap)
+
+
+def pretrain_windows(opts: DataOptions, seed: int) -> W.Windows:
+    """Synthetic two-person windows from single-person motion (people of unrelated episodes)."""
+    from interact.data.pairs import pair_windows
+
+    episodes = _episodes(opts, "HH", "train", seed_offset=1000, per_task=opts.pretrain_episodes_per_task)
+    singles = [ep.human for ep in episodes] + [ep.partner_human for ep in episodes if ep.partner_human is not None]
+    return pair_windows(singles, n_windows=opts.pretrain_pairs, rate_hz=episodes[0].rate_hz, seed=seed)
+
+
+def build_sources(data: dict | DataOptions, needed: set[str], seed: int = 0) -> dict[str, W.Windows]:
+    """The windows of each needed source. Names: pretrain, hh, hh_val, hh_test, hr, hr_val, hr_test."""
+    opts = data if isinstance(data, DataOptions) else DataOptions.from_dict(data)
+    out: dict[str, W.Windows] = {}
+    for name in sorted(needed):
+        if name == "pretrain":
+            out[name] = pretrain_windows(opts, seed)
+            continue
+        kind, _, split = name.partition("_")
+        if kind not in ("hh", "hr") or split not in ("", "val", "test"):
+            raise ValueError(f"unknown data source {name!r}")
+        split = split or "train"
+        eps = _episodes(opts, kind.upper(), split)
+        phases = opts.train_phases if split == "train" else 1
+        out[name] = _windows(eps, phases, role_swap=(kind == "hh" and split == "train"))
+    return out
+
+
+def options_dict(opts: DataOptions) -> dict:
+    d = asdict(opts)
+    d.pop("generated_root")
+    return d

@@ -1,0 +1,93 @@
+"""The model's promises: shapes, independent candidates, marginal variants, world-frame equivariance."""
+
+import pytest
+
+torch = pytest.importorskip("torch")
+
+from interact import contract as C  # noqa: E402
+from interact.model import InteRACT, ModelConfig, dct_matrix  # noqa: E402
+
+SMALL = dict(d_model=32, d_inner=64, n_layers=2, n_heads=2, d_k=16, d_v=16)
+
+
+def scene(B=2, K=5, seed=0):
+    g = torch.Generator().manual_seed(seed)
+    human = torch.randn(B, 15, 9, 3, generator=g) * 0.3 + torch.tensor([0.0, 0.0, 1.2])
+    robot = torch.randn(B, 15, 2, 3, generator=g) * 0.3 + torch.tensor([0.6, 0.0, 1.0])
+    cands = torch.randn(B, K, 2, 3, generator=g) * 0.3 + torch.tensor([0.6, 0.0, 1.0])
+    return human, robot, cands
+
+
+@pytest.mark.parametrize("variant", ["interact", "marginal", "marginal_hist"])
+def test_shapes(variant):
+    m = InteRACT(ModelConfig(variant=variant, **SMALL)).eval()
+    h, r, c = scene(B=3, K=4)
+    with torch.no_grad():
+        y = m(h, r, c)
+    assert y.shape == (3, 4, C.HORIZON_FRAMES, C.N_JOINTS, 3)
+    assert torch.isfinite(y).all()
+
+
+def test_candidates_are_independent():
+    """Forecast k depends on candidate k only: the decoder has no self-attention."""
+    m = InteRACT(ModelConfig(**SMALL)).eval()
+    h, r, c = scene(K=6)
+    with torch.no_grad():
+        y = m(h, r, c)
+        c2 = c.clone()
+        c2[:, 1:] = torch.randn_like(c2[:, 1:])  # change every other candidate
+        y2 = m(h, r, c2)
+        alone = m(h, r, c[:, :1])
+    assert torch.allclose(y[:, 0], y2[:, 0], atol=1e-5)
+    assert torch.allclose(y[:, 0], alone[:, 0], atol=1e-5)
+    assert not torch.allclose(y[:, 1], y2[:, 1], atol=1e-4)  # and candidates do matter
+
+
+@pytest.mark.parametrize("variant", ["marginal", "marginal_hist"])
+def test_marginal_ignores_candidates(variant):
+    m = InteRACT(ModelConfig(variant=variant, **SMALL)).eval()
+    h, r, c = scene(K=4)
+    with torch.no_grad():
+        y = m(h, r, c)
+    assert torch.equal(y[:, 0], y[:, 3])
+
+
+def test_marginal_ignores_partner_history():
+    m = InteRACT(ModelConfig(variant="marginal", **SMALL)).eval()
+    h, r, c = scene()
+    with torch.no_grad():
+        assert torch.equal(m(h, r, c), m(h, r + 1.0, c))
+
+
+def test_translation_equivariance():
+    """All normalisation is inside: moving the whole scene moves the forecast by the same amount."""
+    m = InteRACT(ModelConfig(**SMALL)).eval()
+    h, r, c = scene()
+    shift = torch.tensor([1.5, -0.7, 0.3])
+    with torch.no_grad():
+        y = m(h, r, c)
+        y_shift = m(h + shift, r + shift, c + shift)
+    assert torch.allclose(y + shift, y_shift, atol=1e-4)
+
+
+def test_forecast_starts_near_the_present():
+    """Outputs are displacements summed from the last observed pose, not absolute guesses."""
+    m = InteRACT(ModelConfig(**SMALL)).eval()
+    with torch.no_grad():
+        for p in m.head_out.parameters():
+            p.zero_()
+        h, r, c = scene()
+        y = m(h, r, c)
+    assert torch.allclose(y, h[:, -1:].unsqueeze(1).expand_as(y), atol=1e-6)
+
+
+def test_dct_is_orthonormal():
+    d = dct_matrix(15)
+    assert torch.allclose(d @ d.T, torch.eye(15), atol=1e-5)
+
+
+def test_partner_layers_are_separate():
+    m = InteRACT(ModelConfig(**SMALL)).eval()
+    h, r, c = scene()
+    with torch.no_grad():
+        assert not torch.allclose(m(h, r, c, partner="robot"), m(h, r, c, partner="human"))

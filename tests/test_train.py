@@ -1,0 +1,151 @@
+"""Training: every stage runs through the real data path, resumes, aligns, and runs distributed."""
+
+import json
+import os
+import subprocess
+import sys
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+torch = pytest.importorskip("torch")
+
+from interact.checkpoint import load_checkpoint, load_state  # noqa: E402
+from interact.datasets import build_sources  # noqa: E402
+from interact.train import RunConfig, StageConfig, TrainStep, run  # noqa: E402
+
+from tests.helpers import REPO  # noqa: E402
+
+TINY = REPO / "configs" / "tiny.toml"
+
+
+@pytest.fixture(scope="module")
+def tiny(tmp_path_factory):
+    cfg = RunConfig.from_toml(TINY)
+    cfg.data["generated_root"] = str(tmp_path_factory.mktemp("data"))
+    return cfg
+
+
+@pytest.fixture(scope="module")
+def sources(tiny):
+    return build_sources(tiny.data, {"pretrain", "hh", "hr"}, seed=tiny.seed)
+
+
+@pytest.fixture(scope="module")
+def trained(tiny, sources, tmp_path_factory):
+    out = tmp_path_factory.mktemp("run")
+    return run(tiny, out, sources=sources, progress=False), out
+
+
+def test_every_stage_writes_a_checkpoint_with_its_history(trained):
+    finals, out = trained
+    assert list(finals) == ["pretrain", "hh", "hr"]
+    model, info = load_checkpoint(finals["hr"])
+    assert info["partner"] == "robot"
+    stages = info["training"]["stages"]
+    assert [s["name"] for s in stages] == ["pretrain", "hh", "hr"]
+    assert stages[-1]["align"] is True and stages[-1]["windows"] > 0
+    log = [json.loads(line) for line in (out / "log.jsonl").read_text().splitlines()]
+    assert {r["stage"] for r in log} == {"pretrain", "hh", "hr"}
+    assert all("mpjpe" in r and "windows_per_s" in r for r in log)
+    assert any("align_hist" in r for r in log if r["stage"] == "hr")
+
+
+def test_stages_start_from_the_previous_one(trained):
+    finals, _ = trained
+    hh = load_state(finals["hh"])["model"]
+    hr = load_state(finals["hr"])["model"]
+    pre = load_state(finals["pretrain"])["model"]
+    # the H-R stage trains the robot layers; the human-partner layers keep the H-H weights
+    # except where the alignment loss moves them
+    assert not torch.equal(hh["embed_other.robot.weight"], hr["embed_other.robot.weight"])
+    assert not torch.equal(pre["embed_human.weight"], hh["embed_human.weight"])
+
+
+def test_training_reduces_the_loss(tiny, sources, tmp_path):
+    stage = StageConfig(name="fit", data="hr", partner="robot", epochs=6, lr=1e-3, batch_size=64,
+                        max_windows=128, milestones=[100])
+    cfg = replace(tiny, stages=[stage], rotate_augment=False)
+    run(cfg, tmp_path, sources=sources, progress=False)
+    log = [json.loads(line) for line in (tmp_path / "log.jsonl").read_text().splitlines()]
+    first = np.mean([r["mpjpe"] for r in log if r["epoch"] == 0])
+    last = np.mean([r["mpjpe"] for r in log if r["epoch"] == 5])
+    assert last < 0.8 * first
+
+
+def test_resume_continues_from_the_last_epoch(tiny, sources, tmp_path):
+    stage = StageConfig(name="s", data="hh", partner="human", epochs=1, batch_size=64, max_windows=64)
+    run(replace(tiny, stages=[stage]), tmp_path, sources=sources, progress=False)
+    (tmp_path / "s.pt").unlink()  # the stage is not final: it resumes from s.last.pt
+    stage2 = replace(stage, epochs=2)
+    run(replace(tiny, stages=[stage2]), tmp_path, sources=sources, progress=False)
+    epochs = [json.loads(line)["epoch"] for line in (tmp_path / "log.jsonl").read_text().splitlines()]
+    assert sorted(set(epochs)) == [0, 1] and epochs.count(0) == epochs.count(1)
+
+
+def test_alignment_loss_pulls_paired_embeddings_together(tiny, sources):
+    torch.manual_seed(0)
+    from interact.model import InteRACT
+
+    model = InteRACT(tiny.model)
+    stage = StageConfig(name="a", data="hr", partner="robot", align=True, lambda_p=0.0)
+    step = TrainStep(model, stage)
+    w = sources["hr"]
+    idx = np.arange(min(64, len(w.human)))
+    from interact.train import to_batch
+
+    batch = to_batch(w, idx)
+    assert batch["has_teleop"].any()
+    opt = torch.optim.Adam(model.parameters(), lr=1e-2)
+    before = step.alignment(batch)
+    for _ in range(30):
+        loss, _ = step(batch)
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+    after = step.alignment(batch)
+    assert float(after[0]) < 0.5 * float(before[0]) and float(after[1]) < 0.5 * float(before[1])
+
+
+def test_two_process_data_parallel_agree(tmp_path, tiny):
+    """torchrun with two gloo processes: both ranks end with the same weights."""
+    script = tmp_path / "ddp_run.py"
+    script.write_text(
+        "import sys, torch, torch.distributed as dist\n"
+        "from dataclasses import replace\n"
+        "import interact.train as T\n"
+        "cfg = T.RunConfig.from_toml(sys.argv[1])\n"
+        "cfg.data['generated_root'] = sys.argv[3]\n"
+        "stage = T.StageConfig(name='ddp', data='hh', partner='human', epochs=1, batch_size=16, max_windows=96)\n"
+        "seen = {}\n"
+        "orig = T.train_stage\n"
+        "def spy(model, *a, **k):\n"
+        "    m = orig(model, *a, **k)\n"
+        "    seen['w'] = torch.cat([p.detach().flatten() for p in m.parameters()])\n"
+        "    return m\n"
+        "T.train_stage = spy\n"
+        "T.run(replace(cfg, stages=[stage]), sys.argv[2], progress=False)\n"
+        "w = seen['w']\n"
+        "gathered = [torch.zeros_like(w) for _ in range(dist.get_world_size())]\n"
+        "dist.all_gather(gathered, w)\n"
+        "if dist.get_rank() == 0:\n"
+        "    print('MAXDIFF', float((gathered[0] - gathered[1]).abs().max()), 'NORM', float(w.norm()))\n"
+        "dist.destroy_process_group()\n"
+    )
+    env = {**os.environ, "OMP_NUM_THREADS": "1", "PYTHONPATH": str(REPO)}
+    out = subprocess.run(
+        [sys.executable, "-m", "torch.distributed.run", "--standalone", "--nproc_per_node", "2",
+         str(script), str(TINY), str(tmp_path / "run"), tiny.data["generated_root"]],
+        capture_output=True, text=True, timeout=300, env=env, cwd=REPO,
+    )
+    assert out.returncode == 0, out.stderr[-3000:]
+    line = [l for l in out.stdout.splitlines() if l.startswith("MAXDIFF")][0]
+    maxdiff, norm = float(line.split()[1]), float(line.split()[3])
+    assert maxdiff < 1e-6 and norm > 0
+    # and training moved the weights away from the initialisation
+    from interact.model import InteRACT
+
+    torch.manual_seed(tiny.seed)
+    init = torch.cat([p.detach().flatten() for p in InteRACT(tiny.model).parameters()])
+    assert abs(float(init.norm()) - norm) > 1e-4
