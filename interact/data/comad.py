@@ -35,6 +35,7 @@ except ImportError:  # pragma: no cover
 
 KINDS = ("HH", "HR")
 SPLITS = ("train", "test")
+SCENE_FILE = "scene.json"  # written next to data.json for generated episodes only
 
 # The 25 HH markers, in the order of CoMaD's mapping.json (alphabetical).
 HH_MARKERS = (
@@ -99,6 +100,9 @@ class Episode:
     # Full on-disk arrays (z-up) by data.json key, when loaded with keep_markers=True or produced by
     # the generator: HH Person_1/Person_2 [T, 25, 3]; HR Person_1 [T, 11, 3], Robot [T, 12, 3].
     markers: dict | None = None
+    # Scene facts of generated episodes (objects, who went where and when), from scene.json; None for
+    # recorded data. Not part of CoMaD's format: the loader reads it only if the file is there.
+    info: dict | None = None
 
     def __post_init__(self) -> None:
         if self.kind not in KINDS:
@@ -176,6 +180,8 @@ def load_episode(path, task: str | None = None, kind: str | None = None, keep_ma
         raise ValueError(f"{data_path}: no task given and none in the path ({{task}}/{{kind}}/{{episode}})")
     meta_path = episode_dir / "metadata.json"
     subjects = _read_json(meta_path) if meta_path.exists() else {}
+    scene_path = episode_dir / SCENE_FILE
+    info = _read_json(scene_path) if scene_path.exists() else None
 
     markers: dict[str, np.ndarray] = {}
     if kind == "HH":
@@ -212,6 +218,7 @@ def load_episode(path, task: str | None = None, kind: str | None = None, keep_ma
         partner_human=partner,
         subjects=dict(subjects),
         markers={k: v.astype(np.float32) for k, v in markers.items()} if keep_markers else None,
+        info=info,
     )
 
 
@@ -312,7 +319,8 @@ def episode_to_json(episode: Episode) -> dict[str, np.ndarray]:
 def write_episode(path, episode: Episode) -> Path:
     """Write ``episode`` as ``path/data.json`` + ``path/metadata.json`` in CoMaD's on-disk format.
 
-    The episode must be at the capture rate (120 Hz), as the dataset is. Returns the directory.
+    The episode must be at the capture rate (120 Hz), as the dataset is. ``episode.info`` (generated
+    data) goes to ``scene.json`` beside it. Returns the directory.
     """
     if abs(episode.rate_hz - CAPTURE_RATE_HZ) > 1e-9:
         raise ValueError(f"CoMaD files are {CAPTURE_RATE_HZ} Hz; this episode is {episode.rate_hz} Hz")
@@ -323,4 +331,6 @@ def write_episode(path, episode: Episode) -> Path:
     if not subjects:
         subjects = {"Person_1": 0} if episode.kind == "HR" else {"Person_1": 0, "Person_2": 1}
     (path / "metadata.json").write_bytes(json.dumps(subjects, indent=4).encode())
+    if episode.info is not None:
+        (path / SCENE_FILE).write_bytes(_dumps(episode.info))
     return path

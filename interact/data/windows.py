@@ -40,7 +40,7 @@ class Windows:
     teleop: np.ndarray  # float32 [N, 30, 2, 3]: tele-operator wrist/hand, zeros where has_teleop is False
     has_teleop: np.ndarray  # bool [N]
     other_is_robot: np.ndarray  # bool [N]: which input layer the other agent goes through
-    task: np.ndarray  # int16 [N], codes into task_names
+    task: np.ndarray  # int16 [N], codes into task_names (plain names; the kind is other_is_robot)
     episode: np.ndarray  # int32 [N], codes into episode_names
     start: np.ndarray  # int32 [N]: first frame of the window, in 15 Hz frames of its phase
     phase: np.ndarray  # int8 [N]: which of the 8 capture-frame offsets the 15 Hz stream starts at
@@ -73,9 +73,13 @@ class Windows:
         arrays = {f.name: getattr(self, f.name)[index] for f in fields(self) if not f.name.endswith("_names")}
         return replace(self, **arrays)
 
-    def where_task(self, *tasks: str) -> "Windows":
+    def where_task(self, *tasks: str, kind: str | None = None) -> "Windows":
+        """The windows of ``tasks``; ``kind`` ("HH"/"HR") tells apart tasks both kinds share (tabletop)."""
         codes = [self.task_names.index(t) for t in tasks if t in self.task_names]
-        return self.subset(np.isin(self.task, codes))
+        mask = np.isin(self.task, codes)
+        if kind is not None:
+            mask &= self.other_is_robot == (kind == "HR")
+        return self.subset(mask)
 
     @staticmethod
     def empty() -> "Windows":
