@@ -76,6 +76,17 @@ groups:
           summary: Requests refused because the queue is full
           description: "{{ $labels.pod }} refuses {{ $value }} requests/s with 503 / RESOURCE_EXHAUSTED."
 
+      - alert: InteractStreamsRefused
+        expr: sum by (namespace, pod) (rate(interact_grpc_streams_refused_total[5m])) > 0
+        for: 5m
+        labels:
+          severity: warning
+        annotations:
+          summary: StreamForecast calls refused at the stream limit
+          description: >-
+            {{ $labels.pod }} is at INTERACT_MAX_STREAMS and refuses new streams. Streams stay on the pod
+            they opened on, so new replicas only help new connections.
+
       - alert: InteractNotReady
         expr: interact_server_ready == 0
         for: 5m

@@ -109,6 +109,25 @@ tests:
         alertname: InteractP99LatencyHigh
         exp_alerts: []
 
+  # A pod at its stream limit.
+  - interval: 1m
+    input_series:
+      - series: 'interact_grpc_streams_refused_total{namespace="interact",pod="a"}'
+        values: '0+3x30'
+      - series: 'interact_grpc_streams_refused_total{namespace="interact",pod="b"}'
+        values: '0x30'
+    alert_rule_test:
+      - eval_time: 15m
+        alertname: InteractStreamsRefused
+        exp_alerts:
+          - exp_labels:
+              severity: warning
+              namespace: interact
+              pod: a
+            exp_annotations:
+              summary: 'StreamForecast calls refused at the stream limit'
+              description: 'a is at INTERACT_MAX_STREAMS and refuses new streams. Streams stay on the pod they opened on, so new replicas only help new connections.'
+
   # Queue, readiness, model load and scrape failures.
   - interval: 1m
     input_series:
