@@ -1,0 +1,339 @@
+// The /ui page: replay an episode at 15 Hz, ask POST /v1/forecast at every step for a few candidate
+// robot goals, and draw the person, the robot and each candidate's forecast in two orthographic views.
+// Plain browser JavaScript: no build step, no libraries.
+"use strict";
+
+const HISTORY = 15;          // frames of history the model takes (1 s at 15 Hz)
+const HORIZON = 15;          // frames it forecasts
+const RATE_HZ = 15;
+const RECORDED_HZ = 120;     // CoMaD's motion capture rate
+const COMAD_HUMAN = [0, 1, 2, 3, 4, 5, 6, 9, 10];  // Person_1's 11 points -> the 9 joints
+const COMAD_ROBOT = [10, 11];                      // Robot's 12 points -> the 2 keypoints
+const BONES = [[0, 1], [0, 2], [1, 3], [3, 5], [5, 7], [2, 4], [4, 6], [6, 8]];
+const HANDS = [5, 6, 7, 8];
+const VIEWS = [{ name: "top (x-y)", a: 0, b: 1 }, { name: "side (x-z)", a: 0, b: 2 }];
+const OFFSET_M = 0.3;        // how far the alternative goals sit from the robot's current position
+const RED_M = 0.2, GREEN_M = 0.5;
+const RED = [219, 38, 31], YELLOW = [242, 191, 26], GREEN = [38, 173, 64];
+
+const $ = (id) => document.getElementById(id);
+const canvas = $("scene");
+const ctx = canvas.getContext("2d");
+const params = new URLSearchParams(location.search);
+
+const state = {
+  episode: null, step: HISTORY - 1, playing: params.get("autoplay") !== "0", busy: false,
+  requests: 0, responses: 0, timer: null, generation: 0,
+};
+
+// --- episodes --------------------------------------------------------------------------------------
+
+function rows(flat, points) {
+  // one flat row [x0, y0, z0, x1, ...] -> [[x0, y0, z0], ...]
+  const out = [];
+  for (let p = 0; p < points; p++) out.push([flat[3 * p], flat[3 * p + 1], flat[3 * p + 2]]);
+  return out;
+}
+
+function fromCompact(doc) {
+  return {
+    name: doc.name || "episode", title: doc.title || doc.name,
+    human: doc.human.map((r) => rows(r, 9)), robot: doc.robot.map((r) => rows(r, 2)),
+  };
+}
+
+function fromComad(doc, name) {
+  if (!doc.Person_1 || !doc.Robot) throw new Error("not a CoMaD H-R data.json (needs Person_1 and Robot)");
+  const step = RECORDED_HZ / RATE_HZ, human = [], robot = [];
+  const n = Math.min(doc.Person_1.length, doc.Robot.length);
+  for (let i = 0; i < n; i += step) {
+    human.push(COMAD_HUMAN.map((j) => doc.Person_1[i][j]));
+    robot.push(COMAD_ROBOT.map((j) => doc.Robot[i][j]));
+  }
+  return { name, title: `${name} (${human.length} frames at ${RATE_HZ} Hz)`, human, robot };
+}
+
+function setEpisode(episode) {
+  if (episode.human.length < HISTORY) throw new Error(`the episode has ${episode.human.length} frames; ${HISTORY} needed`);
+  state.episode = episode;
+  state.bounds = bounds(episode);
+  state.step = HISTORY - 1;
+  state.generation += 1;
+  status(`${episode.title}: ${episode.human.length} frames`);
+  schedule(0);
+}
+
+// --- candidates ------------------------------------------------------------------------------------
+
+const add = (p, d, s) => [p[0] + s * d[0], p[1] + s * d[1], p[2] + s * d[2]];
+
+function candidatesAt(episode, i) {
+  // The recorded goal (where the robot really was 1 s later), holding still, and four goals around
+  // the current position: toward the person, away, and to either side (horizontal plane).
+  const T = episode.human.length, now = episode.robot[i], person = episode.human[i][0];
+  let d = [person[0] - now[1][0], person[1] - now[1][1], 0];
+  const norm = Math.hypot(d[0], d[1]) || 1;
+  d = [d[0] / norm, d[1] / norm, 0];
+  const side = [-d[1], d[0], 0];
+  const shift = (dir, s) => now.map((p) => add(p, dir, s));
+  return [
+    { id: "recorded", keypoints: episode.robot[Math.min(T - 1, i + HORIZON)] },
+    { id: "hold", keypoints: now },
+    { id: "toward", keypoints: shift(d, OFFSET_M) },
+    { id: "away", keypoints: shift(d, -OFFSET_M) },
+    { id: "left", keypoints: shift(side, OFFSET_M) },
+    { id: "right", keypoints: shift(side, -OFFSET_M) },
+  ];
+}
+
+// --- the service -----------------------------------------------------------------------------------
+
+function counters() {
+  $("request-count").textContent = state.requests;
+  $("response-count").textContent = state.responses;
+  canvas.dataset.requests = state.requests;
+  canvas.dataset.responses = state.responses;
+}
+
+async function requestForecast(i, candidates) {
+  const ep = state.episode;
+  const body = {
+    human_history: ep.human.slice(i - HISTORY + 1, i + 1),
+    robot_history: { keypoints: ep.robot.slice(i - HISTORY + 1, i + 1) },
+    candidates,
+  };
+  const model = $("model").value;
+  if (model) body.model = model;
+  for (let attempt = 1; ; attempt++) {
+    state.requests += 1;
+    counters();
+    const started = performance.now();
+    const response = await fetch("/v1/forecast", {
+      method: "POST", headers: { "Content-Type": "application/json" }, body: JSON.stringify(body),
+    });
+    const answer = await response.json().catch(() => ({}));
+    if (response.ok) {
+      state.responses += 1;
+      counters();
+      $("latency").textContent = (performance.now() - started).toFixed(1);
+      return answer;
+    }
+    if (response.status === 503 && attempt < 5) {  // busy: wait as the server asks, then again
+      const wait = answer.retry_after_ms ?? 1000 * Number(response.headers.get("Retry-After") || 0.1);
+      await new Promise((r) => setTimeout(r, wait));
+      continue;
+    }
+    throw new Error(`HTTP ${response.status}: ${answer.error || response.statusText}`);
+  }
+}
+
+// --- the loop --------------------------------------------------------------------------------------
+
+function schedule(delayMs) {
+  clearTimeout(state.timer);
+  state.timer = setTimeout(tick, delayMs);
+}
+
+async function tick(single = false) {
+  if (!state.episode || state.busy || (!state.playing && !single)) return;
+  state.busy = true;
+  const generation = state.generation, i = state.step, started = performance.now();
+  try {
+    const candidates = candidatesAt(state.episode, i);
+    const result = await requestForecast(i, candidates);
+    if (generation === state.generation) {  // else the episode changed meanwhile: drop the answer
+      draw(i, candidates, result);
+      table(result);
+      status(`${state.episode.title}: t = ${(i / RATE_HZ).toFixed(2)} s, model ${result.model} v${result.version}`);
+      advance();
+    }
+  } catch (error) {
+    status(String(error.message || error), true);
+    state.playing = false;
+    $("play").textContent = "Play";
+  } finally {
+    state.busy = false;
+  }
+  if (state.playing && !single) {
+    const period = 1000 / RATE_HZ / Number($("speed").value);
+    schedule(Math.max(0, period - (performance.now() - started)));
+  }
+}
+
+function advance() {
+  state.step += 1;
+  if (state.step >= state.episode.human.length) {
+    state.step = HISTORY - 1;
+    if (!$("loop").checked) {
+      state.playing = false;
+      $("play").textContent = "Play";
+    }
+  }
+}
+
+// --- drawing ---------------------------------------------------------------------------------------
+
+function clearanceColour(c) {
+  const f = Math.min(1, Math.max(0, (c - RED_M) / (GREEN_M - RED_M)));
+  const [from, to, g] = f < 0.5 ? [RED, YELLOW, 2 * f] : [YELLOW, GREEN, 2 * f - 1];
+  const rgb = from.map((v, k) => Math.round(v + (to[k] - v) * g));
+  return `rgb(${rgb[0]},${rgb[1]},${rgb[2]})`;
+}
+
+function bounds(episode) {
+  const lo = [Infinity, Infinity, Infinity], hi = [-Infinity, -Infinity, -Infinity];
+  for (const frame of [...episode.human, ...episode.robot]) {
+    for (const p of frame) {
+      if (p[0] === 0 && p[1] === 0 && p[2] === 0) continue;  // untracked marker
+      for (let k = 0; k < 3; k++) { lo[k] = Math.min(lo[k], p[k]); hi[k] = Math.max(hi[k], p[k]); }
+    }
+  }
+  const pad = OFFSET_M + 0.2;
+  return { lo: lo.map((v) => v - pad), hi: hi.map((v) => v + pad) };
+}
+
+function panel(k) {
+  // The canvas holds the views side by side, each with the same metres-per-pixel scale.
+  const margin = 34, width = canvas.width / VIEWS.length;
+  const view = VIEWS[k], { lo, hi } = state.bounds;
+  const w = width - 2 * margin, h = canvas.height - 2 * margin;
+  const scale = Math.min(w / (hi[view.a] - lo[view.a]), h / (hi[view.b] - lo[view.b]));
+  const ox = k * width + margin + (w - scale * (hi[view.a] - lo[view.a])) / 2;
+  const oy = margin + h - (h - scale * (hi[view.b] - lo[view.b])) / 2;
+  return {
+    view, x0: k * width, width,
+    map: (p) => [ox + scale * (p[view.a] - lo[view.a]), oy - scale * (p[view.b] - lo[view.b])],
+  };
+}
+
+function line(pv, points, style) {
+  ctx.save();
+  ctx.strokeStyle = style.color; ctx.lineWidth = style.width || 1; ctx.globalAlpha = style.alpha ?? 1;
+  ctx.setLineDash(style.dash || []);
+  ctx.beginPath();
+  points.forEach((p, n) => { const [x, y] = pv.map(p); n ? ctx.lineTo(x, y) : ctx.moveTo(x, y); });
+  ctx.stroke();
+  ctx.restore();
+  return 1;
+}
+
+function skeleton(pv, pose, style) {
+  BONES.forEach(([a, b]) => line(pv, [pose[a], pose[b]], style));
+}
+
+function draw(i, candidates, result) {
+  const ep = state.episode, T = ep.human.length;
+  const goals = Object.fromEntries(candidates.map((c) => [c.id, c.keypoints]));
+  ctx.clearRect(0, 0, canvas.width, canvas.height);
+  let forecastsDrawn = 0, polylines = 0;
+  VIEWS.forEach((_, k) => {
+    const pv = panel(k);
+    ctx.fillStyle = "#333"; ctx.font = "13px system-ui, sans-serif";
+    ctx.fillText(pv.view.name, pv.x0 + 12, 18);
+    ctx.strokeStyle = "#ddd"; ctx.strokeRect(pv.x0 + 4, 26, pv.width - 8, canvas.height - 30);
+    ctx.save();  // a wild forecast stays inside its own view
+    ctx.beginPath(); ctx.rect(pv.x0 + 4, 26, pv.width - 8, canvas.height - 30); ctx.clip();
+    const history = ep.human.slice(i - HISTORY + 1, i + 1), robot = ep.robot.slice(i - HISTORY + 1, i + 1);
+    skeleton(pv, history[0], { color: "#999", alpha: 0.35 });
+    skeleton(pv, history[7], { color: "#999", alpha: 0.6 });
+    HANDS.forEach((j) => line(pv, history.map((f) => f[j]), { color: "#999", width: 1 }));
+    if (i + HORIZON < T) skeleton(pv, ep.human[i + HORIZON], { color: "#777", width: 1.5, dash: [5, 4] });
+    for (const forecast of result.forecasts) {
+      const colour = clearanceColour(forecast.min_clearance_m);
+      const future = forecast.human_future;
+      skeleton(pv, future[future.length - 1], { color: colour, width: 2, alpha: 0.9 });
+      HANDS.forEach((j) => { polylines += line(pv, [history[HISTORY - 1][j], ...future.map((f) => f[j])], { color: colour, width: 1.5 }); });
+      const goal = goals[forecast.id];
+      if (goal) {
+        line(pv, [robot[HISTORY - 1][1], goal[1]], { color: colour, dash: [2, 3] });
+        line(pv, goal, { color: colour, width: 5 });
+        const [x, y] = pv.map(goal[1]);
+        ctx.fillStyle = "#333"; ctx.font = "11px system-ui, sans-serif"; ctx.fillText(forecast.id, x + 5, y - 5);
+      }
+      if (k === 0) forecastsDrawn += 1;
+    }
+    line(pv, robot.map((f) => f[1]), { color: "#1f77b4", width: 1.5 });
+    line(pv, robot[HISTORY - 1], { color: "#1f77b4", width: 6 });
+    skeleton(pv, history[HISTORY - 1], { color: "#222", width: 2.5 });
+    ctx.restore();
+  });
+  canvas.dataset.drawnForecasts = forecastsDrawn;
+  canvas.dataset.drawnPolylines = polylines;
+  canvas.dataset.step = i;
+  canvas.dataset.model = result.model;
+  $("step-count").textContent = i;
+}
+
+function table(result) {
+  const byId = Object.fromEntries(result.forecasts.map((f) => [f.id, f]));
+  const body = document.querySelector("#candidates tbody");
+  body.replaceChildren(...result.ranking.map((id, n) => {
+    const f = byId[id], tr = document.createElement("tr");
+    tr.innerHTML = `<td>${n + 1}</td><td><span class="swatch" style="background:${clearanceColour(f.min_clearance_m)}"></span>${id}</td>` +
+      `<td>${f.min_clearance_m.toFixed(3)}</td><td>${f.min_clearance_time_s.toFixed(2)}</td>`;
+    return tr;
+  }));
+}
+
+function status(text, error = false) {
+  const el = $("status");
+  el.textContent = text;
+  el.classList.toggle("error", error);
+}
+
+// --- setup -----------------------------------------------------------------------------------------
+
+async function getJSON(url) {
+  const response = await fetch(url);
+  if (!response.ok) throw new Error(`${url}: HTTP ${response.status}`);
+  return response.json();
+}
+
+async function loadModels() {
+  const select = $("model");
+  try {
+    const listing = await getJSON("/v1/models");
+    for (const m of listing.models) select.add(new Option(m.name, m.name));
+    select.value = params.get("model") || listing.default_model || select.options[0]?.value || "";
+  } catch (error) {
+    select.add(new Option("(server default)", ""));
+  }
+}
+
+async function loadExamples() {
+  const select = $("episode");
+  const listing = await getJSON("/ui/examples/");
+  for (const e of listing.examples) select.add(new Option(e.name, e.url));
+  if (listing.examples.length) setEpisode(fromCompact(await getJSON(select.value)));
+  else status("no example episodes: upload a CoMaD data.json");
+}
+
+function wire() {
+  $("play").addEventListener("click", () => {
+    state.playing = !state.playing;
+    $("play").textContent = state.playing ? "Pause" : "Play";
+    if (state.playing) schedule(0);
+  });
+  $("step").addEventListener("click", () => { state.playing = false; $("play").textContent = "Play"; tick(true); });
+  $("episode").addEventListener("change", async (e) => setEpisode(fromCompact(await getJSON(e.target.value))));
+  $("model").addEventListener("change", () => schedule(0));
+  $("upload").addEventListener("change", (e) => {
+    const file = e.target.files[0];
+    if (!file) return;
+    const reader = new FileReader();
+    reader.onload = () => {
+      try {
+        const doc = JSON.parse(reader.result);
+        setEpisode(doc.Person_1 ? fromComad(doc, file.name) : fromCompact(doc));
+      } catch (error) {
+        status(`${file.name}: ${error.message}`, true);
+      }
+    };
+    reader.readAsText(file);
+  });
+  if (params.get("speed")) $("speed").value = params.get("speed");
+  $("play").textContent = state.playing ? "Pause" : "Play";
+}
+
+wire();
+loadModels().then(loadExamples).catch((error) => status(String(error.message || error), true));

@@ -1,0 +1,118 @@
+"""The client package stands alone: its vendored stubs match proto/, and importing it pulls in
+neither the server, the model code, torch nor ONNX Runtime."""
+
+from __future__ import annotations
+
+import importlib.util
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+REPO = Path(__file__).resolve().parents[1]
+CLIENT = REPO / "clients" / "python"
+sys.path.insert(0, str(CLIENT))
+
+from interact_client import (  # noqa: E402
+    ForecastRequest, JointCandidate, KeypointCandidate, Pose, PoseCandidate, RetryPolicy,
+)
+from interact_client.comad import load_episode  # noqa: E402
+from interact_client.errors import Overloaded  # noqa: E402
+from interact_client.http_transport import error_from_response, parse_retry_after  # noqa: E402
+
+SNAPSHOT = REPO.parent / "shared" / "data" / "comad_snapshot" / "cabinet" / "HR"
+
+
+def _generator():
+    spec = importlib.util.spec_from_file_location("generate_proto", CLIENT / "scripts" / "generate_proto.py")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+def test_vendored_stubs_match_the_proto(tmp_path):
+    pytest.importorskip("grpc_tools")
+    generate = _generator()
+    written = generate.generate(tmp_path / "gen")
+    fresh = {p.relative_to(tmp_path / "gen") for p in written}
+    vendored = {p.relative_to(generate.PACKAGE_DIR) for p in generate.PACKAGE_DIR.rglob("*.py")}
+    assert fresh == vendored, "run `python clients/python/scripts/generate_proto.py`"
+    for rel in sorted(fresh):
+        assert (tmp_path / "gen" / rel).read_text() == (generate.PACKAGE_DIR / rel).read_text(), (
+            f"{rel} is stale: run `python clients/python/scripts/generate_proto.py`"
+        )
+
+
+def test_import_pulls_in_no_server_model_or_runtime():
+    code = (
+        "import sys, json; import interact_client, interact_client.cli, interact_client.stream; "
+        "print(json.dumps(sorted({m.split('.')[0] for m in sys.modules})))"
+    )
+    out = subprocess.run([sys.executable, "-c", code], cwd=CLIENT, capture_output=True, text=True, check=True,
+                         env={"PYTHONPATH": str(CLIENT), "PATH": "/usr/bin:/bin"})
+    top = set(json.loads(out.stdout))
+    assert "interact_client" in top
+    assert not top & {"server", "interact", "torch", "onnxruntime", "matplotlib", "fastapi"}, top & {
+        "server", "interact", "torch", "onnxruntime", "matplotlib", "fastapi"}
+
+
+def test_client_sources_do_not_reference_project_packages():
+    for path in (CLIENT / "interact_client").rglob("*.py"):
+        text = path.read_text()
+        for banned in ("from server", "import server", "from interact ", "from interact.", "import interact\n",
+                       "import torch", "import onnxruntime"):
+            assert banned not in text, f"{path}: {banned!r}"
+
+
+def test_requests_are_checked_before_they_are_sent():
+    human, robot = np.zeros((15, 9, 3)), np.zeros((15, 2, 3))
+    request = ForecastRequest.build(human, np.zeros((15, 7)), {
+        "kp": np.zeros((2, 3)), "q": np.zeros(7), "pose": Pose((0.5, 0, 0.3)), "pose7": {"position": [0, 0, 1]},
+    })
+    assert request.robot_history.kind == "joint_positions"
+    assert [type(c) for c in request.candidates] == [KeypointCandidate, JointCandidate, PoseCandidate, PoseCandidate]
+    with pytest.raises(ValueError, match="human_history"):
+        ForecastRequest.build(np.zeros((14, 9, 3)), robot, {"a": np.zeros((2, 3))})
+    with pytest.raises(ValueError, match=r"candidates\[a\]"):
+        ForecastRequest.build(human, robot, {"a": np.zeros((3, 3))})
+    with pytest.raises(ValueError, match="finite"):
+        ForecastRequest.build(human, robot, {"a": np.full((2, 3), np.nan)})
+    with pytest.raises(ValueError, match="unique"):
+        ForecastRequest.build(human, robot, [KeypointCandidate("a", np.zeros((2, 3)))] * 2)
+    with pytest.raises(ValueError, match="at least one"):
+        ForecastRequest.build(human, robot, {})
+
+
+def test_backoff_grows_and_honours_retry_after():
+    policy = RetryPolicy(initial_backoff_s=0.1, multiplier=2.0, max_backoff_s=0.3, jitter=0.0)
+    assert [policy.backoff_s(n) for n in (1, 2, 3, 4)] == pytest.approx([0.1, 0.2, 0.3, 0.3])
+    assert policy.backoff_s(1, retry_after_s=0.7) == pytest.approx(0.7)
+    assert parse_retry_after("2") == 2.0 and parse_retry_after("0.25") == 0.25 and parse_retry_after(None) is None
+
+
+def test_server_error_bodies_become_typed_errors():
+    import httpx
+
+    overloaded = httpx.Response(503, headers={"Retry-After": "1"},
+                                json={"error": "server overloaded: queue full", "code": "overloaded", "retry_after_ms": 50.0})
+    error = error_from_response(overloaded)
+    assert isinstance(error, Overloaded) and error.retryable and error.retry_after_s == pytest.approx(0.05)
+    invalid = error_from_response(httpx.Response(422, json={
+        "error": "human_history: bad", "code": "invalid_input", "field": "human_history", "reason": "bad"}))
+    assert invalid.code == "INVALID_ARGUMENT" and invalid.field == "human_history" and not invalid.retryable
+
+
+@pytest.mark.skipif(not SNAPSHOT.is_dir(), reason="the CoMaD snapshot is not here")
+def test_comad_loader_reads_the_snapshot():
+    episode = load_episode(SNAPSHOT)
+    assert episode.human.shape == (360, 9, 3) and episode.robot.shape == (360, 2, 3)
+    assert episode.rate_hz == 120.0
+    low = episode.resample(15)
+    assert len(low) == 45 and np.array_equal(low.human[1], episode.human[8])
+    human, robot = low.window(14)
+    assert human.shape == (15, 9, 3) and robot.shape == (15, 2, 3)
+    # z-up: the person's back is above the robot's base plane, in metres
+    assert 0.5 < float(np.median(episode.human[:, 0, 2])) < 2.5
