@@ -133,10 +133,12 @@ class Settings:
         parser = argparse.ArgumentParser(
             prog="interact-server", description="InteRACT forecasting server (HTTP, and gRPC when enabled)"
         )
+        aliases = {"http_host": ["--host"], "http_port": ["--port"]}
         for f in fields(cls):
             flag = "--" + f.name.replace("_", "-")
             parser.add_argument(
                 flag,
+                *aliases.get(f.name, []),
                 dest=f.name,
                 default=argparse.SUPPRESS,
                 type=lambda text, f=f: _convert(f, text),

@@ -363,22 +363,17 @@ class ForecastService:
 
     # --- /v1/forecast --------------------------------------------------------------------------------------
 
-    def parse(self, document: Any, *, received: float | None = None) -> ForecastRequest:
+    def parse(
+        self, document: Any, *, received: float | None = None, model: ModelVersion | None = None
+    ) -> ForecastRequest:
         """Validate a forecast request document into arrays (see the HTTP schema for its layout).
 
+        ``model`` skips the lookup when the caller already did ``request_model(document)``.
         Raises InvalidInput naming the field, ModelNotFound or NotReady. Pure: changes no state.
         """
         received = time.monotonic() if received is None else received
+        model = self.request_model(document) if model is None else model
         v.obj(document, "", allowed=REQUEST_FIELDS, required=("human_history", "robot_history", "candidates"))
-        name, version = document.get("model"), document.get("version")
-        if name is not None and not isinstance(name, str):
-            raise InvalidInput("model", f"must be a model name (a string), got {v.describe(name)}")
-        if version is not None and not (
-            (isinstance(version, int) and not isinstance(version, bool) and version >= 1)
-            or (isinstance(version, str) and (version.isdigit() or version == "latest"))
-        ):
-            raise InvalidInput("version", f"must be a positive integer or \"latest\", got {version!r}")
-        model = self.resolve(name, version)
         card = model.card
         bound = self.settings.max_coordinate_m
         history, joints, keypoints = card.history_frames, len(card.human_joints), len(card.robot_keypoints)
@@ -407,6 +402,20 @@ class ForecastService:
             candidate_ids=ids,
             deadline=None if deadline_s is None else received + deadline_s,
         )
+
+    def request_model(self, document: Any) -> ModelVersion:
+        """The model version a request document names (its ``model`` and ``version`` fields)."""
+        if not isinstance(document, Mapping):
+            raise InvalidInput("body", f"must be a JSON object, got {v.describe(document)}")
+        name, version = document.get("model"), document.get("version")
+        if name is not None and not isinstance(name, str):
+            raise InvalidInput("model", f"must be a model name (a string), got {v.describe(name)}")
+        if version is not None and not (
+            (isinstance(version, int) and not isinstance(version, bool) and version >= 1)
+            or (isinstance(version, str) and (version.isdigit() or version == "latest"))
+        ):
+            raise InvalidInput("version", f"must be a positive integer or \"latest\", got {version!r}")
+        return self.resolve(name, version)
 
     def _base_pose(self, value: Any):
         if value is None:
@@ -522,8 +531,8 @@ class ForecastService:
         received = time.monotonic() if received is None else received
         model = None
         try:
-            request = self.parse(document, received=received)
-            model = request.model
+            model = self.request_model(document)
+            request = self.parse(document, received=received, model=model)
             execution = await self.executor.run(model, request.feeds(), deadline=request.deadline)
             result = self._finish(request, execution, received)
         except BaseException as error:
@@ -537,8 +546,8 @@ class ForecastService:
         received = time.monotonic() if received is None else received
         model = None
         try:
-            request = self.parse(document, received=received)
-            model = request.model
+            model = self.request_model(document)
+            request = self.parse(document, received=received, model=model)
             execution = self.executor.run_blocking(model, request.feeds(), deadline=request.deadline)
             result = self._finish(request, execution, received)
         except BaseException as error:
@@ -570,10 +579,17 @@ class ForecastService:
 
     # --- KServe v2 tensors ------------------------------------------------------------------------------
 
-    def check_tensors(self, model: ModelVersion, tensors: Mapping[str, np.ndarray]) -> dict[str, np.ndarray]:
-        """KServe inputs checked against the card: every declared input, shapes, batch, K, values."""
+    def check_tensors(
+        self, model: ModelVersion, tensors: Mapping[str, np.ndarray], outputs: Sequence[str] | None = None
+    ) -> dict[str, np.ndarray]:
+        """KServe inputs checked against the card: every declared input, types, shapes, batch, K, values;
+        and the requested output names, if any."""
         card = model.card
         declared = {spec.name: spec for spec in card.inputs}
+        known_outputs = [spec.name for spec in card.outputs]
+        for i, name in enumerate(outputs or ()):
+            if name not in known_outputs:
+                raise InvalidInput(f"outputs[{i}].name", f"unknown output {name!r}; the model has {', '.join(known_outputs)}")
         for name in tensors:
             if name not in declared:
                 raise InvalidInput(f"inputs.{name}", f"unknown input; model {card.name!r} takes {', '.join(declared)}")
@@ -583,7 +599,9 @@ class ForecastService:
             field = f"inputs.{spec.name}"
             if spec.name not in tensors:
                 raise InvalidInput(field, f"is required (shape {list(spec.shape)}, {spec.datatype})")
-            tensor = tensors[spec.name]
+            tensor = np.asarray(tensors[spec.name])
+            if tensor.dtype != spec.dtype:
+                raise InvalidInput(f"{field}.datatype", f"is {tensor.dtype}, the model takes {spec.datatype}")
             shape = tuple(tensor.shape)
             if len(shape) != len(spec.shape) or any(d != -1 and d != n for d, n in zip(spec.shape, shape)):
                 raise InvalidInput(f"{field}.shape", f"is {list(shape)}, the model takes {list(spec.shape)}")
@@ -605,15 +623,21 @@ class ForecastService:
         tensors: Mapping[str, np.ndarray],
         *,
         protocol: str,
+        outputs: Sequence[str] | None = None,
         deadline_s: float | None = None,
         received: float | None = None,
     ) -> tuple[ModelVersion, dict[str, np.ndarray], Timing]:
-        """Run the graph on raw tensors (the KServe v2 infer call); metrics recorded."""
+        """Run the graph on raw tensors (the KServe v2 infer call); metrics recorded.
+
+        ``tensors`` maps the card's input names to arrays of its dtype ([B, ...], batch-first);
+        ``outputs`` lists requested output names (checked before computing). Returns the model
+        version, every output, and timing.
+        """
         received = time.monotonic() if received is None else received
         model = None
         try:
             model = self.resolve(name, version)
-            feeds = self.check_tensors(model, tensors)
+            feeds = self.check_tensors(model, tensors, outputs)
             deadline_s = self.settings.default_deadline_s if deadline_s is None else deadline_s
             deadline = None if deadline_s is None else received + deadline_s
             execution = await self.executor.run(model, feeds, deadline=deadline)
@@ -629,6 +653,7 @@ class ForecastService:
         tensors: Mapping[str, np.ndarray],
         *,
         protocol: str,
+        outputs: Sequence[str] | None = None,
         deadline_s: float | None = None,
         received: float | None = None,
     ) -> tuple[ModelVersion, dict[str, np.ndarray], Timing]:
@@ -637,7 +662,7 @@ class ForecastService:
         model = None
         try:
             model = self.resolve(name, version)
-            feeds = self.check_tensors(model, tensors)
+            feeds = self.check_tensors(model, tensors, outputs)
             deadline_s = self.settings.default_deadline_s if deadline_s is None else deadline_s
             deadline = None if deadline_s is None else received + deadline_s
             execution = self.executor.run_blocking(model, feeds, deadline=deadline)

@@ -1,0 +1,57 @@
+"""The FastAPI application: routers, error handlers, and an OpenAPI document with the request schemas.
+
+``create_app(service)`` builds the app around an existing ``ForecastService``; it does not own the
+service's lifecycle (``server.main`` starts and stops it, so HTTP and gRPC share one).
+"""
+
+from __future__ import annotations
+
+from fastapi import FastAPI
+from fastapi.openapi.utils import get_openapi
+from pydantic.json_schema import models_json_schema
+
+from server.forecast import ForecastService
+from server.http import errors
+from server.http.routers import forecast, kserve, metrics, models, stats
+from server.http.schemas import REQUEST_SCHEMAS
+
+TITLE = "InteRACT forecasting service"
+DESCRIPTION = """\
+Forecasts a person's upper-body motion one second ahead (9 joints, 15 frames at 15 Hz), conditioned
+on each candidate action of the robot beside them, for a planner to call in its loop.
+
+* `POST /v1/forecast`: the domain API (histories and candidates in, forecasts, clearances and a
+  safety ranking out).
+* `/v2/...`: the KServe v2 / Open Inference Protocol (health, metadata, tensor inference), so standard
+  clients such as `tritonclient.http` and probes work.
+* `/v1/stats`, `/v2/models/{name}/stats`, `/metrics`: operations.
+
+All coordinates are world frame, z-up, metres; quaternions are xyzw. Errors are JSON with `error`,
+`code` and, for a bad field, its `field` path and the `reason`.
+"""
+
+
+def create_app(service: ForecastService) -> FastAPI:
+    app = FastAPI(title=TITLE, description=DESCRIPTION, version="1")
+    app.state.service = service
+    errors.install(app)
+    app.include_router(forecast.router)
+    app.include_router(models.router)
+    app.include_router(stats.router)  # before kserve: /v2/models/stats is not a model named "stats"
+    app.include_router(kserve.router)
+    app.include_router(metrics.router)
+
+    def openapi() -> dict:
+        # The hot-path routes read their bodies raw; their request schemas are added here so /docs
+        # still shows them.
+        if app.openapi_schema is None:
+            document = get_openapi(title=app.title, version=app.version, description=app.description, routes=app.routes)
+            _, definitions = models_json_schema(
+                [(model, "validation") for model in REQUEST_SCHEMAS], ref_template="#/components/schemas/{model}"
+            )
+            document.setdefault("components", {}).setdefault("schemas", {}).update(definitions.get("$defs", {}))
+            app.openapi_schema = document
+        return app.openapi_schema
+
+    app.openapi = openapi
+    return app

@@ -1,0 +1,1 @@
+"""One router per part of the API; each only decodes, calls the service, and encodes."""

@@ -1,0 +1,49 @@
+"""``POST /v1/forecast``: the domain API a planner calls in its loop."""
+
+from __future__ import annotations
+
+import time
+
+from fastapi import APIRouter, Request
+from fastapi.responses import Response
+
+from server.http.errors import ERROR_RESPONSES
+from server.http.schemas import EXAMPLE_FORECAST_REQUEST, ForecastResponse
+from server.http.wire import json_response, parse_json, read_body
+
+router = APIRouter(tags=["forecast"])
+
+
+@router.post(
+    "/v1/forecast",
+    summary="Forecast the person's next second for each candidate robot action",
+    response_model=ForecastResponse,
+    responses=ERROR_RESPONSES,
+    openapi_extra={
+        "requestBody": {
+            "required": True,
+            "content": {
+                "application/json": {
+                    "schema": {"$ref": "#/components/schemas/ForecastRequest"},
+                    "example": EXAMPLE_FORECAST_REQUEST,
+                }
+            },
+        }
+    },
+)
+async def forecast(request: Request) -> Response:
+    """One scene (the person's and the robot's last second) and K candidate robot goals in; K
+    forecasts out, in request order, each with its minimum clearance, plus the ids ranked safest first.
+
+    The body is decoded by orjson and validated straight into numpy (no per-value Python models);
+    errors are 4xx with the offending field's path.
+    """
+    received = time.monotonic()
+    service = request.app.state.service
+    try:
+        document = parse_json(await read_body(request, service.settings.max_body_bytes))
+    except Exception as error:
+        service.record_failure(error, "http", received)
+        raise
+    result = await service.forecast(document, protocol="http", received=received)
+    return json_response(result.to_document())

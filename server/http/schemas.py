@@ -1,0 +1,199 @@
+"""Typed schemas of the HTTP API, for the OpenAPI document and ``/docs`` only.
+
+The routes do not validate through these models (that would build a Python object per float on the
+hot path); ``server.forecast`` and ``server.validation`` check requests into numpy and say which field
+is wrong. Keep these in step with those checks: they are the published contract.
+"""
+
+from __future__ import annotations
+
+from typing import Any, Literal, Optional, Union
+
+from pydantic import BaseModel, ConfigDict, Field
+
+Vector3 = list[float]
+
+
+def _example_request() -> dict[str, Any]:
+    """A person standing 1 m in front of a still robot, and two candidate goals."""
+    pose = [
+        [1.0, 0.0, 1.45], [1.0, 0.18, 1.4], [1.0, -0.18, 1.4], [0.95, 0.25, 1.15], [0.95, -0.25, 1.15],
+        [0.85, 0.25, 0.95], [0.85, -0.25, 0.95], [0.8, 0.25, 0.88], [0.8, -0.25, 0.88],
+    ]
+    keypoints = [[0.35, 0.0, 1.0], [0.49, 0.0, 1.0]]
+    return {
+        "model": "interact",
+        "human_history": [pose] * 15,
+        "robot_history": {"keypoints": [keypoints] * 15},
+        "candidates": [
+            {"id": "reach-left", "keypoints": [[0.5, 0.3, 1.0], [0.64, 0.3, 1.0]]},
+            {"id": "home", "joint_positions": [0.0, -0.785, 0.0, -2.356, 0.0, 1.571, 0.785]},
+            {"id": "shelf", "ee_pose": {"position": [0.45, -0.2, 0.6], "quaternion": [1.0, 0.0, 0.0, 0.0]}},
+        ],
+        "deadline_ms": 50,
+    }
+
+
+EXAMPLE_FORECAST_REQUEST = _example_request()
+
+
+class Pose(BaseModel):
+    """A rigid pose: position in metres, unit quaternion in xyzw order (normalised by the server)."""
+
+    model_config = ConfigDict(extra="forbid")
+    position: Vector3 = Field(min_length=3, max_length=3, examples=[[0.0, 0.0, 0.0]])
+    quaternion: list[float] = Field(min_length=4, max_length=4, description="x, y, z, w", examples=[[0.0, 0.0, 0.0, 1.0]])
+
+
+class RobotHistory(BaseModel):
+    """The robot over the same 1 s as the human history: give exactly one of the two."""
+
+    model_config = ConfigDict(extra="forbid")
+    keypoints: Optional[list[list[Vector3]]] = Field(
+        None, description="15 frames x 2 keypoints (finger base, grasp point) x xyz, world frame, metres"
+    )
+    joint_positions: Optional[list[list[float]]] = Field(
+        None, description="15 frames x 7 Franka joint angles (rad), turned into keypoints by forward kinematics"
+    )
+
+
+class Candidate(BaseModel):
+    """A candidate robot action: where the end effector will be at t + 1 s. Give exactly one form."""
+
+    model_config = ConfigDict(extra="forbid")
+    id: str = Field(min_length=1, max_length=128, description="unique within the request")
+    keypoints: Optional[list[Vector3]] = Field(None, description="2 keypoints x xyz, world frame, metres")
+    joint_positions: Optional[list[float]] = Field(None, description="7 Franka joint angles (rad)")
+    ee_pose: Optional[Pose] = Field(None, description="flange (panda_link8) pose in the robot base frame")
+
+
+class ForecastRequest(BaseModel):
+    """``POST /v1/forecast``: one scene, up to ``max_candidates`` candidate robot actions."""
+
+    model_config = ConfigDict(extra="forbid", json_schema_extra={"examples": [EXAMPLE_FORECAST_REQUEST]})
+    model: Optional[str] = Field(None, description="model name (default: the server's default model)")
+    version: Optional[Union[int, str]] = Field(None, description='model version (default: latest ready; or "latest")')
+    human_history: list[list[Vector3]] = Field(
+        description="15 frames (1 s at 15 Hz, oldest first) x 9 joints x xyz, world frame (z-up), metres"
+    )
+    robot_history: RobotHistory
+    robot_base_pose: Optional[Pose] = Field(
+        None, description="robot base (panda_link0) in the world, for joint and pose inputs (default: server setting)"
+    )
+    candidates: list[Candidate] = Field(min_length=1)
+    deadline_ms: Optional[float] = Field(
+        None, gt=0, description="answer within this many ms of receipt or not at all (504)"
+    )
+
+
+class CandidateForecast(BaseModel):
+    id: str
+    human_future: list[list[Vector3]] = Field(description="15 future frames x 9 joints x xyz, world frame, metres")
+    min_clearance_m: float = Field(description="smallest distance from any forecast joint to the robot's keypoints")
+    min_clearance_time_s: float = Field(description="when that distance occurs, seconds from now")
+
+
+class TimingMs(BaseModel):
+    queue: float
+    compute: float
+    total: float
+
+
+class ForecastResponse(BaseModel):
+    model: str
+    version: int
+    rate_hz: float
+    joints: list[str]
+    forecasts: list[CandidateForecast] = Field(description="in request order")
+    ranking: list[str] = Field(description="candidate ids, safest (largest clearance) first")
+    timing_ms: TimingMs
+
+
+class ErrorBody(BaseModel):
+    error: str = Field(description="what went wrong; for a bad field, '<field>: <reason>'")
+    code: str = Field(
+        description="invalid_input, malformed_body, model_not_found, payload_too_large, overloaded, "
+        "not_ready, deadline_exceeded, internal"
+    )
+    field: Optional[str] = Field(None, description="path of the offending field, e.g. candidates[1].keypoints[0][2]")
+    reason: Optional[str] = None
+    retry_after_ms: Optional[float] = None
+
+
+# --- KServe v2 ---------------------------------------------------------------------------------------
+
+
+class TensorMetadata(BaseModel):
+    name: str
+    datatype: str
+    shape: list[int] = Field(description="-1 marks a dynamic axis")
+
+
+class ServerMetadata(BaseModel):
+    name: str
+    version: str
+    extensions: list[str]
+
+
+class ModelMetadata(BaseModel):
+    name: str
+    versions: list[str]
+    platform: str
+    inputs: list[TensorMetadata]
+    outputs: list[TensorMetadata]
+
+
+class InferInputTensor(BaseModel):
+    name: str
+    shape: list[int]
+    datatype: Literal["FP32"]
+    parameters: Optional[dict[str, Any]] = Field(None, description='{"binary_data_size": n} for binary data')
+    data: Optional[list[Any]] = Field(None, description="row-major values, flat or nested")
+
+
+class InferRequestedOutput(BaseModel):
+    name: str
+    parameters: Optional[dict[str, Any]] = Field(None, description='{"binary_data": true} for binary data')
+
+
+class InferRequest(BaseModel):
+    """KServe v2 inference request. Binary tensors follow the JSON header; its length goes in the
+    ``Inference-Header-Content-Length`` header."""
+
+    model_config = ConfigDict(
+        json_schema_extra={
+            "examples": [
+                {
+                    "id": "1",
+                    "inputs": [
+                        {"name": "human_history", "shape": [1, 15, 9, 3], "datatype": "FP32", "data": [0.0] * 405},
+                        {"name": "robot_history", "shape": [1, 15, 2, 3], "datatype": "FP32", "data": [0.0] * 90},
+                        {"name": "candidates", "shape": [1, 2, 2, 3], "datatype": "FP32", "data": [0.0] * 12},
+                    ],
+                }
+            ]
+        }
+    )
+    id: Optional[str] = None
+    parameters: Optional[dict[str, Any]] = Field(None, description="timeout (µs), binary_data_output (bool)")
+    inputs: list[InferInputTensor]
+    outputs: Optional[list[InferRequestedOutput]] = None
+
+
+class InferOutputTensor(BaseModel):
+    name: str
+    shape: list[int]
+    datatype: str
+    parameters: Optional[dict[str, Any]] = None
+    data: Optional[list[float]] = None
+
+
+class InferResponse(BaseModel):
+    model_name: str
+    model_version: str
+    id: Optional[str] = None
+    parameters: Optional[dict[str, Any]] = None
+    outputs: list[InferOutputTensor]
+
+
+REQUEST_SCHEMAS = (ForecastRequest, InferRequest)

@@ -1,0 +1,156 @@
+"""Shared fixtures: a real server in a subprocess (``run_server``), and a CoMaD snapshot window.
+
+``run_server`` starts ``python -m server`` on free loopback ports with a clean ``INTERACT_*``
+environment, waits until it is live or ready, and stops it with SIGTERM afterwards::
+
+    @pytest.fixture(scope="module")
+    def server():
+        with run_server(env={"INTERACT_MAX_QUEUE": "0"}) as srv:
+            yield srv          # srv.url, srv.port, srv.grpc_port, srv.logs()
+"""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import os
+import signal
+import socket
+import subprocess
+import sys
+import tempfile
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Iterator, Mapping, Sequence
+
+import httpx
+import numpy as np
+import pytest
+
+REPO = Path(__file__).resolve().parents[1]
+SNAPSHOT_EPISODE = REPO.parent / "shared" / "data" / "comad_snapshot" / "cabinet" / "HR" / "data.json"
+HR_HUMAN_INDICES = [0, 1, 2, 3, 4, 5, 6, 9, 10]  # 11 recorded points -> the 9 contract joints
+ROBOT_KEYPOINT_INDICES = [10, 11]
+STRIDE = 8  # 120 Hz -> 15 Hz
+
+
+def free_port() -> int:
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as sock:
+        sock.bind(("127.0.0.1", 0))
+        return sock.getsockname()[1]
+
+
+@dataclass
+class ServerProcess:
+    """A running ``python -m server``; ``url`` is its HTTP base URL."""
+
+    process: subprocess.Popen
+    port: int
+    grpc_port: int
+    log_path: Path
+    url: str = field(init=False)
+
+    def __post_init__(self):
+        self.url = f"http://127.0.0.1:{self.port}"
+
+    @property
+    def triton_url(self) -> str:
+        """``host:port`` as tritonclient.http wants it."""
+        return f"127.0.0.1:{self.port}"
+
+    def logs(self) -> str:
+        return self.log_path.read_text(errors="replace")
+
+    def wait_for(self, path: str, timeout: float = 30.0) -> None:
+        """Poll ``path`` until it answers 200; fail with the server's log if it dies or times out."""
+        end = time.monotonic() + timeout
+        while time.monotonic() < end:
+            if self.process.poll() is not None:
+                pytest.fail(f"server exited with {self.process.returncode}:\n{self.logs()}")
+            try:
+                if httpx.get(self.url + path, timeout=1.0).status_code == 200:
+                    return
+            except httpx.TransportError:
+                pass
+            time.sleep(0.02)
+        pytest.fail(f"server not answering 200 on {path} after {timeout} s:\n{self.logs()}")
+
+    def stop(self, timeout: float = 15.0) -> int:
+        """SIGTERM, then wait; returns the exit code (kills it if it overstays)."""
+        if self.process.poll() is None:
+            self.process.send_signal(signal.SIGTERM)
+            try:
+                self.process.wait(timeout)
+            except subprocess.TimeoutExpired:
+                self.process.kill()
+                self.process.wait(5)
+        return self.process.returncode
+
+
+@contextlib.contextmanager
+def run_server(
+    args: Sequence[str] = (),
+    env: Mapping[str, str] | None = None,
+    wait: str | None = "ready",
+    timeout: float = 60.0,
+) -> Iterator[ServerProcess]:
+    """Start the server; ``wait`` = "ready", "live" or None (return as soon as it is spawned)."""
+    environment = {k: v for k, v in os.environ.items() if not k.startswith("INTERACT_")}
+    environment["INTERACT_WARMUP_RUNS"] = "1"  # fast starts; callers may override
+    environment.update(env or {})
+    environment["PYTHONPATH"] = os.pathsep.join(filter(None, [str(REPO), environment.get("PYTHONPATH")]))
+    port, grpc_port = free_port(), free_port()
+    log_file = tempfile.NamedTemporaryFile(prefix="interact-server-", suffix=".log", delete=False)
+    command = [
+        sys.executable, "-m", "server",
+        "--http-host", "127.0.0.1", "--http-port", str(port), "--grpc-port", str(grpc_port),
+        *args,
+    ]  # fmt: skip
+    process = subprocess.Popen(
+        command, cwd=REPO, env=environment, stdout=log_file, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL
+    )
+    server = ServerProcess(process=process, port=port, grpc_port=grpc_port, log_path=Path(log_file.name))
+    try:
+        if wait == "ready":
+            server.wait_for("/v2/health/ready", timeout)
+        elif wait == "live":
+            server.wait_for("/v2/health/live", timeout)
+        yield server
+    finally:
+        server.stop()
+        log_file.close()
+        os.unlink(log_file.name)
+
+
+# --- data -------------------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class Window:
+    """One 2 s window of the CoMaD snapshot at 15 Hz, as model inputs (float32, z-up metres)."""
+
+    human_history: np.ndarray  # [15, 9, 3]
+    robot_history: np.ndarray  # [15, 2, 3]
+    robot_goal: np.ndarray  # [2, 3]: the robot's keypoints 1 s after the last history frame
+    human_future: np.ndarray  # [15, 9, 3]
+    start: int  # first frame, at 15 Hz
+
+
+@pytest.fixture(scope="session")
+def comad_window() -> Window:
+    """The first window of the snapshot whose frames have every marker."""
+    raw = json.loads(SNAPSHOT_EPISODE.read_text())
+    human = np.asarray(raw["Person_1"], np.float32)[::STRIDE][:, HR_HUMAN_INDICES]
+    robot = np.asarray(raw["Robot"], np.float32)[::STRIDE][:, ROBOT_KEYPOINT_INDICES]
+    for start in range(len(human) - 29):
+        frames = slice(start, start + 30)
+        if np.all(np.abs(human[frames]).sum(-1) > 0) and np.all(np.abs(robot[frames]).sum(-1) > 0):
+            return Window(
+                human_history=human[start : start + 15],
+                robot_history=robot[start : start + 15],
+                robot_goal=robot[start + 29],
+                human_future=human[start + 15 : start + 30],
+                start=start,
+            )
+    raise AssertionError("no complete window in the snapshot")
