@@ -16,6 +16,7 @@ import uvicorn
 
 from server.config import Settings
 from server.forecast import ForecastService
+from server.grpc_api import start_grpc_server
 from server.http import create_app
 
 log = logging.getLogger("server.main")
@@ -56,11 +57,9 @@ async def serve(settings: Settings) -> None:
     # Coroutines run, in order, after HTTP has stopped and before the executor drains.
     stoppers: list[Callable[[], Awaitable[None]]] = []
 
-    # --- gRPC ---------------------------------------------------------------------------------------
-    # The gRPC server (server/grpc) starts here, on this loop and this service, e.g.:
-    #     from server.grpc import start_grpc_server
-    #     grpc_server = await start_grpc_server(service, settings)   # binds settings.grpc_port
-    #     stoppers.append(lambda: grpc_server.stop(settings.shutdown_grace_s))
+    # --- gRPC: same loop, same service (server/grpc_api) ----------------------------------------------
+    grpc_server = await start_grpc_server(service, settings)  # binds settings.grpc_host:grpc_port
+    stoppers.append(lambda: grpc_server.stop(settings.shutdown_grace_s))
     # -------------------------------------------------------------------------------------------------
 
     loading = asyncio.create_task(service.start(), name="load-models")

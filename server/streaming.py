@@ -117,8 +117,20 @@ class History:
     def covered_s(self) -> float:
         return float(self._t[self._end - 1] - self._t[self._start]) if len(self) else 0.0
 
-    def check(self, t: float, human: np.ndarray, robot: np.ndarray, robot_kind: str, prefix: str = "") -> bool:
-        """Raise `Rejected` if the observation cannot be added; return whether it would reset."""
+    def check(
+        self,
+        t: float,
+        human: np.ndarray,
+        robot: np.ndarray,
+        robot_kind: str,
+        prefix: str = "",
+        max_gap_s: float | None = None,
+    ) -> bool:
+        """Raise `Rejected` if the observation cannot be added; return whether it would reset.
+
+        ``max_gap_s`` checks against a gap limit about to be set (default: the current one).
+        """
+        max_gap_s = self.max_gap_s if max_gap_s is None else max_gap_s
         p = f"{prefix}." if prefix else ""
         if not np.isfinite(t):
             raise Rejected(INVALID_ARGUMENT, f"{p}t", "must be a finite number of seconds")
@@ -143,7 +155,7 @@ class History:
             raise Rejected(DUPLICATE_TIMESTAMP, f"{p}t", f"t={t!r} repeats the previous observation's time")
         if t < last:
             raise Rejected(OUT_OF_ORDER, f"{p}t", f"t={t!r} is older than the previous observation (t={last!r})")
-        if t - last > self.max_gap_s:
+        if t - last > max_gap_s:
             return True
         if robot_kind != self.robot_kind:
             raise Rejected(

@@ -1,0 +1,129 @@
+"""`interact.v1.ForecastService`: the planner's API, on the runtime every protocol shares."""
+
+from __future__ import annotations
+
+import asyncio
+import logging
+import time
+
+import grpc
+import orjson
+
+from server.errors import DeadlineExceeded, NotReady
+from server.forecast import MAX_DEADLINE_MS, ForecastService
+from server.grpc_api import convert
+from server.grpc_api.gen.interact.v1 import forecast_pb2 as pb
+from server.grpc_api.gen.interact.v1 import forecast_pb2_grpc as pb_grpc
+from server.grpc_api.metrics import StreamMetrics
+from server.grpc_api.status import handle_errors, status_of
+from server.grpc_api.stream import StreamSession
+from server.model_store import ModelVersion
+
+log = logging.getLogger("server.grpc")
+
+PROTOCOL = "grpc"
+
+
+def deadline_ms(context: grpc.aio.ServicerContext) -> float | None:
+    """The client's remaining time, as the request's ``deadline_ms``; DeadlineExceeded if none is left."""
+    remaining = context.time_remaining()
+    if remaining is None:
+        return None
+    if remaining <= 0:
+        raise DeadlineExceeded("the call's deadline had passed when it arrived")
+    return min(remaining * 1e3, MAX_DEADLINE_MS)
+
+
+def model_info(entry: ModelVersion, versions: list[int]) -> pb.ModelInfo:
+    card = entry.card
+    return pb.ModelInfo(
+        name=entry.name,
+        version=entry.version,
+        versions=versions,
+        conditional=card.conditional,
+        ready=entry.ready,
+        description=str(card.document.get("description", "")),
+        rate_hz=card.rate_hz,
+        history_frames=card.history_frames,
+        horizon_frames=card.horizon_frames,
+        human_joints=card.human_joints,
+        robot_keypoints=card.robot_keypoints,
+        card_json=orjson.dumps(card.public()).decode(),
+    )
+
+
+class ForecastServicer(pb_grpc.ForecastServiceServicer):
+    def __init__(self, service: ForecastService, metrics: StreamMetrics):
+        self.service = service
+        self.metrics = metrics
+        self.max_streams = service.settings.max_streams
+        self.sessions: set[StreamSession] = set()
+
+    async def Forecast(self, request: pb.ForecastRequest, context: grpc.aio.ServicerContext) -> pb.ForecastResponse:
+        received = time.monotonic()
+        try:
+            document = convert.request_to_document(request)
+            deadline = deadline_ms(context)
+        except Exception as error:  # counted like any failed request, then answered by its status
+            self.service.record_failure(error, PROTOCOL, received)
+            await context.abort(*status_of(error))
+        if deadline is not None:
+            document["deadline_ms"] = deadline
+        try:
+            result = await self.service.forecast(document, protocol=PROTOCOL, received=received)
+        except Exception as error:  # recorded by the service
+            code, details, metadata = status_of(error)
+            if code is grpc.StatusCode.INTERNAL:
+                log.exception("Forecast failed")
+            await context.abort(code, details, metadata)
+        return convert.result_to_response(result)
+
+    async def StreamForecast(self, request_iterator, context: grpc.aio.ServicerContext):
+        if len(self.sessions) >= self.max_streams:
+            self.metrics.refused.inc()
+            await context.abort(
+                grpc.StatusCode.RESOURCE_EXHAUSTED,
+                f"{len(self.sessions)} streams are open; this server takes at most {self.max_streams}",
+            )
+        try:
+            session = StreamSession(self.service, self.metrics, self.service.settings.stream_max_gap_s)
+        except Exception as error:
+            await context.abort(*status_of(error))
+        self.sessions.add(session)
+        self.metrics.open_streams.inc()
+        reader = asyncio.create_task(session.read(request_iterator), name="stream-reader")
+        try:
+            async for response in session.responses(reader):
+                yield response
+            if session.closing:
+                await context.abort(grpc.StatusCode.UNAVAILABLE, "server shutting down")
+        finally:
+            # Runs when the stream ends, fails or is cancelled by a vanished client: nothing is kept.
+            reader.cancel()
+            self.sessions.discard(session)
+            self.metrics.open_streams.dec()
+
+    def close_streams(self) -> None:
+        """Ask every open stream to end (shutdown): clients see UNAVAILABLE and can go elsewhere."""
+        for session in list(self.sessions):
+            session.close()
+
+    @handle_errors
+    async def ListModels(self, request: pb.ListModelsRequest, context) -> pb.ListModelsResponse:
+        models = []
+        for name in self.service.store.names():
+            entries = [e for e in self.service.store.versions(name) if e.card is not None]
+            ready = [e for e in entries if e.ready]
+            shown = ready[-1] if ready else (entries[-1] if entries else None)
+            if shown is not None:
+                models.append(model_info(shown, [e.version for e in ready]))
+        return pb.ListModelsResponse(models=models, default_model=self.service.settings.default_model)
+
+    @handle_errors
+    async def GetModel(self, request: pb.GetModelRequest, context) -> pb.ModelInfo:
+        version = convert.version_to_document(request.version)
+        name = request.name or self.service.settings.default_model
+        entry = self.service.store.get(name, version, ready_only=False)
+        if entry.card is None:
+            raise NotReady(f"model {name!r} version {entry.version} is {entry.state.value}")
+        return model_info(entry, [e.version for e in self.service.store.versions(name) if e.ready])

@@ -1,0 +1,335 @@
+"""One StreamForecast call: the client's messages in, forecasts and statuses out.
+
+Two tasks share the session. The reader applies each client message as it arrives (settings,
+candidate set, observation), so the state is always the newest; when an observation is due a
+forecast it leaves a job in a one-place slot. The responder sends queued statuses and computes the
+job in the slot. A job that arrives while a forecast is computing replaces any job still waiting
+(latest wins, counted in ``skipped``), so a stream never queues stale work and one slow stream
+never holds up another: each forecast is one await on the shared executor.
+
+Bad messages get a status response and change nothing; the stream goes on.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import logging
+import math
+from collections import deque
+from dataclasses import dataclass
+from typing import Any, AsyncIterator
+
+import numpy as np
+
+from server import validation as v
+from server.errors import DeadlineExceeded, InvalidInput, ModelNotFound, NotReady, Overloaded
+from server.forecast import ForecastService
+from server.grpc_api import convert
+from server.grpc_api.gen.interact.v1 import forecast_pb2 as pb
+from server.grpc_api.metrics import StreamMetrics
+from server.model_store import ModelCard
+from server.streaming import (
+    DUPLICATE_TIMESTAMP,
+    OUT_OF_ORDER,
+    History,
+    InsufficientHistory,
+    LatestSlot,
+    RateGate,
+    Rejected,
+)
+
+log = logging.getLogger("server.grpc.stream")
+
+Code = pb.StreamStatusCode
+MAX_GAP_LIMIT_S = 10.0
+OUTBOX_LIMIT = 256  # statuses waiting for the client; past it the reader waits (back-pressure)
+ROBOT_KINDS = {"robot_keypoints": "keypoints", "robot_joint_positions": "joint_positions"}
+_REJECTIONS = {OUT_OF_ORDER: Code.STREAM_STATUS_OUT_OF_ORDER, DUPLICATE_TIMESTAMP: Code.STREAM_STATUS_DUPLICATE_TIMESTAMP}
+_ERRORS = (
+    (InvalidInput, Code.STREAM_STATUS_INVALID_ARGUMENT),
+    (ModelNotFound, Code.STREAM_STATUS_NOT_FOUND),
+    (Overloaded, Code.STREAM_STATUS_RESOURCE_EXHAUSTED),
+    (NotReady, Code.STREAM_STATUS_UNAVAILABLE),
+    (DeadlineExceeded, Code.STREAM_STATUS_DEADLINE_EXCEEDED),
+)
+STATUS_LABELS = {value: name.removeprefix("STREAM_STATUS_").lower() for name, value in Code.items()}
+
+
+@dataclass(frozen=True)
+class StreamConfig:
+    """The stream's settings once checked: which model, how often, how long a gap may be."""
+
+    model: str | None  # None: the server's default
+    version: int | None  # None: the latest
+    card: ModelCard
+    max_rate_hz: float
+    max_gap_s: float
+    robot_base_pose: dict[str, Any] | None  # as in the /v1/forecast document
+
+
+@dataclass(frozen=True)
+class _Job:
+    index: int
+    t: float
+    document: dict[str, Any]
+
+
+def _window_of(card: ModelCard) -> tuple:
+    return (card.rate_hz, card.history_frames, len(card.human_joints), len(card.robot_keypoints))
+
+
+class StreamSession:
+    """The state of one stream; see the module docstring for how its two tasks share it."""
+
+    def __init__(self, service: ForecastService, metrics: StreamMetrics, default_max_gap_s: float):
+        self.service = service
+        self.metrics = metrics
+        self.default_max_gap_s = default_max_gap_s
+        # The default model must be servable to open a stream (NotReady / ModelNotFound otherwise).
+        self.config = StreamConfig(None, None, service.resolve(None, None).card, 0.0, default_max_gap_s, None)
+        self.history = self._history_for(self.config)
+        self.gate = RateGate(0.0)
+        self.candidates: list[dict[str, Any]] | None = None
+        self.slot: LatestSlot[_Job] = LatestSlot()
+        self.outbox: deque[pb.StreamResponse] = deque()
+        self._wake = asyncio.Event()
+        self._room = asyncio.Event()
+        self._room.set()
+        self.messages = 0
+        self.closing = False
+
+    def close(self) -> None:
+        """End the stream soon (server shutdown): the forecast being computed is the last."""
+        self.closing = True
+        self._wake.set()
+
+    # --- the reader -------------------------------------------------------------------------------
+
+    async def read(self, requests: AsyncIterator[pb.StreamRequest]) -> None:
+        """Apply every client message in order until the client stops sending."""
+        try:
+            async for request in requests:
+                self.handle(self.messages, request)
+                self.messages += 1
+                self._wake.set()
+                while len(self.outbox) >= OUTBOX_LIMIT:
+                    self._room.clear()
+                    await self._room.wait()
+        finally:
+            self._wake.set()
+
+    def handle(self, index: int, request: pb.StreamRequest) -> None:
+        """Check every part of one message, then apply them all, or none and answer with a status."""
+        t = request.observation.t if request.HasField("observation") else 0.0
+        try:
+            config = self._settings(request.settings) if request.HasField("settings") else self.config
+            candidates = self._candidate_set(request.candidate_set, config) if request.HasField("candidate_set") else None
+            history = self.history
+            if config is not self.config and _window_of(config.card) != _window_of(self.config.card):
+                history = self._history_for(config)
+            observation = self._observation(request.observation, config) if request.HasField("observation") else None
+            reset = False
+            if observation is not None:
+                reset = history.check(*observation, prefix="observation", max_gap_s=config.max_gap_s)
+        except Rejected as rejected:
+            self._status(_REJECTIONS.get(rejected.code, Code.STREAM_STATUS_INVALID_ARGUMENT),
+                         rejected.field, rejected.message, index, t)
+            return
+        except (InvalidInput, ModelNotFound, NotReady) as error:
+            self._error_status(error, index, t)
+            return
+
+        if config is not self.config:
+            self.config = config
+            self.history = history
+            self.history.max_gap_s = config.max_gap_s
+            self.gate.max_rate_hz = config.max_rate_hz
+        if candidates is not None:
+            self.candidates = candidates
+        if observation is not None:
+            self.history.add(*observation)
+            if reset:
+                self._status(Code.STREAM_STATUS_HISTORY_RESET, "observation.t",
+                             f"more than {config.max_gap_s:g} s since the previous observation: history restarted",
+                             index, t)
+            self._observed(index, observation[0])
+
+    def _settings(self, settings: pb.StreamSettings) -> StreamConfig:
+        version = convert.version_to_document(settings.version, "settings.version")
+        for name in ("max_rate_hz", "max_gap_s"):
+            value = getattr(settings, name)
+            if not math.isfinite(value) or value < 0:
+                raise InvalidInput(f"settings.{name}", f"must be a finite number >= 0, got {value!r}")
+        if settings.max_gap_s > MAX_GAP_LIMIT_S:
+            raise InvalidInput("settings.max_gap_s", f"must be at most {MAX_GAP_LIMIT_S:g} s, got {settings.max_gap_s!r}")
+        base_pose = None
+        if settings.HasField("robot_base_pose"):
+            base_pose = convert.pose_to_document(settings.robot_base_pose)
+            v.pose(base_pose, "settings.robot_base_pose", bound=self.service.settings.max_coordinate_m)
+        model = self.service.resolve(settings.model or None, version)
+        return StreamConfig(
+            model=settings.model or None,
+            version=version,
+            card=model.card,
+            max_rate_hz=settings.max_rate_hz,
+            max_gap_s=settings.max_gap_s or self.default_max_gap_s,
+            robot_base_pose=base_pose,
+        )
+
+    def _candidate_set(self, candidate_set: pb.CandidateSet, config: StreamConfig) -> list[dict[str, Any]]:
+        """The candidates as documents, checked now by the unary request's own validation.
+
+        The check parses a request made of these candidates and a still history, so a bad candidate
+        is reported once, on arrival, with the same reason a unary request would get.
+        """
+        field = "candidate_set.candidates"
+        candidates = convert.candidates_to_document(candidate_set.candidates, field)
+        card = config.card
+        probe = self._document(
+            config,
+            np.zeros((card.history_frames, len(card.human_joints), 3)),
+            "keypoints",
+            np.zeros((card.history_frames, len(card.robot_keypoints), 3)),
+            candidates,
+        )
+        try:
+            self.service.parse(probe)
+        except InvalidInput as error:
+            if error.field.startswith("candidates"):
+                raise InvalidInput("candidate_set." + error.field, error.reason) from None
+            if error.field.startswith("robot_base_pose"):
+                raise InvalidInput("settings." + error.field, error.reason) from None
+            raise
+        return candidates
+
+    def _observation(self, observation: pb.Observation, config: StreamConfig):
+        """(t, human, robot, robot kind): shapes and values checked like a unary request's."""
+        card, bound = config.card, self.service.settings.max_coordinate_m
+        if not observation.HasField("human"):
+            raise InvalidInput("observation.human", f"is required (shape [{len(card.human_joints)}, 3])")
+        human = v.array(
+            convert.tensor_to_array(observation.human, "observation.human"),
+            (len(card.human_joints), 3), "observation.human", names=("joints", "coordinates (x, y, z)"), bound=bound,
+        )
+        which = observation.WhichOneof("robot")
+        if which is None:
+            raise InvalidInput("observation", "give exactly one of robot_keypoints, robot_joint_positions")
+        field = f"observation.{which}"
+        robot = convert.tensor_to_array(getattr(observation, which), field)
+        if which == "robot_keypoints":
+            robot = v.array(robot, (len(card.robot_keypoints), 3), field,
+                            names=("keypoints", "coordinates (x, y, z)"), bound=bound)
+        else:
+            robot = v.array(robot, (7,), field, names=("joint positions (rad)",), dtype=np.float64)
+        return observation.t, human, robot, ROBOT_KINDS[which]
+
+    def _observed(self, index: int, t: float) -> None:
+        """A new observation is in: answer it now if it is due (at most ``max_rate_hz``)."""
+        if not self.gate.due(t):
+            return
+        self.gate.mark(t)
+        try:
+            window = self.history.window()
+        except InsufficientHistory as short:
+            self._status(Code.STREAM_STATUS_INSUFFICIENT_HISTORY, "observation.t",
+                         f"{short.have_s:.3f} s of history since the stream (re)started; the model needs "
+                         f"{short.need_s:.3f} s ({self.history.frames} frames at {self.history.rate_hz:g} Hz)",
+                         index, t)
+            return
+        if self.candidates is None:
+            self._status(Code.STREAM_STATUS_NO_CANDIDATES, "candidate_set",
+                         "a forecast is due but no candidate set has been sent", index, t)
+            return
+        document = self._document(self.config, window.human, window.robot_kind, window.robot, self.candidates)
+        if self.slot.put(_Job(index, window.t, document)):
+            self.metrics.skipped.inc()
+
+    def _history_for(self, config: StreamConfig) -> History:
+        card = config.card
+        return History(
+            max_gap_s=config.max_gap_s,
+            frames=card.history_frames,
+            rate_hz=card.rate_hz,
+            human_shape=(len(card.human_joints), 3),
+            robot_shapes={"keypoints": (len(card.robot_keypoints), 3), "joint_positions": (7,)},
+        )
+
+    @staticmethod
+    def _document(config: StreamConfig, human, robot_kind: str, robot, candidates) -> dict[str, Any]:
+        """The `/v1/forecast` document a unary client would send for this window."""
+        document: dict[str, Any] = {
+            "human_history": human,
+            "robot_history": {robot_kind: robot},
+            "candidates": candidates,
+        }
+        if config.model is not None:
+            document["model"] = config.model
+        if config.version is not None:
+            document["version"] = config.version
+        if config.robot_base_pose is not None:
+            document["robot_base_pose"] = config.robot_base_pose
+        return document
+
+    # --- the responder ----------------------------------------------------------------------------
+
+    async def responses(self, reader: asyncio.Task) -> AsyncIterator[pb.StreamResponse]:
+        """Statuses first, then the newest due forecast; ends once the reader is done and all is sent."""
+        while not self.closing:
+            if self.outbox:
+                response = self.outbox.popleft()
+                self._room.set()
+                yield response
+                continue
+            if self.slot:
+                job, skipped = self.slot.take()
+                yield await self._forecast(job, skipped)
+                continue
+            if reader.done():
+                reader.result()  # a failed reader fails the call
+                return
+            self._wake.clear()
+            await self._wake.wait()
+
+    async def _forecast(self, job: _Job, skipped: int) -> pb.StreamResponse:
+        try:
+            result = await self.service.forecast(job.document, protocol="grpc")
+        except (InvalidInput, ModelNotFound, NotReady, Overloaded, DeadlineExceeded) as error:
+            return self._error_response(error, job.index, job.t, skipped)
+        except Exception:
+            log.exception("stream forecast failed")
+            return self._response(Code.STREAM_STATUS_INTERNAL, "", "internal error", job.index, job.t, skipped)
+        self.metrics.responses.labels("ok").inc()
+        return pb.StreamResponse(
+            status=pb.StreamStatus(code=Code.STREAM_STATUS_OK),
+            message_index=job.index,
+            observation_t=job.t,
+            skipped=skipped,
+            forecast=convert.result_to_response(result),
+        )
+
+    # --- statuses ---------------------------------------------------------------------------------
+
+    def _status(self, code: int, field: str, message: str, index: int, t: float) -> None:
+        self.outbox.append(self._response(code, field, message, index, t))
+
+    def _error_status(self, error: BaseException, index: int, t: float) -> None:
+        self.outbox.append(self._error_response(error, index, t))
+
+    def _error_response(self, error: BaseException, index: int, t: float, skipped: int = 0) -> pb.StreamResponse:
+        code = next(c for kind, c in _ERRORS if isinstance(error, kind))
+        if isinstance(error, InvalidInput):
+            field, message = error.field, error.reason
+        else:
+            # Only the settings name a model, so an unknown one is always their fault.
+            field = "settings.model" if isinstance(error, ModelNotFound) else ""
+            message = str(error.args[0]) if error.args else type(error).__name__
+        return self._response(code, field, message, index, t, skipped)
+
+    def _response(self, code: int, field: str, message: str, index: int, t: float, skipped: int = 0) -> pb.StreamResponse:
+        self.metrics.responses.labels(STATUS_LABELS[code]).inc()
+        return pb.StreamResponse(
+            status=pb.StreamStatus(code=code, field=field, message=message),
+            message_index=index,
+            observation_t=t,
+            skipped=skipped,
+        )
