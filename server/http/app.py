@@ -14,6 +14,7 @@ from server.forecast import ForecastService
 from server.http import errors
 from server.http.routers import forecast, kserve, metrics, models, stats
 from server.http.schemas import REQUEST_SCHEMAS
+from server.ui import include_ui
 
 TITLE = "InteRACT forecasting service"
 DESCRIPTION = """\
@@ -40,6 +41,7 @@ def create_app(service: ForecastService) -> FastAPI:
     app.include_router(stats.router)  # before kserve: /v2/models/stats is not a model named "stats"
     app.include_router(kserve.router)
     app.include_router(metrics.router)
+    include_ui(app)  # the /ui page and its example episodes
 
     def openapi() -> dict:
         # The hot-path routes read their bodies raw; their request schemas are added here so /docs

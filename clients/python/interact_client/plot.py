@@ -98,13 +98,14 @@ def draw_scene(axes, human_history: np.ndarray, robot_history: np.ndarray, forec
         ax.set_title(name, fontsize=9)
         ax.set_xlabel("xyz"[a] + " (m)")
         ax.set_ylabel("xyz"[b] + " (m)")
-        ax.set_aspect("equal", adjustable="datalim")
+        ax.set_aspect("equal", adjustable="box")
         ax.grid(True, lw=0.3)
-    if forecasts is not None:
-        everything += [forecasts.futures().reshape(-1, 3)]
+    # The view is framed on what was observed (a wild forecast is clipped, not zoomed out to).
+    if recorded_future is not None:
+        everything += [np.asarray(recorded_future, dtype=float).reshape(-1, 3)]
     if candidates:
         everything += [np.asarray(v, dtype=float).reshape(-1, 3) for v in candidates.values()]
-    lo, hi = _limits(np.concatenate(everything))
+    lo, hi = _limits(np.concatenate(everything), pad=0.4)
     for ax, (_, a, b) in zip(axes, VIEWS):
         ax.set_xlim(lo[a], hi[a])
         ax.set_ylim(lo[b], hi[b])

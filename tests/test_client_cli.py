@@ -1,0 +1,148 @@
+"""`interact-client` commands against the real server: forecast from JSON and .npz, replay of the
+CoMaD snapshot with latency and FDE, and plots (PNG, animated GIF)."""
+
+from __future__ import annotations
+
+import json
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+REPO = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(REPO / "clients" / "python"))
+
+from interact_client.cli import main  # noqa: E402
+from tests.conftest import free_port, run_server  # noqa: E402
+
+SNAPSHOT = REPO.parent / "shared" / "data" / "comad_snapshot" / "cabinet" / "HR"
+needs_snapshot = pytest.mark.skipif(not SNAPSHOT.is_dir(), reason="the CoMaD snapshot is not here")
+
+
+@pytest.fixture(scope="module")
+def server():
+    with run_server() as srv:
+        yield srv
+
+
+@pytest.fixture()
+def request_json(tmp_path, comad_window):
+    w = comad_window
+    body = {
+        "human_history": w.human_history.tolist(),
+        "robot_history": {"keypoints": w.robot_history.tolist()},
+        "candidates": [{"id": "goal", "keypoints": w.robot_goal.tolist()},
+                       {"id": "hold", "keypoints": w.robot_history[-1].tolist()},
+                       {"id": "home", "joint_positions": [0.0, -0.785, 0.0, -2.356, 0.0, 1.571, 0.785]}],
+    }
+    path = tmp_path / "request.json"
+    path.write_text(json.dumps(body))
+    return path
+
+
+def run(capsys, *argv) -> tuple[int, str]:
+    code = main([str(a) for a in argv])
+    return code, capsys.readouterr().out
+
+
+def test_health_and_models(server, capsys):
+    code, out = run(capsys, "--url", server.url, "health")
+    assert code == 0 and out.strip() == "ready"
+    code, out = run(capsys, "models", "--url", server.url, "--json")
+    assert code == 0 and {m["name"] for m in json.loads(out)} >= {"interact", "interact-marginal"}
+    code, out = run(capsys, "health", "--url", f"http://127.0.0.1:{free_port()}")
+    assert code == 1 and "not reachable" in out
+
+
+def test_forecast_from_json(server, capsys, request_json):
+    code, out = run(capsys, "--url", server.url, "forecast", request_json)
+    assert code == 0
+    assert "goal" in out and "hold" in out and "home" in out and "round trip" in out
+    code, out = run(capsys, "--url", server.url, "forecast", request_json, "--json", "--model", "interact-marginal")
+    answer = json.loads(out)
+    assert answer["model"] == "interact-marginal" and len(answer["forecasts"]) == 3
+    assert np.asarray(answer["forecasts"][0]["human_future"]).shape == (15, 9, 3)
+
+
+def test_forecast_from_npz(server, capsys, tmp_path, comad_window):
+    w = comad_window
+    request = tmp_path / "request.npz"
+    np.savez(request, human_history=w.human_history, robot_history=w.robot_history,
+             candidates=np.stack([w.robot_goal, w.robot_history[-1]]), candidate_ids=np.array(["goal", "hold"]))
+    out_file = tmp_path / "answer.npz"
+    code, out = run(capsys, "--url", server.url, "forecast", request, "--out", out_file)
+    assert code == 0 and "goal" in out
+    with np.load(out_file) as answer:
+        assert answer["human_future"].shape == (2, 15, 9, 3)
+        assert sorted(answer["ranking"].tolist()) == ["goal", "hold"]
+
+
+def test_bad_request_exits_with_the_field(server, capsys, tmp_path, comad_window):
+    body = {"human_history": comad_window.human_history.tolist(),
+            "robot_history": {"keypoints": comad_window.robot_history.tolist()},
+            "candidates": [{"id": "far", "keypoints": (comad_window.robot_goal + 1000).tolist()}]}
+    path = tmp_path / "bad.json"
+    path.write_text(json.dumps(body))
+    assert main(["--url", server.url, "forecast", str(path)]) == 2
+    assert "candidates[0]" in capsys.readouterr().err
+
+
+@needs_snapshot
+def test_replay_over_http_reports_latency_and_fde(server, capsys):
+    code, out = run(capsys, "--url", server.url, "replay", SNAPSHOT, "--speed", "0", "--json", "--no-progress")
+    summary = json.loads(out)
+    assert code == 0
+    assert summary["mode"] == "unary/http" and summary["forecasts"] == summary["steps"] == 31
+    assert summary["fde_windows"] == 16 and summary["fde_mm"] > 0
+    assert 0 < summary["latency_ms"]["p50"] <= summary["latency_ms"]["p99"] <= summary["latency_ms"]["max"]
+    code, out = run(capsys, "--url", server.url, "replay", SNAPSHOT, "--speed", "0", "--no-progress")
+    assert "latency ms  p50" in out and "FDE" in out
+
+
+@needs_snapshot
+def test_replay_shows_a_progress_bar(server, capsys):
+    from interact_client.comad import load_episode
+    from interact_client.client import ForecastClient
+    from interact_client.progress import Progress
+    from interact_client.replay import replay_unary
+
+    import io
+
+    stream = io.StringIO()
+    bar = Progress(3, "replay", enabled=True, stream=stream)
+    with bar:
+        bar.update(3, force=True)
+    assert "100.0%" in stream.getvalue() and "###" in stream.getvalue()
+    with ForecastClient.http(server.url) as client:
+        report = replay_unary(client, load_episode(SNAPSHOT), speed=0, progress=True)
+    assert report.summary()["forecasts"] == 31
+    assert "replay [" in capsys.readouterr().err
+
+
+def test_plot_request_writes_a_png(server, capsys, request_json, tmp_path):
+    pytest.importorskip("matplotlib")
+    png = tmp_path / "scene.png"
+    code, out = run(capsys, "--url", server.url, "plot", request_json, "-o", png)
+    assert code == 0 and png.is_file()
+    data = png.read_bytes()
+    assert data[:8] == b"\x89PNG\r\n\x1a\n" and len(data) > 20_000
+    from PIL import Image
+
+    with Image.open(png) as image:
+        pixels = np.asarray(image.convert("RGB"), dtype=int)
+    # something other than white and grey was drawn: the coloured forecasts and the blue robot
+    coloured = np.abs(pixels - pixels.mean(axis=2, keepdims=True)).max(axis=2) > 40
+    assert coloured.mean() > 0.002
+
+
+@needs_snapshot
+def test_plot_episode_png_and_gif(server, capsys, tmp_path):
+    pytest.importorskip("matplotlib")
+    png, gif = tmp_path / "episode.png", tmp_path / "replay.gif"
+    code, out = run(capsys, "--url", server.url, "plot", SNAPSHOT, "-o", png, "--gif", gif, "--every", "8", "--at", "1.5")
+    assert code == 0 and png.is_file() and gif.is_file()
+    from PIL import Image
+
+    with Image.open(gif) as image:
+        assert image.format == "GIF" and image.n_frames == 4  # 31 steps of 1/15 s, one frame per 8
