@@ -159,16 +159,14 @@ def clearance(
     seconds from now. Distances are between every forecast joint and every robot keypoint.
     Returns (metres [K], seconds [K]).
     """
-    future = human_future.astype(np.float64, copy=False)  # [K, H, J, 3]
-    horizon = future.shape[1]
-    start = robot_last.astype(np.float64)[None, None]  # [1, 1, P, 3]
-    goal = candidates.astype(np.float64)[:, None]  # [K, 1, P, 3]
+    k, horizon = human_future.shape[:2]
+    start = robot_last.astype(np.float64)  # [P, 3]
     fraction = (np.arange(1, horizon + 1, dtype=np.float64) / horizon)[None, :, None, None]
-    robot = start + fraction * (goal - start)  # [K, H, P, 3]
-    gaps = future[:, :, :, None, :] - robot[:, :, None, :, :]  # [K, H, J, P, 3]
-    distance = np.sqrt(np.einsum("khjpc,khjpc->khjp", gaps, gaps)).min(axis=(2, 3))  # [K, H]
-    frame = distance.argmin(axis=1)
-    return distance[np.arange(len(distance)), frame], (frame + 1) / float(rate_hz)
+    robot = start + fraction * (candidates.astype(np.float64)[:, None] - start)  # [K, H, P, 3]
+    gaps = human_future[:, :, :, None, :] - robot[:, :, None, :, :]  # [K, H, J, P, 3], float64
+    squared = np.einsum("khjpc,khjpc->khjp", gaps, gaps).reshape(k, horizon, -1).min(axis=2)  # [K, H]
+    frame = squared.argmin(axis=1)
+    return np.sqrt(squared[np.arange(k), frame]), (frame + 1) / float(rate_hz)
 
 
 def ranking(ids: Sequence[str], clearance_m: np.ndarray) -> list[str]:

@@ -8,7 +8,8 @@ nested list went wrong runs only once a field is already known to be bad.
 
 from __future__ import annotations
 
-from typing import Any, Mapping, Sequence
+from collections.abc import Mapping
+from typing import Any, Sequence
 
 import numpy as np
 
@@ -105,13 +106,13 @@ def array(
 
 def obj(value: Any, field: str, *, allowed: Sequence[str], required: Sequence[str] = ()) -> Mapping[str, Any]:
     """``value`` as a JSON object with only ``allowed`` keys and all ``required`` ones."""
-    if not isinstance(value, Mapping):
+    if type(value) is not dict and not isinstance(value, Mapping):  # parsed JSON is a dict: skip the ABC check
         raise InvalidInput(field, f"must be an object, got {describe(value)}")
     for key in value:
         if key not in allowed:
             raise InvalidInput(_join(field, str(key)), f"unknown field; allowed: {', '.join(allowed)}")
     for key in required:
-        if key not in value or value[key] is None:
+        if value.get(key) is None:
             raise InvalidInput(_join(field, key), "is required")
     return value
 
@@ -119,10 +120,10 @@ def obj(value: Any, field: str, *, allowed: Sequence[str], required: Sequence[st
 def one_of(value: Mapping[str, Any], field: str, choices: Sequence[str]) -> str:
     """The single key of ``choices`` present in ``value``."""
     present = [key for key in choices if value.get(key) is not None]
-    if len(present) != 1:
-        got = f"got {', '.join(present)}" if present else "got none"
-        raise InvalidInput(field, f"give exactly one of {', '.join(choices)} ({got})")
-    return present[0]
+    if len(present) == 1:
+        return present[0]
+    got = f"got {', '.join(present)}" if present else "got none"
+    raise InvalidInput(field, f"give exactly one of {', '.join(choices)} ({got})")
 
 
 def identifier(value: Any, field: str) -> str:

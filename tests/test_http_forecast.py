@@ -271,3 +271,7 @@ def test_stats_window_and_kserve_statistics(client, comad_window):
     assert kserve["inference_stats"]["success"]["count"] >= 3
     assert kserve["inference_stats"]["compute_infer"]["ns"] > 0
     assert client.get("/v2/models/nope/stats").status_code == 404
+
+
+def test_ui_page_is_served(client):
+    assert client.get("/ui/").status_code == 200
