@@ -15,7 +15,6 @@ from server.http import errors
 from server.http.routers import forecast, kserve, metrics, models, stats
 from server.http.schemas import REQUEST_SCHEMAS
 from server.ui import include_ui
-from server.ui import include_ui
 
 TITLE = "InteRACT forecasting service"
 DESCRIPTION = """\
@@ -42,7 +41,6 @@ def create_app(service: ForecastService) -> FastAPI:
     app.include_router(stats.router)  # before kserve: /v2/models/stats is not a model named "stats"
     app.include_router(kserve.router)
     app.include_router(metrics.router)
-    include_ui(app)  # the /ui page (server.ui)
     include_ui(app)  # the /ui page and its example episodes
 
     def openapi() -> dict:
