@@ -18,6 +18,10 @@ from .errors import ForecastError, make_error
 from .retry import Deadline
 from .types import ForecastRequest, ForecastResult, Health, ModelInfo
 
+# Trailing metadata the server adds to a failed call.
+FIELD_KEY = "interact-field"
+RETRY_AFTER_KEY = "retry-after-ms"
+
 CHANNEL_OPTIONS = (
     ("grpc.initial_reconnect_backoff_ms", 100),
     ("grpc.min_reconnect_backoff_ms", 100),
@@ -30,8 +34,8 @@ CHANNEL_OPTIONS = (
 
 
 def error_from_rpc(error: grpc.RpcError) -> ForecastError:
-    """A ForecastError from a failed call: status name, details, and the field and Retry-After the
-    server may put in its trailing metadata."""
+    """A ForecastError from a failed call: status name, details, and the field and retry hint the
+    server puts in its trailing metadata."""
     code = error.code() if hasattr(error, "code") else grpc.StatusCode.UNKNOWN
     details = (error.details() if hasattr(error, "details") else None) or str(error)
     trailers = {}
@@ -40,10 +44,11 @@ def error_from_rpc(error: grpc.RpcError) -> ForecastError:
             trailers = {k: v for k, v in (error.trailing_metadata() or ())}
         except Exception:  # an aio error before the call started has none
             trailers = {}
-    field = trailers.get("field") or trailers.get("x-field")
-    retry_after = trailers.get("retry-after")
+    field = trailers.get(FIELD_KEY)
+    if field and details.startswith(field + ": "):
+        details = details[len(field) + 2:]  # the same "field: reason" text as HTTP; keep the reason
     try:
-        retry_after_s = float(retry_after) if retry_after is not None else None
+        retry_after_s = float(trailers[RETRY_AFTER_KEY]) / 1000.0 if RETRY_AFTER_KEY in trailers else None
     except ValueError:
         retry_after_s = None
     return make_error(code.name, details, field=field, retry_after_s=retry_after_s)
