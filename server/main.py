@@ -39,8 +39,15 @@ def _setup_logging(level: str) -> None:
 
 
 async def serve(settings: Settings) -> None:
-    """Run every server on this loop until a stop signal, then shut down in order."""
+    """Run every server on this loop until a stop signal, then shut them all down together."""
     service = ForecastService(settings)
+    loop = asyncio.get_running_loop()
+    stopping = asyncio.Event()
+
+    def on_exit() -> None:  # runs in the signal handler: flag only, the loop does the rest
+        service.begin_shutdown()
+        loop.call_soon_threadsafe(stopping.set)
+
     http = _HttpServer(
         uvicorn.Config(
             create_app(service),
@@ -52,23 +59,31 @@ async def serve(settings: Settings) -> None:
             lifespan="off",
             log_config=None,
         ),
-        on_exit=service.begin_shutdown,
+        on_exit=on_exit,
     )
-    # Coroutines run, in order, after HTTP has stopped and before the executor drains.
+    # Other servers register a coroutine function here that stops them gracefully; they all run,
+    # concurrently with HTTP's own graceful shutdown, once a stop signal arrives.
     stoppers: list[Callable[[], Awaitable[None]]] = []
 
-    # --- gRPC: same loop, same service (server/grpc_api) ----------------------------------------------
-    grpc_server = await start_grpc_server(service, settings)  # binds settings.grpc_host:grpc_port
-    stoppers.append(lambda: grpc_server.stop(settings.shutdown_grace_s))
+    # --- gRPC ---------------------------------------------------------------------------------------
+    # The gRPC server (server/grpc_api) starts here, on this loop and this service:
+    #     from server.grpc_api.server import start_grpc_server
+    #     grpc_server = await start_grpc_server(service, settings)   # binds settings.grpc_port
+    #     stoppers.append(lambda: grpc_server.stop(settings.shutdown_grace_s))
     # -------------------------------------------------------------------------------------------------
 
+    async def stop_others() -> None:
+        await stopping.wait()
+        await asyncio.gather(*(stop() for stop in stoppers))
+
+    others = asyncio.create_task(stop_others(), name="stop-servers")
     loading = asyncio.create_task(service.start(), name="load-models")
     try:
         await http.serve()
     finally:
         service.begin_shutdown()
-        for stop in stoppers:
-            await stop()
+        stopping.set()
+        await others
         if not loading.done():
             loading.cancel()
         drained = await service.close(timeout=settings.shutdown_grace_s)

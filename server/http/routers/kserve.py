@@ -34,8 +34,9 @@ def _server_version() -> str:
         return "0.1.0"
 
 
-def _flag(value: bool) -> Response:
-    return json_response({"ready": value} if value else {"ready": False}, status_code=200 if value else 400)
+def _flag(value: bool, name: str = "ready") -> Response:
+    """A health answer: the status code is the answer (200 true, 400 false); the body repeats it."""
+    return json_response({name: value}, status_code=200 if value else 400)
 
 
 def _described(service, name: str, version: str | None) -> ModelVersion:
@@ -56,7 +57,7 @@ def _described(service, name: str, version: str | None) -> ModelVersion:
 
 @router.get("/v2/health/live", summary="Server liveness (200 live)")
 async def live(request: Request) -> Response:
-    return json_response({"live": True}) if request.app.state.service.live else _flag(False)
+    return _flag(request.app.state.service.live, "live")
 
 
 @router.get("/v2/health/ready", summary="Server readiness (200 ready, 400 warming up or shutting down)")
