@@ -65,11 +65,9 @@ async def serve(settings: Settings) -> None:
     # concurrently with HTTP's own graceful shutdown, once a stop signal arrives.
     stoppers: list[Callable[[], Awaitable[None]]] = []
 
-    # --- gRPC ---------------------------------------------------------------------------------------
-    # The gRPC server (server/grpc_api) starts here, on this loop and this service:
-    #     from server.grpc_api.server import start_grpc_server
-    #     grpc_server = await start_grpc_server(service, settings)   # binds settings.grpc_port
-    #     stoppers.append(lambda: grpc_server.stop(settings.shutdown_grace_s))
+    # --- gRPC: same loop, same service (server/grpc_api) ----------------------------------------------
+    grpc_server = await start_grpc_server(service, settings)  # binds settings.grpc_host:grpc_port
+    stoppers.append(lambda: grpc_server.stop(settings.shutdown_grace_s))
     # -------------------------------------------------------------------------------------------------
 
     async def stop_others() -> None:
