@@ -17,9 +17,14 @@ STORE = REPO / "model_store"
 FIT = REPO / "tests" / "fixtures" / "comad_cabinet_robot_fit.json"
 
 
+def fit_base_pose() -> list[float]:
+    return json.loads(FIT.read_text())["base_pose_xyz_qxyzw"]
+
+
 @pytest.fixture(scope="module")
 def server():
-    with run_server() as srv:
+    # the server's default robot base is where the snapshot's robot stood
+    with run_server(env={"INTERACT_ROBOT_BASE_POSE": ",".join(map(str, fit_base_pose()))}) as srv:
         yield srv
 
 
@@ -168,6 +173,15 @@ def test_joint_positions_give_the_same_forecast_as_their_keypoints(client, comad
     served = np.array(response.json()["forecasts"][0]["human_future"])
     expected = direct("interact", comad_window.human_history, history_keypoints, goal_keypoints[None])[0]
     np.testing.assert_allclose(served, expected, atol=1e-5)
+
+    # without robot_base_pose the server's configured default applies (here: the same pose)
+    by_default = {k: v for k, v in by_joints.items() if k != "robot_base_pose"}
+    again = client.post("/v1/forecast", json=by_default).json()
+    np.testing.assert_allclose(np.array(again["forecasts"][0]["human_future"]), served, atol=1e-6)
+    elsewhere = client.post(
+        "/v1/forecast", json={**by_joints, "robot_base_pose": {"position": [0, 0, 0], "quaternion": [0, 0, 0, 1]}}
+    ).json()
+    assert np.abs(np.array(elsewhere["forecasts"][0]["human_future"]) - served).max() > 1e-4
 
 
 def test_ee_pose_candidate_equals_its_joint_positions(client, comad_window, fit):
