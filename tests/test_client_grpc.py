@@ -197,3 +197,41 @@ def test_stream_resends_history_after_the_server_is_killed(comad_window):
     finally:
         stream.close()
         client.close()
+
+
+@needs_snapshot
+def test_async_stream_forecasts_and_reconnects():
+    """The asyncio stream helper: forecasts, then the same resend-after-restart as the blocking one."""
+    episode = load_episode(SNAPSHOT)
+    port = free_port()
+
+    async def ok_for(stream, t, timeout):
+        end = time.monotonic() + timeout
+        while time.monotonic() < end:
+            update = await stream.get(timeout=0.5)
+            if update is not None and update.ok and update.observation_t >= t - 1e-9:
+                return update
+        return None
+
+    async def main():
+        async with AsyncForecastClient.grpc(f"127.0.0.1:{port}") as client:
+            with run_server(args=["--grpc-port", str(port)]) as first:
+                stream = client.stream(candidates={"hold": episode.robot[0]}, max_rate_hz=15, reconnect_timeout_s=90)
+                for i in range(130):
+                    stream.push(float(episode.times[i]), episode.human[i], robot_keypoints=episode.robot[i])
+                before = await ok_for(stream, 1.0, 15)
+                first.process.kill()
+                first.process.wait(10)
+            await asyncio.sleep(0.3)
+            with run_server(args=["--grpc-port", str(port)]):
+                t = float(episode.times[131])
+                for i in range(131, 141):  # 1/12 s of new motion: one of these is due at 15 Hz
+                    stream.push(float(episode.times[i]), episode.human[i], robot_keypoints=episode.robot[i])
+                after = await ok_for(stream, t, 60)
+                await stream.close()
+            return before, after, stream.reconnects
+
+    before, after, reconnects = asyncio.run(main())
+    assert before is not None and before.forecast.futures().shape == (1, 15, 9, 3)
+    assert after is not None and float(episode.times[131]) <= after.observation_t <= float(episode.times[140])
+    assert reconnects >= 1

@@ -13,7 +13,7 @@ from .errors import (
     DeadlineExceeded, ForecastError, InvalidRequest, NotFound, Overloaded, Unauthenticated, Unavailable,
 )
 from .retry import NO_RETRY, RetryPolicy
-from .stream import ForecastStream, StreamUpdate
+from .stream import AsyncForecastStream, ForecastStream, StreamUpdate
 from .types import (
     HUMAN_JOINTS, ROBOT_KEYPOINTS, Candidate, CandidateForecast, ForecastRequest, ForecastResult, Health,
     JointCandidate, KeypointCandidate, ModelInfo, Pose, PoseCandidate, RobotHistory, Timing,
@@ -22,7 +22,7 @@ from .types import (
 __version__ = "0.1.0"
 
 __all__ = [
-    "AsyncForecastClient", "ForecastClient", "ForecastStream", "StreamUpdate", "RetryPolicy", "NO_RETRY",
+    "AsyncForecastClient", "ForecastClient", "ForecastStream", "AsyncForecastStream", "StreamUpdate", "RetryPolicy", "NO_RETRY",
     "ForecastError", "InvalidRequest", "NotFound", "Overloaded", "Unavailable", "DeadlineExceeded",
     "Unauthenticated", "Candidate", "KeypointCandidate", "JointCandidate", "PoseCandidate", "Pose",
     "RobotHistory", "ForecastRequest", "ForecastResult", "CandidateForecast", "Timing", "ModelInfo", "Health",

@@ -84,7 +84,8 @@ class ForecastClient:
         return call_with_retry(lambda d, n: self.transport.models(d), self.retry, self._deadline(deadline_s))
 
     def stream(self, candidates=None, **settings):
-        """A `ForecastStream` (gRPC only): push observations, read forecasts; see `stream.py`."""
+        """A `ForecastStream` (gRPC only): push observations, read forecasts; see `stream.py`.
+        Settings: model, version, max_rate_hz, max_gap_s, robot_base_pose, keep_s, reconnect_timeout_s."""
         if not isinstance(self.transport, GrpcTransport):
             raise TypeError("streaming needs the gRPC transport: use ForecastClient.grpc(...)")
         from .stream import ForecastStream
@@ -155,6 +156,14 @@ class AsyncForecastClient:
             return await self.transport.models(d)
 
         return await acall_with_retry(attempt, self.retry, self._deadline(deadline_s))
+
+    def stream(self, candidates=None, **settings):
+        """An `AsyncForecastStream` (gRPC only); call it inside the running event loop."""
+        if not isinstance(self.transport, AsyncGrpcTransport):
+            raise TypeError("streaming needs the gRPC transport: use AsyncForecastClient.grpc(...)")
+        from .stream import AsyncForecastStream
+
+        return AsyncForecastStream(self.transport, candidates=candidates, **settings)
 
     async def close(self) -> None:
         await self.transport.close()

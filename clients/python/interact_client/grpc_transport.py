@@ -154,5 +154,9 @@ class AsyncGrpcTransport(_Base):
         reply = await self._call(self.stub.ListModels, pb.ListModelsRequest(), deadline)
         return [wire_proto.model_info(m) for m in reply.models]
 
+    def stream_call(self, requests):
+        """Open `StreamForecast` on an async iterator of StreamRequest; the stream helper's hook."""
+        return self.stub.StreamForecast(requests, metadata=self.metadata)
+
     async def close(self) -> None:
         await self.channel.close()

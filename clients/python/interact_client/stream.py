@@ -1,4 +1,4 @@
-"""A `StreamForecast` session that survives dropped connections.
+"""`StreamForecast` sessions that survive dropped connections, blocking or asyncio.
 
 The planner pushes observations as its sensors deliver them and reads forecasts as they come back:
 
@@ -10,12 +10,13 @@ The server forecasts from the history of *this* stream, so a reconnect alone wou
 empty history and the planner would be blind for a second. The helper therefore keeps the last
 second of observations and, after a drop, opens a new stream and sends settings, candidates and that
 history again before anything new; answers to the re-sent part that the caller already has are not
-delivered twice. A reader thread does the receiving and reconnecting, so `push` never blocks on the
-network.
+delivered twice. The receiving and reconnecting run in the background (a thread, or an asyncio
+task), so `push` never waits for the network.
 """
 
 from __future__ import annotations
 
+import asyncio
 import collections
 import queue
 import threading
@@ -34,6 +35,7 @@ from .types import ForecastResult, Pose, as_array, candidate_list
 
 # A dropped stream is worth reopening for these; anything else (a bad request, unknown model) is not.
 RECONNECT_CODES = frozenset({"UNAVAILABLE", "RESOURCE_EXHAUSTED", "CANCELLED", "ABORTED", "INTERNAL", "UNKNOWN"})
+RECONNECT_BACKOFF = RetryPolicy(max_attempts=1_000_000, initial_backoff_s=0.05, max_backoff_s=0.5)
 _END = object()
 
 
@@ -54,128 +56,178 @@ class StreamUpdate:
         return self.status == "OK" and self.forecast is not None
 
 
-@dataclass(frozen=True)
-class _Observation:
-    t: float
-    message: pb.Observation
-
-
 def _status_name(code: int) -> str:
     return pb.StreamStatusCode.Name(code).removeprefix("STREAM_STATUS_")
 
 
-class ForecastStream:
-    """Observations in, forecasts out, over one gRPC `StreamForecast` call at a time."""
+def candidate_set(candidates) -> pb.CandidateSet:
+    return pb.CandidateSet(candidates=[wire_proto.candidate(c) for c in candidate_list(candidates)])
 
-    def __init__(self, transport, *, candidates=None, model: str | None = None, version: int | None = None,
-                 max_rate_hz: float = 0.0, max_gap_s: float = 0.0, robot_base_pose=None, keep_s: float = 1.0,
-                 reconnect_timeout_s: float = 10.0, retry: RetryPolicy | None = None):
-        self.transport = transport
+
+def observation(t: float, human, robot=None, *, robot_keypoints=None, robot_joints=None) -> pb.Observation:
+    """An Observation message: human [9, 3]; robot keypoints [2, 3] or joint angles [7] (`robot` is
+    either, told apart by its shape)."""
+    if robot is not None:
+        if np.shape(robot) == (7,):
+            robot_joints = robot
+        else:
+            robot_keypoints = robot
+    message = pb.Observation(t=float(t), human=wire_proto.tensor(as_array(human, (9, 3), "human")))
+    if robot_keypoints is not None:
+        message.robot_keypoints.CopyFrom(wire_proto.tensor(as_array(robot_keypoints, (2, 3), "robot_keypoints")))
+    elif robot_joints is not None:
+        message.robot_joint_positions.CopyFrom(wire_proto.tensor(as_array(robot_joints, (7,), "robot_joints")))
+    else:
+        raise ValueError("push: give the robot as keypoints [2, 3] or joint angles [7]")
+    return message
+
+
+class StreamState:
+    """What a stream must remember to be re-opened: settings, candidates and the last `keep_s` of
+    observations; and which answers of a re-opened stream are about re-sent messages. No I/O."""
+
+    def __init__(self, *, candidates=None, model: str | None = None, version: int | None = None,
+                 max_rate_hz: float = 0.0, max_gap_s: float = 0.0, robot_base_pose=None, keep_s: float = 1.0):
         self.settings = pb.StreamSettings(
             model=model or "", version=int(version or 0), max_rate_hz=float(max_rate_hz), max_gap_s=float(max_gap_s)
         )
         if robot_base_pose is not None:
             self.settings.robot_base_pose.CopyFrom(wire_proto.pose(Pose.of(robot_base_pose, "robot_base_pose")))
         self.keep_s = float(keep_s)
-        self.reconnect_timeout_s = float(reconnect_timeout_s)
-        self.retry = retry or RetryPolicy(max_attempts=1_000_000, initial_backoff_s=0.05, max_backoff_s=0.5)
+        self.candidates = None if candidates is None else candidate_set(candidates)
+        self.history: collections.deque[pb.Observation] = collections.deque()
+        self.replayed = 0  # messages at the head of the current connection that are re-sends
+        self.answered_t = -float("inf")  # newest observation time already delivered
+
+    def set_candidates(self, candidates) -> pb.StreamRequest:
+        self.candidates = candidate_set(candidates)
+        return pb.StreamRequest(candidate_set=self.candidates)
+
+    def record(self, message: pb.Observation, candidates=None) -> pb.StreamRequest:
+        """Keep one observation (times must increase) and return the message that sends it."""
+        if self.history and message.t <= self.history[-1].t:
+            raise ValueError(f"push: t={message.t} is not after the previous observation (t={self.history[-1].t})")
+        new_set = None if candidates is None else candidate_set(candidates)
+        self.history.append(message)
+        cut = message.t - self.keep_s  # keep `keep_s`, plus the one observation just before it
+        while len(self.history) > 1 and self.history[1].t <= cut:
+            self.history.popleft()
+        if new_set is not None:
+            self.candidates = new_set
+        return pb.StreamRequest(candidate_set=new_set, observation=message)
+
+    def opening(self) -> list[pb.StreamRequest]:
+        """What a new connection sends first: settings with candidates, then the kept history."""
+        first = pb.StreamRequest(settings=self.settings)
+        if self.candidates is not None:
+            first.candidate_set.CopyFrom(self.candidates)
+        messages = [first] + [pb.StreamRequest(observation=o) for o in self.history]
+        self.replayed = len(messages)
+        return messages
+
+    def update(self, response: pb.StreamResponse) -> StreamUpdate | None:
+        """The caller's view of one response; None for what re-sending made the server say again."""
+        t = float(response.observation_t)
+        status = _status_name(response.status.code)
+        if response.message_index < self.replayed and (status != "OK" or t <= self.answered_t):
+            return None
+        forecast = wire_proto.forecast_result(response.forecast) if status == "OK" else None
+        if forecast is not None:
+            self.answered_t = max(self.answered_t, t)
+        return StreamUpdate(status=status, observation_t=t, forecast=forecast, skipped=int(response.skipped),
+                            field=response.status.field, message=response.status.message,
+                            received_at=time.monotonic())
+
+
+class _Reconnects:
+    """When to give up: after `timeout_s` without a working connection, or on a non-transient error."""
+
+    def __init__(self, timeout_s: float, backoff: RetryPolicy):
+        self.timeout_s = timeout_s
+        self.backoff = backoff
+        self.down_since: float | None = None
+        self.attempt = 0
+        self.answered = 0  # connections the server answered on
+
+    def connected(self) -> int:
+        """A connection answered; return how many re-opened connections have (the reconnects)."""
+        self.answered += 1
+        self.down_since, self.attempt = None, 0
+        return self.answered - 1
+
+    def failed(self, error: ForecastError) -> float | ForecastError:
+        """The pause before the next try, or the error that ends the stream."""
+        if error.code not in RECONNECT_CODES:
+            return error
+        self.down_since = self.down_since or time.monotonic()
+        if time.monotonic() - self.down_since > self.timeout_s:
+            return make_error(error.code, f"no connection for {self.timeout_s:.1f} s: {error.message}")
+        self.attempt += 1
+        return self.backoff.backoff_s(self.attempt)
+
+
+class ForecastStream:
+    """Observations in, forecasts out, over one gRPC `StreamForecast` call at a time (blocking API;
+    a reader thread receives and reconnects)."""
+
+    def __init__(self, transport, *, reconnect_timeout_s: float = 10.0, retry: RetryPolicy | None = None,
+                 **settings):
+        self.transport = transport
+        self.state = StreamState(**settings)
         self.reconnects = 0  # connections re-opened after a drop that the server answered on
-        self.sent = 0
+        self.connected = threading.Event()
+        self._policy = _Reconnects(reconnect_timeout_s, retry or RECONNECT_BACKOFF)
         self._lock = threading.Lock()
-        self._history: collections.deque[_Observation] = collections.deque()
-        self._candidates: pb.CandidateSet | None = None
         self._requests: queue.Queue | None = None
-        self._replayed = 0  # messages at the head of the current connection that are re-sends
-        self._answered_t = -float("inf")  # newest observation time already delivered
         self._updates: queue.Queue = queue.Queue()
         self._closing = threading.Event()
         self._call = None
-        self.connected = threading.Event()
-        if candidates is not None:
-            self._candidates = self._candidate_set(candidates)
         self._thread = threading.Thread(target=self._run, name="interact-stream", daemon=True)
         self._thread.start()
 
     # --- the caller's side ----------------------------------------------------------------------
 
-    @staticmethod
-    def _candidate_set(candidates) -> pb.CandidateSet:
-        return pb.CandidateSet(candidates=[wire_proto.candidate(c) for c in candidate_list(candidates)])
-
     def set_candidates(self, candidates) -> None:
         """Replace the candidate set; it applies to the next observation on."""
-        message = self._candidate_set(candidates)
         with self._lock:
-            self._candidates = message
-            self._send(pb.StreamRequest(candidate_set=message))
+            self._send(self.state.set_candidates(candidates))
 
     def push(self, t: float, human, robot=None, *, robot_keypoints=None, robot_joints=None, candidates=None) -> None:
-        """Send one observation: human joints [9, 3] and robot keypoints [2, 3] or joint angles [7]
-        (`robot` is either, told apart by shape). `candidates`, if given, replace the set first."""
-        if robot is not None:
-            if np.shape(robot) == (7,):
-                robot_joints = robot
-            else:
-                robot_keypoints = robot
-        observation = pb.Observation(t=float(t), human=wire_proto.tensor(as_array(human, (9, 3), "human")))
-        if robot_keypoints is not None:
-            observation.robot_keypoints.CopyFrom(wire_proto.tensor(as_array(robot_keypoints, (2, 3), "robot_keypoints")))
-        elif robot_joints is not None:
-            observation.robot_joint_positions.CopyFrom(wire_proto.tensor(as_array(robot_joints, (7,), "robot_joints")))
-        else:
-            raise ValueError("push: give the robot as keypoints [2, 3] or joint angles [7]")
-        candidate_set = None if candidates is None else self._candidate_set(candidates)
+        """Send one observation: human joints [9, 3] and robot keypoints [2, 3] or joint angles [7].
+        `candidates`, if given, replace the set first (in the same message)."""
+        message = observation(t, human, robot, robot_keypoints=robot_keypoints, robot_joints=robot_joints)
         with self._lock:
-            if self._history and float(t) <= self._history[-1].t:
-                raise ValueError(f"push: t={t} is not after the previous observation (t={self._history[-1].t})")
-            self._history.append(_Observation(float(t), observation))
-            self._trim()
-            if candidate_set is not None:
-                self._candidates = candidate_set
-            self._send(pb.StreamRequest(candidate_set=candidate_set, observation=observation))
-
-    def _trim(self) -> None:
-        """Keep the last `keep_s` of observations plus the one just before (the window's left edge)."""
-        cut = self._history[-1].t - self.keep_s
-        while len(self._history) > 1 and self._history[1].t <= cut:
-            self._history.popleft()
+            self._send(self.state.record(message, candidates))
 
     def _send(self, message: pb.StreamRequest) -> None:
-        if self._requests is not None:  # while disconnected, the history is what gets sent later
+        if self._requests is not None:  # while disconnected, the kept history is what gets sent later
             self._requests.put(message)
-            self.sent += 1
 
     def get(self, timeout: float | None = None) -> StreamUpdate | None:
-        """The next update, or None after `timeout` seconds or once the stream is closed.
+        """The next update, or None after `timeout` seconds or once the stream has ended.
         Raises the ForecastError that ended the stream, if one did."""
         try:
-            item = self._updates.get(timeout=timeout)
+            item = self._updates.get(timeout=timeout) if timeout != 0 else self._updates.get_nowait()
         except queue.Empty:
             return None
-        if item is _END:
+        if item is _END or isinstance(item, ForecastError):
             self._updates.put(_END)  # later calls see the end too
+            if item is not _END:
+                raise item
             return None
-        if isinstance(item, ForecastError):
-            self._updates.put(_END)
-            raise item
         return item
 
     def latest(self, timeout: float | None = None) -> StreamUpdate | None:
-        """The newest forecast received so far (older queued updates are dropped): for a planner
-        that only ever acts on the freshest answer."""
-        newest = None
-        update = self.get(timeout=timeout)
+        """The newest forecast received so far, dropping older queued updates: for a planner that
+        only ever acts on the freshest answer."""
+        newest, update = None, self.get(timeout=timeout)
         while update is not None:
-            if update.ok:
-                newest = update
+            newest = update if update.ok else newest
             update = self.get(timeout=0)
         return newest
 
     def __iter__(self):
-        while True:
-            update = self.get()
-            if update is None:
-                return
+        while (update := self.get()) is not None:
             yield update
 
     def close(self, timeout_s: float = 5.0) -> None:
@@ -197,81 +249,151 @@ class ForecastStream:
 
     # --- the reader thread ----------------------------------------------------------------------
 
-    def _open(self) -> queue.Queue:
-        """A fresh request queue holding settings, candidates and the kept history, in that order."""
-        requests: queue.Queue = queue.Queue()
-        with self._lock:
-            first = pb.StreamRequest(settings=self.settings)
-            if self._candidates is not None:
-                first.candidate_set.CopyFrom(self._candidates)
-            requests.put(first)
-            for observation in self._history:
-                requests.put(pb.StreamRequest(observation=observation.message))
-            self._replayed = requests.qsize()
-            self._requests = requests
-        return requests
-
     @staticmethod
     def _messages(requests: queue.Queue):
-        while True:
-            message = requests.get()
-            if message is _END:
-                return
+        while (message := requests.get()) is not _END:
             yield message
 
-    def _deliver(self, response: pb.StreamResponse) -> None:
-        replay = response.message_index < self._replayed
-        t = float(response.observation_t)
-        status = _status_name(response.status.code)
-        if replay and (status != "OK" or t <= self._answered_t):
-            return  # the caller already has this, or it is about re-sent history filling up
-        forecast = wire_proto.forecast_result(response.forecast) if status == "OK" else None
-        if status == "OK":
-            self._answered_t = max(self._answered_t, t)
-        self._updates.put(StreamUpdate(
-            status=status, observation_t=t, forecast=forecast, skipped=int(response.skipped),
-            field=response.status.field, message=response.status.message, received_at=time.monotonic(),
-        ))
-
     def _run(self) -> None:
-        down_since = None
-        attempt = 0
-        answered_connections = 0
         try:
             while not self._closing.is_set():
-                requests = self._open()
-                error = None
+                requests: queue.Queue = queue.Queue()
+                with self._lock:
+                    for message in self.state.opening():
+                        requests.put(message)
+                    self._requests = requests
                 try:
                     self._call = self.transport.stream_call(self._messages(requests))
                     for response in self._call:
                         if not self.connected.is_set():
                             self.connected.set()
-                            answered_connections += 1
-                            self.reconnects = answered_connections - 1
-                            down_since, attempt = None, 0
-                        self._deliver(response)
-                    if self._closing.is_set():
-                        return
+                            self.reconnects = self._policy.connected()
+                        with self._lock:
+                            update = self.state.update(response)
+                        if update is not None:
+                            self._updates.put(update)
                     error = make_error("UNAVAILABLE", "the server ended the stream")
                 except grpc.RpcError as rpc_error:
-                    if self._closing.is_set():
-                        return
                     error = error_from_rpc(rpc_error)
                 finally:
                     self.connected.clear()
                     with self._lock:
                         self._requests = None
                     requests.put(_END)  # release the old request generator
-                if error.code not in RECONNECT_CODES:
-                    self._updates.put(error)
+                if self._closing.is_set():
                     return
-                down_since = down_since or time.monotonic()
-                if time.monotonic() - down_since > self.reconnect_timeout_s:
-                    self._updates.put(make_error(
-                        error.code, f"no connection for {self.reconnect_timeout_s:.1f} s: {error.message}"
-                    ))
+                pause = self._policy.failed(error)
+                if isinstance(pause, ForecastError):
+                    self._updates.put(pause)
                     return
-                attempt += 1
-                self._closing.wait(self.retry.backoff_s(attempt))
+                self._closing.wait(pause)
         finally:
             self._updates.put(_END)
+
+
+class AsyncForecastStream:
+    """The same session for asyncio code; create it with `AsyncForecastClient.stream(...)` inside a
+    running event loop. `push` and `set_candidates` are plain calls (they only enqueue)."""
+
+    def __init__(self, transport, *, reconnect_timeout_s: float = 10.0, retry: RetryPolicy | None = None,
+                 **settings):
+        self.transport = transport
+        self.state = StreamState(**settings)
+        self.reconnects = 0
+        self.connected = asyncio.Event()
+        self._policy = _Reconnects(reconnect_timeout_s, retry or RECONNECT_BACKOFF)
+        self._requests: asyncio.Queue | None = None
+        self._updates: asyncio.Queue = asyncio.Queue()
+        self._closing = asyncio.Event()
+        self._call = None
+        self._task = asyncio.get_running_loop().create_task(self._run(), name="interact-stream")
+
+    def set_candidates(self, candidates) -> None:
+        self._send(self.state.set_candidates(candidates))
+
+    def push(self, t: float, human, robot=None, *, robot_keypoints=None, robot_joints=None, candidates=None) -> None:
+        message = observation(t, human, robot, robot_keypoints=robot_keypoints, robot_joints=robot_joints)
+        self._send(self.state.record(message, candidates))
+
+    def _send(self, message: pb.StreamRequest) -> None:
+        if self._requests is not None:
+            self._requests.put_nowait(message)
+
+    async def get(self, timeout: float | None = None) -> StreamUpdate | None:
+        try:
+            item = await asyncio.wait_for(self._updates.get(), timeout) if timeout != 0 else self._updates.get_nowait()
+        except (asyncio.TimeoutError, asyncio.QueueEmpty):
+            return None
+        if item is _END or isinstance(item, ForecastError):
+            self._updates.put_nowait(_END)
+            if item is not _END:
+                raise item
+            return None
+        return item
+
+    def __aiter__(self):
+        return self
+
+    async def __anext__(self) -> StreamUpdate:
+        update = await self.get()
+        if update is None:
+            raise StopAsyncIteration
+        return update
+
+    async def close(self, timeout_s: float = 5.0) -> None:
+        self._closing.set()
+        if self._requests is not None:
+            self._requests.put_nowait(_END)
+        try:
+            await asyncio.wait_for(asyncio.shield(self._task), timeout_s)
+        except asyncio.TimeoutError:
+            if self._call is not None:
+                self._call.cancel()
+            self._task.cancel()
+
+    async def __aenter__(self) -> "AsyncForecastStream":
+        return self
+
+    async def __aexit__(self, *exc) -> None:
+        await self.close()
+
+    @staticmethod
+    async def _messages(requests: asyncio.Queue):
+        while (message := await requests.get()) is not _END:
+            yield message
+
+    async def _run(self) -> None:
+        try:
+            while not self._closing.is_set():
+                requests: asyncio.Queue = asyncio.Queue()
+                for message in self.state.opening():
+                    requests.put_nowait(message)
+                self._requests = requests
+                try:
+                    self._call = self.transport.stream_call(self._messages(requests))
+                    async for response in self._call:
+                        if not self.connected.is_set():
+                            self.connected.set()
+                            self.reconnects = self._policy.connected()
+                        update = self.state.update(response)
+                        if update is not None:
+                            self._updates.put_nowait(update)
+                    error = make_error("UNAVAILABLE", "the server ended the stream")
+                except grpc.RpcError as rpc_error:
+                    error = error_from_rpc(rpc_error)
+                finally:
+                    self.connected.clear()
+                    self._requests = None
+                    requests.put_nowait(_END)
+                if self._closing.is_set():
+                    return
+                pause = self._policy.failed(error)
+                if isinstance(pause, ForecastError):
+                    self._updates.put_nowait(pause)
+                    return
+                try:
+                    await asyncio.wait_for(self._closing.wait(), pause)
+                except asyncio.TimeoutError:
+                    pass
+        finally:
+            self._updates.put_nowait(_END)
