@@ -19,7 +19,7 @@ ENV_PREFIX = "INTERACT_"
 
 
 def _parse_pose(text: str) -> tuple[float, ...] | None:
-    """"x,y,z,qx,qy,qz,qw" (quaternion xyzw) or "" / "none" for the world origin."""
+    """A pose "x,y,z,qx,qy,qz,qw" (quaternion xyzw), or "" / "none" for the world origin."""
     text = text.strip()
     if text.lower() in ("", "none", "identity"):
         return None
@@ -93,8 +93,15 @@ class Settings:
 
     def validate(self) -> "Settings":
         """Refuse settings that cannot work, naming the setting."""
-        positive = ("max_candidates", "max_batch", "workers", "ort_intra_threads", "ort_inter_threads", "max_body_bytes",
-                    "max_streams")
+        positive = (
+            "max_candidates",
+            "max_batch",
+            "workers",
+            "ort_intra_threads",
+            "ort_inter_threads",
+            "max_body_bytes",
+            "max_streams",
+        )
         for name in positive:
             if getattr(self, name) < 1:
                 raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")

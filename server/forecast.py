@@ -1,6 +1,6 @@
 """The forecasting service: the domain logic every protocol calls, and the runtime's lifecycle.
 
-A protocol adapter (HTTP in ``server.http``, gRPC in ``server.grpc``) does three things only: decode
+A protocol adapter (HTTP in ``server.http``, gRPC in ``server.grpc_api``) does three things only: decode
 its wire format into plain Python/numpy values, call one method here, encode the answer. Everything
 else (model lookup, validation, kinematics, queueing, deadlines, clearance, ranking, metrics and
 statistics) happens here, the same for every protocol.
@@ -108,7 +108,11 @@ class Timing:
     total_ms: float
 
     def to_document(self) -> dict[str, float]:
-        return {"queue": round(self.queue_ms, 3), "compute": round(self.compute_ms, 3), "total": round(self.total_ms, 3)}
+        return {
+            "queue": round(self.queue_ms, 3),
+            "compute": round(self.compute_ms, 3),
+            "total": round(self.total_ms, 3),
+        }
 
 
 @dataclass
@@ -281,7 +285,9 @@ class ForecastService:
             log.error("model %s version %d failed its warm-up: %s", entry.name, entry.version, error)
             entry.set_state(LoadState.FAILED, f"warm-up failed: {error}")
             return
-        log.info("model %s version %d warmed up in %.0f ms", entry.name, entry.version, (time.perf_counter() - started) * 1e3)
+        log.info(
+            "model %s version %d warmed up in %.0f ms", entry.name, entry.version, (time.perf_counter() - started) * 1e3
+        )
 
     @property
     def live(self) -> bool:
@@ -374,7 +380,7 @@ class ForecastService:
         v.obj(document, "", allowed=REQUEST_FIELDS, required=("human_history", "robot_history", "candidates"))
         card = model.card
         bound = self.settings.max_coordinate_m
-        history, joints, keypoints = card.history_frames, len(card.human_joints), len(card.robot_keypoints)
+        history, joints = card.history_frames, len(card.human_joints)
 
         deadline_ms = document.get("deadline_ms")
         if deadline_ms is None:
@@ -412,7 +418,7 @@ class ForecastService:
             (isinstance(version, int) and not isinstance(version, bool) and version >= 1)
             or (isinstance(version, str) and (version.isdigit() or version == "latest"))
         ):
-            raise InvalidInput("version", f"must be a positive integer or \"latest\", got {version!r}")
+            raise InvalidInput("version", f'must be a positive integer or "latest", got {version!r}')
         return self.resolve(name, version)
 
     def _base_pose(self, value: Any):
@@ -432,7 +438,9 @@ class ForecastService:
                 except ImportError as error:  # pinocchio missing: keypoint inputs still work
                     raise InvalidInput(field, f"not supported by this server (no kinematics: {error})") from None
                 if len(card.robot_keypoints) != 2 or offsets is None:
-                    raise InvalidInput(field, f"not supported for model {card.name!r}: its card gives no keypoint offsets")
+                    raise InvalidInput(
+                        field, f"not supported for model {card.name!r}: its card gives no keypoint offsets"
+                    )
                 kinematics = FrankaKinematics(self.settings.robot, keypoint_offsets_m=offsets)
                 self._kinematics[key] = kinematics
         return kinematics
@@ -441,7 +449,9 @@ class ForecastService:
         """Kinematics outputs obey the same coordinate bound as keypoints given directly."""
         bound = self.settings.max_coordinate_m
         if not np.all(np.abs(keypoints) <= bound):
-            raise InvalidInput(field, f"puts the robot beyond the {bound:g} m bound on coordinates (check robot_base_pose)")
+            raise InvalidInput(
+                field, f"puts the robot beyond the {bound:g} m bound on coordinates (check robot_base_pose)"
+            )
         return np.ascontiguousarray(keypoints, dtype=np.float32)
 
     def _robot_history(self, value: Any, card: ModelCard, base_pose) -> np.ndarray:
@@ -458,7 +468,13 @@ class ForecastService:
                 bound=self.settings.max_coordinate_m,
             )
         kinematics = self.kinematics(card, field)
-        q = v.array(value["joint_positions"], (history, N_ARM_JOINTS), field, names=("frames", "joint positions (rad)"), dtype=np.float64)
+        q = v.array(
+            value["joint_positions"],
+            (history, N_ARM_JOINTS),
+            field,
+            names=("frames", "joint positions (rad)"),
+            dtype=np.float64,
+        )
         points = kinematics.keypoints_from_joints(q, base_pose, field=field, base_field="robot_base_pose")
         return self._bounded(points, field)
 
@@ -491,7 +507,9 @@ class ForecastService:
             rows = groups["keypoints"]
 
             def one(i: int) -> np.ndarray:
-                return v.array(value[i]["keypoints"], (keypoints, 3), f"candidates[{i}].keypoints", names=names, bound=bound)
+                return v.array(
+                    value[i]["keypoints"], (keypoints, 3), f"candidates[{i}].keypoints", names=names, bound=bound
+                )
 
             out[rows] = _all_or_first_error(
                 lambda: v.array([value[i]["keypoints"] for i in rows], (len(rows), keypoints, 3), "", bound=bound),
@@ -504,12 +522,20 @@ class ForecastService:
 
             def one(i: int) -> np.ndarray:
                 field = f"candidates[{i}].joint_positions"
-                q = v.array(value[i]["joint_positions"], (N_ARM_JOINTS,), field, names=("joint positions (rad)",), dtype=np.float64)
+                q = v.array(
+                    value[i]["joint_positions"],
+                    (N_ARM_JOINTS,),
+                    field,
+                    names=("joint positions (rad)",),
+                    dtype=np.float64,
+                )
                 points = kinematics.keypoints_from_joints(q, base_pose, field=field, base_field="robot_base_pose")
                 return self._bounded(points[0], field)
 
             def batch() -> np.ndarray:
-                q = v.array([value[i]["joint_positions"] for i in rows], (len(rows), N_ARM_JOINTS), "", dtype=np.float64)
+                q = v.array(
+                    [value[i]["joint_positions"] for i in rows], (len(rows), N_ARM_JOINTS), "", dtype=np.float64
+                )
                 return self._bounded(kinematics.keypoints_from_joints(q, base_pose), "")
 
             out[rows] = _all_or_first_error(batch, rows, one)
@@ -587,7 +613,9 @@ class ForecastService:
         known_outputs = [spec.name for spec in card.outputs]
         for i, name in enumerate(outputs or ()):
             if name not in known_outputs:
-                raise InvalidInput(f"outputs[{i}].name", f"unknown output {name!r}; the model has {', '.join(known_outputs)}")
+                raise InvalidInput(
+                    f"outputs[{i}].name", f"unknown output {name!r}; the model has {', '.join(known_outputs)}"
+                )
         for name in tensors:
             if name not in declared:
                 raise InvalidInput(f"inputs.{name}", f"unknown input; model {card.name!r} takes {', '.join(declared)}")
@@ -608,7 +636,9 @@ class ForecastService:
             elif shape[0] != batch:
                 raise InvalidInput(f"{field}.shape", f"has batch {shape[0]}, other inputs have {batch}")
             if spec.name == "candidates" and not 1 <= shape[1] <= self.settings.max_candidates:
-                raise InvalidInput(f"{field}.shape", f"has {shape[1]} candidates; 1 to {self.settings.max_candidates} allowed")
+                raise InvalidInput(
+                    f"{field}.shape", f"has {shape[1]} candidates; 1 to {self.settings.max_candidates} allowed"
+                )
             feeds[spec.name] = v.array(tensor, shape, field, bound=self.settings.max_coordinate_m)
         if not 1 <= batch <= self.settings.max_batch:
             raise InvalidInput("inputs", f"batch of {batch}; 1 to {self.settings.max_batch} allowed")
@@ -671,7 +701,9 @@ class ForecastService:
 
     # --- recording ---------------------------------------------------------------------------------------
 
-    def record_failure(self, error: BaseException, protocol: str, received: float, model: ModelVersion | None = None) -> None:
+    def record_failure(
+        self, error: BaseException, protocol: str, received: float, model: ModelVersion | None = None
+    ) -> None:
         """Count a request that failed before reaching this service (e.g. a body that is not JSON)."""
         self._record_failure(error, model, protocol, received)
 
@@ -711,7 +743,12 @@ class ForecastService:
         )
 
     def _record_tensor_success(
-        self, model: ModelVersion, feeds: Mapping[str, np.ndarray], execution: ExecutionResult, protocol: str, received: float
+        self,
+        model: ModelVersion,
+        feeds: Mapping[str, np.ndarray],
+        execution: ExecutionResult,
+        protocol: str,
+        received: float,
     ) -> Timing:
         total = time.monotonic() - received
         candidates = feeds["candidates"]

@@ -17,14 +17,37 @@ from __future__ import annotations
 
 from typing import Callable
 
-from prometheus_client import CollectorRegistry, Counter, Gauge, Histogram, disable_created_metrics, generate_latest
-from prometheus_client import CONTENT_TYPE_LATEST  # noqa: F401  (re-exported for the /metrics route)
+from prometheus_client import (
+    CONTENT_TYPE_LATEST,  # noqa: F401  (re-exported for the /metrics route)
+    CollectorRegistry,
+    Counter,
+    Gauge,
+    Histogram,
+    disable_created_metrics,
+    generate_latest,
+)
 
 from server.model_store import LoadState, ModelVersion
 
 # Seconds: the hot path lives between 1 ms and 100 ms.
 LATENCY_BUCKETS_S = (
-    0.0005, 0.001, 0.002, 0.003, 0.005, 0.0075, 0.01, 0.015, 0.02, 0.03, 0.05, 0.075, 0.1, 0.25, 0.5, 1.0, 2.5,
+    0.0005,
+    0.001,
+    0.002,
+    0.003,
+    0.005,
+    0.0075,
+    0.01,
+    0.015,
+    0.02,
+    0.03,
+    0.05,
+    0.075,
+    0.1,
+    0.25,
+    0.5,
+    1.0,
+    2.5,
 )
 CANDIDATE_BUCKETS = (1, 2, 4, 8, 16, 32, 64, 128, 256, 512, 1024)
 
@@ -80,7 +103,9 @@ class Metrics:
         self.ready = Gauge("interact_server_ready", "1 when the server is ready for requests", registry=r)
         self._children: dict[tuple, tuple] = {}
 
-    def bind(self, *, queue_depth: Callable[[], float], in_flight: Callable[[], float], ready: Callable[[], bool]) -> None:
+    def bind(
+        self, *, queue_depth: Callable[[], float], in_flight: Callable[[], float], ready: Callable[[], bool]
+    ) -> None:
         """Gauges read at scrape time from the live objects."""
         self.queue_depth.set_function(queue_depth)
         self.in_flight.set_function(in_flight)

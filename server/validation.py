@@ -145,8 +145,12 @@ def positive_number(value: Any, field: str, *, maximum: float | None = None) -> 
 def pose(value: Any, field: str, *, bound: float | None) -> tuple[np.ndarray, np.ndarray]:
     """``{"position": [x, y, z], "quaternion": [x, y, z, w]}`` as float64 arrays (quaternion unnormalised)."""
     obj(value, field, allowed=("position", "quaternion"), required=("position", "quaternion"))
-    position = array(value["position"], (3,), f"{field}.position", names=("coordinates",), bound=bound, dtype=np.float64)
-    quaternion = array(value["quaternion"], (4,), f"{field}.quaternion", names=("components (x, y, z, w)",), dtype=np.float64)
+    position = array(
+        value["position"], (3,), f"{field}.position", names=("coordinates",), bound=bound, dtype=np.float64
+    )
+    quaternion = array(
+        value["quaternion"], (4,), f"{field}.quaternion", names=("components (x, y, z, w)",), dtype=np.float64
+    )
     if np.linalg.norm(quaternion) < 1e-6:
         raise InvalidInput(f"{field}.quaternion", "has zero norm; a rotation needs a non-zero quaternion (xyzw)")
     return position, quaternion

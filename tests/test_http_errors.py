@@ -7,7 +7,6 @@ import gzip
 import json
 
 import httpx
-import numpy as np
 import pytest
 
 from tests.conftest import run_server
@@ -18,7 +17,9 @@ MAX_CANDIDATES = 16
 
 @pytest.fixture(scope="module")
 def server():
-    with run_server(env={"INTERACT_MAX_BODY_BYTES": str(MAX_BODY), "INTERACT_MAX_CANDIDATES": str(MAX_CANDIDATES)}) as srv:
+    with run_server(
+        env={"INTERACT_MAX_BODY_BYTES": str(MAX_BODY), "INTERACT_MAX_CANDIDATES": str(MAX_CANDIDATES)}
+    ) as srv:
         yield srv
 
 
@@ -56,6 +57,7 @@ DELETE = object()
 HOME = [0.0, -0.785, 0.0, -2.356, 0.0, 1.571, 0.785]
 
 # (name, path to change, new value, status, field, words in the reason)
+# fmt: off
 CASES = [
     ("history too short", ("human_history",), "FRAMES14", 422, "human_history", "expected 15 frames, got 14"),
     ("a frame misses a joint", ("human_history", 3), "JOINTS8", 422, "human_history[3]", "expected 9 joints, got 8"),
@@ -88,6 +90,7 @@ CASES = [
     ("unknown model", ("model",), "nope", 404, None, "unknown model 'nope'"),
     ("unknown version", ("version",), 9, 404, None, "no version 9"),
 ]
+# fmt: on
 
 
 def _value(marker, body):

@@ -17,8 +17,15 @@ Vector3 = list[float]
 def _example_request() -> dict[str, Any]:
     """A person standing 1 m in front of a still robot, and two candidate goals."""
     pose = [
-        [1.0, 0.0, 1.45], [1.0, 0.18, 1.4], [1.0, -0.18, 1.4], [0.95, 0.25, 1.15], [0.95, -0.25, 1.15],
-        [0.85, 0.25, 0.95], [0.85, -0.25, 0.95], [0.8, 0.25, 0.88], [0.8, -0.25, 0.88],
+        [1.0, 0.0, 1.45],
+        [1.0, 0.18, 1.4],
+        [1.0, -0.18, 1.4],
+        [0.95, 0.25, 1.15],
+        [0.95, -0.25, 1.15],
+        [0.85, 0.25, 0.95],
+        [0.85, -0.25, 0.95],
+        [0.8, 0.25, 0.88],
+        [0.8, -0.25, 0.88],
     ]
     keypoints = [[0.35, 0.0, 1.0], [0.49, 0.0, 1.0]]
     return {
@@ -42,7 +49,9 @@ class Pose(BaseModel):
 
     model_config = ConfigDict(extra="forbid")
     position: Vector3 = Field(min_length=3, max_length=3, examples=[[0.0, 0.0, 0.0]])
-    quaternion: list[float] = Field(min_length=4, max_length=4, description="x, y, z, w", examples=[[0.0, 0.0, 0.0, 1.0]])
+    quaternion: list[float] = Field(
+        min_length=4, max_length=4, description="x, y, z, w", examples=[[0.0, 0.0, 0.0, 1.0]]
+    )
 
 
 class RobotHistory(BaseModel):

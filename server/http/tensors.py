@@ -15,10 +15,10 @@ from typing import Any, Mapping
 
 import numpy as np
 
-from server.model_store import DATATYPES, ModelVersion
-from server.validation import MalformedBody, describe, obj
 from server.errors import InvalidInput
 from server.http.wire import dumps, parse_json
+from server.model_store import DATATYPES, ModelVersion
+from server.validation import MalformedBody, describe, obj
 
 HEADER_LENGTH = "Inference-Header-Content-Length"
 INPUT_FIELDS = ("name", "shape", "datatype", "parameters", "data")
@@ -36,6 +36,7 @@ class InferCall:
     @property
     def output_names(self) -> list[str] | None:
         return None if self.outputs is None else [name for name, _ in self.outputs]
+
     binary_output: bool  # the default for outputs not asked for by name
     timeout_s: float | None
 
@@ -73,7 +74,9 @@ def decode_request(body: bytes, header_length: str | None) -> InferCall:
         if name in tensors:
             raise InvalidInput(field, "is given twice")
         shape = entry["shape"]
-        if not isinstance(shape, list) or not all(isinstance(n, int) and not isinstance(n, bool) and n >= 0 for n in shape):
+        if not isinstance(shape, list) or not all(
+            isinstance(n, int) and not isinstance(n, bool) and n >= 0 for n in shape
+        ):
             raise InvalidInput(f"{field}.shape", f"must be a list of non-negative integers, got {shape!r}")
         datatype = entry["datatype"]
         if datatype not in DATATYPES:

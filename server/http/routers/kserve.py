@@ -147,7 +147,9 @@ async def model_config(name: str, request: Request) -> Response:
     return _model_config(request.app.state.service, name, None)
 
 
-@router.get("/v2/models/{name}/versions/{version}/config", summary="Model version configuration", responses=ERROR_RESPONSES)
+@router.get(
+    "/v2/models/{name}/versions/{version}/config", summary="Model version configuration", responses=ERROR_RESPONSES
+)
 async def model_version_config(name: str, version: str, request: Request) -> Response:
     return _model_config(request.app.state.service, name, version)
 
