@@ -310,9 +310,8 @@ def test_streams_over_the_limit_are_refused(server):
                 assert (await call.read()).status.code == Code.STREAM_STATUS_INSUFFICIENT_HISTORY
                 calls.append(call)
             assert open_streams(server) == MAX_STREAMS
-            refused = stub.StreamForecast()
+            refused = stub.StreamForecast()  # refused at once, before any message
             with pytest.raises(grpc.aio.AioRpcError) as error:
-                await refused.write(first)
                 await refused.read()
             assert error.value.code() == grpc.StatusCode.RESOURCE_EXHAUSTED
             assert str(MAX_STREAMS) in error.value.details()

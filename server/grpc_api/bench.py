@@ -1,0 +1,96 @@
+"""What a unary gRPC forecast costs on top of the model itself.
+
+    python -m server --grpc-port 50051 &            # a running server
+    python -m server.grpc_api.bench --target 127.0.0.1:50051 --candidates 8 --calls 200
+
+Sends ``--calls`` sequential `Forecast` calls (after a warm-up) and runs the same graph as many
+times in this process with ONNX Runtime directly, with the server's thread settings, then prints
+percentiles of both and of the server's own timing fields.
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+from pathlib import Path
+
+import grpc
+import numpy as np
+import onnxruntime as ort
+
+from server.config import REPO_ROOT
+from server.grpc_api.gen.interact.v1 import forecast_pb2 as pb
+from server.grpc_api.gen.interact.v1 import forecast_pb2_grpc as pb_grpc
+from server.model_store import session_options
+
+
+def scene(k: int, seed: int = 0) -> dict[str, np.ndarray]:
+    rng = np.random.default_rng(seed)
+    human = np.array([1.0, 0.0, 1.2]) + 0.01 * np.cumsum(rng.standard_normal((15, 9, 3)), axis=0)
+    robot = np.array([0.4, 0.0, 1.0]) + 0.01 * np.cumsum(rng.standard_normal((15, 2, 3)), axis=0)
+    goals = robot[-1] + 0.2 * rng.standard_normal((k, 2, 3))
+    return {"human_history": human, "robot_history": robot, "candidates": goals}
+
+
+def tensor(array: np.ndarray) -> pb.Tensor:
+    array = np.asarray(array, dtype=np.float32)
+    return pb.Tensor(shape=array.shape, data=array.ravel().tolist())
+
+
+def percentiles(samples_s: list[float]) -> str:
+    p = np.percentile(np.asarray(samples_s) * 1e3, [50, 90, 99])
+    return f"p50 {p[0]:6.2f} ms   p90 {p[1]:6.2f} ms   p99 {p[2]:6.2f} ms"
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--target", default="127.0.0.1:50051")
+    parser.add_argument("--model", default="interact")
+    parser.add_argument("--graph", type=Path, default=REPO_ROOT / "model_store" / "interact" / "1" / "model.onnx")
+    parser.add_argument("--candidates", type=int, default=8)
+    parser.add_argument("--calls", type=int, default=200)
+    parser.add_argument("--warmup", type=int, default=20)
+    parser.add_argument("--intra-threads", type=int, default=1, help="as the server's ort_intra_threads")
+    args = parser.parse_args(argv)
+
+    arrays = scene(args.candidates)
+    request = pb.ForecastRequest(
+        model=args.model,
+        human_history=tensor(arrays["human_history"]),
+        robot_history=pb.RobotHistory(keypoints=tensor(arrays["robot_history"])),
+        candidates=[pb.Candidate(id=f"c{i}", keypoints=tensor(g)) for i, g in enumerate(arrays["candidates"])],
+    )
+    with grpc.insecure_channel(args.target) as channel:
+        stub = pb_grpc.ForecastServiceStub(channel)
+        for _ in range(args.warmup):
+            stub.Forecast(request, timeout=10)
+        wall, compute, total = [], [], []
+        for _ in range(args.calls):
+            started = time.perf_counter()
+            reply = stub.Forecast(request, timeout=10)
+            wall.append(time.perf_counter() - started)
+            compute.append(reply.timing.compute_ms / 1e3)
+            total.append(reply.timing.total_ms / 1e3)
+
+    session = ort.InferenceSession(str(args.graph), session_options(args.intra_threads, 1), providers=["CPUExecutionProvider"])
+    names = {node.name for node in session.get_inputs()}
+    feeds = {name: value[None].astype(np.float32) for name, value in arrays.items() if name in names}
+    for _ in range(args.warmup):
+        session.run(None, feeds)
+    raw = []
+    for _ in range(args.calls):
+        started = time.perf_counter()
+        session.run(None, feeds)
+        raw.append(time.perf_counter() - started)
+
+    print(f"K={args.candidates}, {args.calls} sequential calls, target {args.target}")
+    print(f"gRPC Forecast, client wall  {percentiles(wall)}")
+    print(f"  server total (timing)     {percentiles(total)}")
+    print(f"  server compute (timing)   {percentiles(compute)}")
+    print(f"ONNX Runtime session.run    {percentiles(raw)}")
+    print(f"overhead at p50             {(np.median(wall) - np.median(raw)) * 1e3:6.2f} ms")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
