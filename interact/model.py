@@ -185,6 +185,10 @@ class InteRACT(nn.Module):
         self.head_in = nn.Linear(D, D)
         self.head_time = nn.Linear(1, Fh)
         self.head_out = nn.Linear(D, C.HUMAN_DIM)
+        # start from "the person stays where they are" (zero displacements), a strong baseline,
+        # instead of random metre-sized motions that the cumulative sum would amplify
+        nn.init.zeros_(self.head_out.weight)
+        nn.init.zeros_(self.head_out.bias)
 
     # -- embeddings, exposed for the alignment loss --------------------------------------------
     def embed_history(self, other: torch.Tensor, partner: str) -> torch.Tensor:

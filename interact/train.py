@@ -51,7 +51,7 @@ class StageConfig:
     lambda_p: float = 1.0
     lambda_h: float = 0.1
     lambda_f: float = 0.1
-    max_windows: int | None = None  # cap the data (tiny CI configs)
+    max_windows: int | None = None  # windows per epoch, drawn afresh each epoch (default: all)
 
 
 @dataclass
@@ -216,14 +216,13 @@ def train_stage(model: InteRACT, stage: StageConfig, windows, out_dir: Path, see
     if size > 1:
         step_module = torch.nn.parallel.DistributedDataParallel(step_module, find_unused_parameters=True)
 
-    n = len(windows.human)
-    if stage.max_windows:
-        n = min(n, stage.max_windows)
+    total = len(windows.human)
+    n = min(total, stage.max_windows) if stage.max_windows else total  # windows per epoch
     steps_per_epoch = max(1, n // (stage.batch_size * size))
     for epoch in range(start_epoch, stage.epochs):
         model.train()
         rng = np.random.default_rng([seed, epoch])
-        perm = rng.permutation(n)[rank::size]
+        perm = rng.permutation(total)[:n][rank::size]  # a fresh random subset each epoch when capped
         gen = torch.Generator().manual_seed(seed * 1000 + epoch * 10 + rank)
         bar = _progress(steps_per_epoch, f"{stage.name} {epoch + 1}/{stage.epochs}", progress and rank == 0)
         t0, seen, total = time.perf_counter(), 0, 0.0
@@ -308,7 +307,7 @@ def run(cfg: RunConfig, out_dir: Path, sources=None, progress: bool = True) -> d
         windows = sources[stage.data]
         t0 = time.perf_counter()
         train_stage(model, stage, windows, out_dir, cfg.seed, cfg.rotate_augment, progress, log)
-        history.append({**asdict(stage), "windows": int(min(len(windows.human), stage.max_windows or 1 << 62)),
+        history.append({**asdict(stage), "windows": int(len(windows.human)),
                         "seconds": round(time.perf_counter() - t0, 1)})
         if rank == 0:
             info = {"partner": stage.partner,

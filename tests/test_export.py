@@ -23,7 +23,9 @@ def exported(tmp_path_factory):
     """A paper-sized InteRACT with random weights, exported to a temporary store."""
     tmp = tmp_path_factory.mktemp("store")
     torch.manual_seed(1)
-    model = InteRACT(ModelConfig()).eval()
+    model = InteRACT(ModelConfig())
+    torch.nn.init.normal_(model.head_out.weight, std=0.02)  # a fresh head forecasts zero velocity
+    model.eval()
     ckpt = tmp / "model.pt"
     save_checkpoint(ckpt, model, {"partner": "robot", "training": {"data": "none (test)"}})
     folder = export(ckpt, tmp / "store", "interact", 3)
@@ -91,7 +93,8 @@ def test_export_is_reproducible(exported, tmp_path):
     assert sha256_file(again / "model.onnx") == sha256_file(folder / "model.onnx")
     a = json.loads((folder / "model.json").read_text())
     b = json.loads((again / "model.json").read_text())
-    a.pop("created"), b.pop("created")
+    for volatile in ("created", "source_commit"):  # when and from which checkout it was exported
+        a.pop(volatile), b.pop(volatile)
     assert a == b
 
 

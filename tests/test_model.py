@@ -10,6 +10,13 @@ from interact.model import InteRACT, ModelConfig, dct_matrix  # noqa: E402
 SMALL = dict(d_model=32, d_inner=64, n_layers=2, n_heads=2, d_k=16, d_v=16)
 
 
+def model(**kw):
+    """A small model whose output head is randomised (a fresh one forecasts zero velocity)."""
+    m = InteRACT(ModelConfig(**{**SMALL, **kw}))
+    torch.nn.init.normal_(m.head_out.weight, std=0.02)
+    return m.eval()
+
+
 def scene(B=2, K=5, seed=0):
     g = torch.Generator().manual_seed(seed)
     human = torch.randn(B, 15, 9, 3, generator=g) * 0.3 + torch.tensor([0.0, 0.0, 1.2])
@@ -20,7 +27,7 @@ def scene(B=2, K=5, seed=0):
 
 @pytest.mark.parametrize("variant", ["interact", "marginal", "marginal_hist"])
 def test_shapes(variant):
-    m = InteRACT(ModelConfig(variant=variant, **SMALL)).eval()
+    m = model(variant=variant)
     h, r, c = scene(B=3, K=4)
     with torch.no_grad():
         y = m(h, r, c)
@@ -30,7 +37,7 @@ def test_shapes(variant):
 
 def test_candidates_are_independent():
     """Forecast k depends on candidate k only: the decoder has no self-attention."""
-    m = InteRACT(ModelConfig(**SMALL)).eval()
+    m = model()
     h, r, c = scene(K=6)
     with torch.no_grad():
         y = m(h, r, c)
@@ -45,7 +52,7 @@ def test_candidates_are_independent():
 
 @pytest.mark.parametrize("variant", ["marginal", "marginal_hist"])
 def test_marginal_ignores_candidates(variant):
-    m = InteRACT(ModelConfig(variant=variant, **SMALL)).eval()
+    m = model(variant=variant)
     h, r, c = scene(K=4)
     with torch.no_grad():
         y = m(h, r, c)
@@ -53,7 +60,7 @@ def test_marginal_ignores_candidates(variant):
 
 
 def test_marginal_ignores_partner_history():
-    m = InteRACT(ModelConfig(variant="marginal", **SMALL)).eval()
+    m = model(variant="marginal")
     h, r, c = scene()
     with torch.no_grad():
         assert torch.equal(m(h, r, c), m(h, r + 1.0, c))
@@ -61,7 +68,7 @@ def test_marginal_ignores_partner_history():
 
 def test_translation_equivariance():
     """All normalisation is inside: moving the whole scene moves the forecast by the same amount."""
-    m = InteRACT(ModelConfig(**SMALL)).eval()
+    m = model()
     h, r, c = scene()
     shift = torch.tensor([1.5, -0.7, 0.3])
     with torch.no_grad():
@@ -70,13 +77,11 @@ def test_translation_equivariance():
     assert torch.allclose(y + shift, y_shift, atol=1e-4)
 
 
-def test_forecast_starts_near_the_present():
-    """Outputs are displacements summed from the last observed pose, not absolute guesses."""
+def test_untrained_model_forecasts_zero_velocity():
+    """Outputs are displacements summed from the last observed pose; they start at zero."""
     m = InteRACT(ModelConfig(**SMALL)).eval()
+    h, r, c = scene()
     with torch.no_grad():
-        for p in m.head_out.parameters():
-            p.zero_()
-        h, r, c = scene()
         y = m(h, r, c)
     assert torch.allclose(y, h[:, -1:].unsqueeze(1).expand_as(y), atol=1e-6)
 
@@ -87,7 +92,7 @@ def test_dct_is_orthonormal():
 
 
 def test_partner_layers_are_separate():
-    m = InteRACT(ModelConfig(**SMALL)).eval()
+    m = model()
     h, r, c = scene()
     with torch.no_grad():
         assert not torch.allclose(m(h, r, c, partner="robot"), m(h, r, c, partner="human"))
