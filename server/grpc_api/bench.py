@@ -3,8 +3,8 @@
     python -m server --grpc-port 50051 &            # a running server
     python -m server.grpc_api.bench --target 127.0.0.1:50051 --candidates 8 --calls 200
 
-Sends ``--calls`` sequential `Forecast` calls (after a warm-up) and runs the same graph as many
-times in this process with ONNX Runtime directly, with the server's thread settings, then prints
+Sends ``--calls`` sequential `Forecast` calls (after a warm-up), each followed by one run of the same
+graph in this process with ONNX Runtime directly (the server's thread settings), and prints
 percentiles of both and of the server's own timing fields.
 """
 
@@ -60,28 +60,24 @@ def main(argv: list[str] | None = None) -> int:
         robot_history=pb.RobotHistory(keypoints=tensor(arrays["robot_history"])),
         candidates=[pb.Candidate(id=f"c{i}", keypoints=tensor(g)) for i, g in enumerate(arrays["candidates"])],
     )
-    with grpc.insecure_channel(args.target) as channel:
-        stub = pb_grpc.ForecastServiceStub(channel)
-        for _ in range(args.warmup):
-            stub.Forecast(request, timeout=10)
-        wall, compute, total = [], [], []
-        for _ in range(args.calls):
-            started = time.perf_counter()
-            reply = stub.Forecast(request, timeout=10)
-            wall.append(time.perf_counter() - started)
-            compute.append(reply.timing.compute_ms / 1e3)
-            total.append(reply.timing.total_ms / 1e3)
-
     session = ort.InferenceSession(str(args.graph), session_options(args.intra_threads, 1), providers=["CPUExecutionProvider"])
     names = {node.name for node in session.get_inputs()}
     feeds = {name: value[None].astype(np.float32) for name, value in arrays.items() if name in names}
-    for _ in range(args.warmup):
-        session.run(None, feeds)
-    raw = []
-    for _ in range(args.calls):
-        started = time.perf_counter()
-        session.run(None, feeds)
-        raw.append(time.perf_counter() - started)
+    # The two are interleaved call by call, so that load from elsewhere on the machine hits both alike.
+    wall, compute, total, raw = [], [], [], []
+    with grpc.insecure_channel(args.target) as channel:
+        stub = pb_grpc.ForecastServiceStub(channel)
+        for i in range(args.warmup + args.calls):
+            started = time.perf_counter()
+            reply = stub.Forecast(request, timeout=10)
+            between = time.perf_counter()
+            session.run(None, feeds)
+            finished = time.perf_counter()
+            if i >= args.warmup:
+                wall.append(between - started)
+                raw.append(finished - between)
+                compute.append(reply.timing.compute_ms / 1e3)
+                total.append(reply.timing.total_ms / 1e3)
 
     print(f"K={args.candidates}, {args.calls} sequential calls, target {args.target}")
     print(f"gRPC Forecast, client wall  {percentiles(wall)}")
