@@ -101,6 +101,17 @@ def test_replay_over_http_reports_latency_and_fde(server, capsys):
 
 
 @needs_snapshot
+def test_replay_over_the_grpc_stream(server, capsys):
+    target = f"127.0.0.1:{server.grpc_port}"
+    code, out = run(capsys, "--grpc", target, "replay", SNAPSHOT, "--speed", "4", "--json", "--no-progress")
+    summary = json.loads(out)
+    assert code == 0 and summary["mode"] == "stream/grpc" and summary["steps"] == 360
+    # 15 Hz forecasts from 14/15 s on: the same 31 instants as the unary replay, almost all answered
+    assert summary["statuses"]["INSUFFICIENT_HISTORY"] == 14 and summary["forecasts"] >= 25
+    assert summary["fde_mm"] > 0 and summary["latency_ms"]["p50"] > 0 and not summary["errors"]
+
+
+@needs_snapshot
 def test_replay_shows_a_progress_bar(server, capsys):
     from interact_client.comad import load_episode
     from interact_client.client import ForecastClient
