@@ -346,7 +346,8 @@ def test_resources_are_set_and_requests_fit_the_limits():
         resources = server_container(deployment)["resources"]
         for key in ("cpu", "memory"):
             assert quantity(resources["requests"][key]) <= quantity(resources["limits"][key])
-        assert quantity(resources["requests"]["memory"]) >= 256 * 2**20, "ORT session + Python need room"
+        # The process peaks near 270 MB (tests/test_deploy_docker.py measures it against the request).
+        assert quantity(resources["requests"]["memory"]) >= 384 * 2**20, "room for the server and a model reload"
 
 
 def test_hpa_scales_on_cpu_and_documents_the_queue_metric():

@@ -9,7 +9,7 @@ data:
   INTERACT_HTTP_PORT: "8000"
   INTERACT_GRPC_HOST: "0.0.0.0"
   INTERACT_GRPC_PORT: "50051"
-  # Open StreamForecast calls per pod; more are refused (RESOURCE_EXHAUSTED) and retried elsewhere.
+  # Open StreamForecast calls per pod; more are refused (RESOURCE_EXHAUSTED) and the client retries.
   INTERACT_MAX_STREAMS: "64"
   INTERACT_MODEL_STORE: /app/model_store
   INTERACT_DEFAULT_MODEL: interact

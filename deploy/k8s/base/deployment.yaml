@@ -58,12 +58,14 @@ spec:
           envFrom:
             - configMapRef:
                 name: interact-forecast-config
-          # Sized from the latency benchmark: ~2 ms per forecast on one core, ~60 MB RSS for the ONNX
-          # Runtime session plus Python. Request one core (one inference worker's worth, which is what
-          # the HPA's utilisation is measured against) and allow bursts to two (event loop, parsing,
-          # gRPC threads beside the worker). 512Mi request leaves room for the runtime libraries and
-          # a second model version loading beside the first; 1Gi limit stops a leak long before the
-          # node suffers.
+          # Sized from the benchmarks: a forecast costs ~2 ms of one core at K=1 (~5 ms at K=64), so one
+          # inference worker is one core's worth; request that (the HPA's utilisation is measured
+          # against it) and allow bursts to two for the event loop, parsing and gRPC threads beside
+          # the worker. Memory: the ONNX session itself is ~60 MB, the whole process (both bundled
+          # model versions, Pinocchio, HTTP and gRPC servers) peaks near 270 MB RSS; a 512Mi request
+          # leaves room for a new model version loading beside the old, and the 1Gi limit stops a
+          # leak long before the node suffers. tests/test_deploy_docker.py checks the peak against
+          # the request.
           resources:
             requests:
               cpu: "1"
