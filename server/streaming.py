@@ -20,6 +20,11 @@ DEFAULT_MAX_GAP_S = 0.5
 TIME_EPS_S = 1e-9
 
 
+def tolerance(t: float) -> float:
+    """How close two times near ``t`` may be and still count as equal: rounding grows with the epoch."""
+    return max(TIME_EPS_S, 8.0 * float(np.spacing(abs(t))))
+
+
 class Rejected(Exception):
     """An observation the history cannot take; the history is left as it was."""
 
@@ -151,7 +156,7 @@ class History:
         last = self.last_t
         if last is None:
             return False
-        if abs(t - last) <= TIME_EPS_S:
+        if abs(t - last) <= tolerance(t):
             raise Rejected(DUPLICATE_TIMESTAMP, f"{p}t", f"t={t!r} repeats the previous observation's time")
         if t < last:
             raise Rejected(OUT_OF_ORDER, f"{p}t", f"t={t!r} is older than the previous observation (t={last!r})")
@@ -198,7 +203,8 @@ class History:
     def _trim(self) -> None:
         """Forget observations before the last one at or before the window's oldest sample time."""
         t = self.times
-        self._start += max(0, int(np.searchsorted(t, t[-1] - self.span_s - TIME_EPS_S, side="right")) - 1)
+        oldest = t[-1] - self.span_s - tolerance(t[-1])
+        self._start += max(0, int(np.searchsorted(t, oldest, side="right")) - 1)
 
     def window(self) -> Window:
         """The 15 Hz window ending at the newest observation; `InsufficientHistory` if it is short."""
@@ -206,7 +212,7 @@ class History:
             raise InsufficientHistory(0.0, self.span_s)
         t = self.times
         targets = window_times(t[-1], self.frames, self.rate_hz)
-        if t[0] > targets[0] + TIME_EPS_S:
+        if t[0] > targets[0] + tolerance(t[-1]):
             raise InsufficientHistory(self.covered_s, self.span_s)
         return Window(
             t=float(t[-1]),
@@ -236,7 +242,7 @@ class RateGate:
     def due(self, t: float) -> bool:
         if self.max_rate_hz <= 0 or self._last is None or t < self._last:
             return True
-        return t - self._last >= 1.0 / self.max_rate_hz - TIME_EPS_S
+        return t - self._last >= 1.0 / self.max_rate_hz - tolerance(t)
 
     def mark(self, t: float) -> None:
         self._last = t

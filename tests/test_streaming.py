@@ -64,6 +64,17 @@ def test_window_needs_fourteen_fifteenths_of_a_second():
     assert h.window().human.shape == (15, 9, 3)
 
 
+@pytest.mark.parametrize("epoch", [0.0, 1000.0, 1.7e9, 1.7e9 + 0.123])
+def test_window_completes_on_time_whatever_the_clock_epoch(epoch):
+    h = History()
+    feed(h, epoch + np.arange(112) / 120)
+    with pytest.raises(InsufficientHistory):
+        h.window()
+    feed(h, [epoch + 112 / 120])
+    targets = window_times(epoch + 112 / 120)
+    np.testing.assert_allclose(h.window().human, linear_pose(targets[:, None, None], (9, 3)), atol=1e-5)
+
+
 def test_out_of_order_and_duplicate_are_rejected_without_changing_state():
     h = History()
     feed(h, np.arange(130) / 120)

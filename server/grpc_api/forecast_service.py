@@ -9,7 +9,7 @@ import time
 import grpc
 import orjson
 
-from server.errors import DeadlineExceeded, NotReady
+from server.errors import DeadlineExceeded, ModelNotFound, NotReady
 from server.forecast import MAX_DEADLINE_MS, ForecastService
 from server.grpc_api import convert
 from server.grpc_api.gen.interact.v1 import forecast_pb2 as pb
@@ -17,7 +17,7 @@ from server.grpc_api.gen.interact.v1 import forecast_pb2_grpc as pb_grpc
 from server.grpc_api.metrics import StreamMetrics
 from server.grpc_api.status import handle_errors, status_of
 from server.grpc_api.stream import StreamSession
-from server.model_store import ModelVersion
+from server.model_store import LoadState, ModelVersion
 
 log = logging.getLogger("server.grpc")
 
@@ -124,6 +124,8 @@ class ForecastServicer(pb_grpc.ForecastServiceServicer):
         version = convert.version_to_document(request.version)
         name = request.name or self.service.settings.default_model
         entry = self.service.store.get(name, version, ready_only=False)
+        if entry.state is LoadState.FAILED:
+            raise ModelNotFound(f"model {name!r} version {entry.version} failed to load: {entry.reason}")
         if entry.card is None:
             raise NotReady(f"model {name!r} version {entry.version} is {entry.state.value}")
         return model_info(entry, [e.version for e in self.service.store.versions(name) if e.ready])
