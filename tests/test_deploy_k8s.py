@@ -177,7 +177,7 @@ def http_routes() -> set[str]:
         from server.http.app import create_app
 
         app = create_app(None)  # routes do not need the service until a request comes
-    except ImportError:
+    except Exception:  # noqa: BLE001  (the app cannot be built here: read the sources instead)
         app = None
     if app is not None:
         paths: set[str] = set()
