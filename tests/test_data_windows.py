@@ -147,3 +147,15 @@ def test_memory_layout_is_compact():
     per_window = w.nbytes / len(w)
     assert per_window < 5000  # 30 * 39 * 4 B = 4680 B of floats plus a few codes
     assert w.human.flags["C_CONTIGUOUS"]
+
+
+def test_torch_view():
+    torch = pytest.importorskip("torch")
+    from interact.data.torch_dataset import WindowDataset
+
+    w = make_windows([_episode(n=8 * 40, kind="HR")])
+    ds = WindowDataset(w)
+    batch = torch.utils.data.default_collate([ds[0], ds[1]])
+    assert batch["human_history"].shape == (2, 15, 9, 3) and batch["human_future"].shape == (2, 15, 9, 3)
+    assert batch["other_future"].shape == (2, 15, 2, 3) and batch["has_teleop"].all()
+    assert torch.equal(batch["human_future"][0], torch.from_numpy(w.human[0, 15:]))
