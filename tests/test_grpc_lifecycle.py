@@ -1,4 +1,5 @@
-"""Before warm-up ends the gRPC side answers UNAVAILABLE and health says NOT_SERVING; then SERVING.
+"""The gRPC side's lifetime: UNAVAILABLE and NOT_SERVING until warm-up ends, then SERVING; open
+streams ended promptly on shutdown; settings from the environment.
 
 Also the deadline path that needs no timing luck: a call whose deadline is already gone when it is
 handled is refused before anything is queued.
@@ -7,6 +8,7 @@ handled is refused before anything is queued.
 from __future__ import annotations
 
 import asyncio
+import threading
 import time
 
 import grpc
@@ -14,6 +16,7 @@ import numpy as np
 import pytest
 from grpc_health.v1 import health_pb2, health_pb2_grpc
 
+from server.config import Settings
 from server.errors import DeadlineExceeded
 from server.grpc_api.gen.interact.v1 import forecast_pb2 as pb
 from server.grpc_api.gen.interact.v1 import forecast_pb2_grpc as pb_grpc
@@ -53,6 +56,41 @@ def test_unavailable_until_ready_then_serving():
                 if reply.status == health_pb2.HealthCheckResponse.SERVING:
                     break
             assert stub.Forecast(request(), timeout=10).forecasts[0].id == "a"
+
+
+def test_shutdown_ends_open_streams_promptly():
+    with run_server() as server:
+        with grpc.insecure_channel(f"127.0.0.1:{server.grpc_port}") as channel:
+            stub = pb_grpc.ForecastServiceStub(channel)
+            hold = threading.Event()
+
+            def requests():
+                yield pb.StreamRequest(observation=pb.Observation(
+                    t=0.0, human=tensor(np.zeros((9, 3))), robot_keypoints=tensor(np.zeros((2, 3)))))
+                hold.wait(30)
+
+            stream = stub.StreamForecast(requests(), timeout=30)
+            assert next(stream).status.code == pb.STREAM_STATUS_INSUFFICIENT_HISTORY
+            started = time.monotonic()
+            assert server.stop() == 0
+            with pytest.raises(grpc.RpcError) as error:
+                next(stream)
+            hold.set()
+        assert error.value.code() == grpc.StatusCode.UNAVAILABLE
+        assert time.monotonic() - started < 5.0  # not the full shutdown grace
+
+
+def test_grpc_settings_come_from_the_environment():
+    settings = Settings.from_env(
+        {"INTERACT_GRPC_PORT": "50999", "INTERACT_MAX_STREAMS": "5", "INTERACT_STREAM_MAX_GAP_S": "0.3"}
+    )
+    assert (settings.grpc_host, settings.grpc_port, settings.max_streams, settings.stream_max_gap_s) == (
+        "127.0.0.1", 50999, 5, 0.3
+    )
+    defaults = Settings.from_env({})
+    assert (defaults.grpc_port, defaults.max_streams, defaults.stream_max_gap_s) == (50051, 64, 0.5)
+    with pytest.raises(ValueError, match="max_streams"):
+        Settings.from_env({"INTERACT_MAX_STREAMS": "0"})
 
 
 class _Gone:
