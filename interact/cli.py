@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import json
 import sys
+from dataclasses import replace
 from pathlib import Path
 
 REPO = Path(__file__).resolve().parents[1]
@@ -14,6 +15,9 @@ def cmd_train(args) -> int:
     from interact.train import RunConfig, run
 
     cfg = RunConfig.from_toml(args.config)
+    if args.variant:
+        cfg.model = replace(cfg.model, variant=args.variant)
+        cfg.name = f"{cfg.name}-{args.variant}"
     finals = run(cfg, Path(args.out or REPO / "runs" / cfg.name), progress=not args.quiet)
     for stage, path in finals.items():
         print(f"{stage}: {path}")
@@ -35,12 +39,31 @@ def cmd_export(args) -> int:
 def cmd_evaluate(args) -> int:
     from interact.evaluate import evaluate_checkpoint
 
-    report = evaluate_checkpoint(Path(args.checkpoint), args.data, seed=args.seed)
+    options = {}
+    if args.config:
+        from interact.train import RunConfig
+
+        options = RunConfig.from_toml(args.config).data
+    report = evaluate_checkpoint(Path(args.checkpoint), args.data, seed=args.seed, options=options)
+    if args.card:
+        report = card_metrics(report, args.data)
     text = json.dumps(report, indent=2)
     if args.out:
         Path(args.out).write_text(text + "\n")
     print(text)
     return 0
+
+
+def card_metrics(report: dict, data: str) -> dict:
+    """FDE/ADE on all tasks per subset, FDE per task, for the model and the two baselines."""
+    out = {"test_set": f"{data}_test", "units": "mm", "methods": {}}
+    for method, subsets in report.items():
+        row = {}
+        for subset, tasks in subsets.items():
+            row[subset] = {k: round(v, 2) if isinstance(v, float) else v for k, v in tasks["all tasks"].items()}
+        row["fde_mm_per_task"] = {t: round(s["fde_mm"], 2) for t, s in subsets["all"].items() if t != "all tasks"}
+        out["methods"][method] = row
+    return out
 
 
 def cmd_accuracy(args) -> int:
@@ -56,6 +79,7 @@ def main(argv: list[str] | None = None) -> int:
     t = sub.add_parser("train", help="train the stages of a TOML run config")
     t.add_argument("config", type=Path)
     t.add_argument("--out", type=Path, default=None, help="run folder (default runs/<name>)")
+    t.add_argument("--variant", default=None, help="override the config's model variant")
     t.add_argument("--quiet", action="store_true", help="no progress bars")
     t.set_defaults(fn=cmd_train)
 
@@ -72,6 +96,8 @@ def main(argv: list[str] | None = None) -> int:
     v.add_argument("--checkpoint", required=True)
     v.add_argument("--data", default="hr", help="data source: hh or hr")
     v.add_argument("--seed", type=int, default=0)
+    v.add_argument("--config", default=None, help="a run config whose [data] table to use")
+    v.add_argument("--card", action="store_true", help="the compact form written into model cards")
     v.add_argument("--out", default=None)
     v.set_defaults(fn=cmd_evaluate)
 

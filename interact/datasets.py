@@ -30,7 +30,7 @@ class DataOptions:
     comad_root: str = ""  # a real CoMaD root ({train,test}/{task}/{HH,HR}/...); empty: generate
     generated_root: str = str(REPO / "runs" / "data")
     hh_episodes_per_task: int = 40
-    hr_episodes_per_task: int = 12  # the human-robot set is small, as in the paper
+    hr_episodes_per_task: int = 20  # the human-robot set is small, as in the paper
     pretrain_episodes_per_task: int = 40  # single-person sources for the synthetic pairs
     pretrain_pairs: int = 20000  # windows of synthetic two-person data
     train_phases: int = 8  # 15 Hz streams per 120 Hz episode used for training (1..8)

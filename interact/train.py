@@ -153,7 +153,7 @@ class TrainStep(torch.nn.Module):
         pred_loss = mpjpe(pred, human[:, T:])
         loss = st.lambda_p * pred_loss
         parts = {"mpjpe": float(pred_loss.detach())}
-        if st.align and "teleop" in batch:
+        if st.align and m.cfg.uses_candidates and "teleop" in batch:  # marginal models have no partner query
             a_h, a_f = self.alignment(batch)
             loss = loss + st.lambda_h * a_h + st.lambda_f * a_f
             parts.update(align_hist=float(a_h.detach()), align_fut=float(a_f.detach()))
@@ -310,8 +310,12 @@ def run(cfg: RunConfig, out_dir: Path, sources=None, progress: bool = True) -> d
         history.append({**asdict(stage), "windows": int(len(windows.human)),
                         "seconds": round(time.perf_counter() - t0, 1)})
         if rank == 0:
+            from interact.datasets import DataOptions
+
+            described = DataOptions.from_dict(cfg.data).describe() if cfg.data is not None else ""
             info = {"partner": stage.partner,
-                    "training": {"run": cfg.name, "seed": cfg.seed, "data": cfg.data, "stages": history}}
+                    "training": {"run": cfg.name, "seed": cfg.seed, "data": described,
+                                 "data_options": cfg.data, "stages": history}}
             save_checkpoint(final, model, info)
         if dist.is_initialized():
             dist.barrier()
