@@ -5,6 +5,8 @@ from __future__ import annotations
 import copy
 import gzip
 import json
+import socket
+import time
 
 import httpx
 import pytest
@@ -175,6 +177,18 @@ def test_gzip_body_is_accepted(client, good):
         "/v1/forecast", content=content, headers={"content-encoding": "gzip", "content-type": "application/json"}
     )
     assert response.status_code == 200, response.text
+
+
+def test_unsupported_encoding(client, good):
+    response = client.post("/v1/forecast", content=json.dumps(good), headers={"content-encoding": "br"})
+    assert response.status_code == 415 and "br" in response.json()["error"]
+
+
+def test_client_vanishing_mid_body(server):
+    with socket.create_connection(("127.0.0.1", server.port), timeout=5) as sock:
+        sock.sendall(b"POST /v1/forecast HTTP/1.1\r\nHost: x\r\nContent-Length: 1000\r\n\r\n{\"human")
+    time.sleep(0.2)
+    assert httpx.get(server.url + "/v2/health/live").status_code == 200
 
 
 def test_unknown_route_and_method(client):

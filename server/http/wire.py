@@ -16,6 +16,7 @@ from typing import Any, Mapping
 import orjson
 from fastapi import Request
 from fastapi.responses import Response
+from starlette.requests import ClientDisconnect
 
 from server.errors import DeadlineExceeded, InvalidInput, ModelNotFound, NotReady, Overloaded
 from server.forecast import error_code
@@ -49,6 +50,19 @@ class UnsupportedEncoding(Exception):
 
 async def read_body(request: Request, limit: int) -> bytes:
     """The request body, refused with PayloadTooLarge past ``limit`` bytes (before reading, if it can)."""
+    try:
+        body = await _read_limited(request, limit)
+    except ClientDisconnect:
+        raise MalformedBody("body", "the client disconnected before sending the whole body") from None
+    encoding = request.headers.get("content-encoding", "identity").strip().lower()
+    if encoding in ("", "identity"):
+        return body
+    if encoding in ("gzip", "deflate"):
+        return _decompress(body, encoding, limit)
+    raise UnsupportedEncoding(f"Content-Encoding {encoding!r} is not supported (gzip, deflate, identity)")
+
+
+async def _read_limited(request: Request, limit: int) -> bytes:
     declared = request.headers.get("content-length")
     if declared is not None:
         try:
@@ -66,12 +80,7 @@ async def read_body(request: Request, limit: int) -> bytes:
                 raise PayloadTooLarge(limit)
             chunks.append(chunk)
         body = b"".join(chunks)
-    encoding = request.headers.get("content-encoding", "identity").strip().lower()
-    if encoding in ("", "identity"):
-        return body
-    if encoding in ("gzip", "deflate"):
-        return _decompress(body, encoding, limit)
-    raise UnsupportedEncoding(f"Content-Encoding {encoding!r} is not supported (gzip, deflate, identity)")
+    return body
 
 
 def _decompress(body: bytes, encoding: str, limit: int) -> bytes:
