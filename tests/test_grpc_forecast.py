@@ -10,7 +10,9 @@ import httpx
 import numpy as np
 import pytest
 from grpc_health.v1 import health_pb2, health_pb2_grpc
-from grpc_reflection.v1alpha.proto_reflection_descriptor_database import ProtoReflectionDescriptorDatabase
+from grpc_reflection.v1alpha.proto_reflection_descriptor_database import (
+    ProtoReflectionDescriptorDatabase,
+)
 
 from server.grpc_api.gen.interact.v1 import forecast_pb2 as pb
 from server.grpc_api.gen.interact.v1 import forecast_pb2_grpc as pb_grpc
@@ -226,7 +228,7 @@ def test_list_and_get_models(stub):
     info = stub.GetModel(pb.GetModelRequest(name="interact"), timeout=5)
     assert info.version == 1 and info.ready and list(info.versions) == [1]
     assert info.rate_hz == 15 and info.history_frames == 15 and info.horizon_frames == 15
-    assert list(info.human_joints)[0] == "BackTop" and len(info.human_joints) == 9
+    assert info.human_joints[0] == "BackTop" and len(info.human_joints) == 9
     assert '"sha256"' in info.card_json
     with pytest.raises(grpc.RpcError) as error:
         stub.GetModel(pb.GetModelRequest(name="interact", version=9), timeout=5)

@@ -6,9 +6,9 @@ import numpy as np
 import pytest
 
 grpcclient = pytest.importorskip("tritonclient.grpc")
-from tritonclient.utils import InferenceServerException  # noqa: E402
+from tritonclient.utils import InferenceServerException
 
-from tests.conftest import run_server  # noqa: E402
+from tests.conftest import run_server
 
 
 @pytest.fixture(scope="module")

@@ -9,9 +9,9 @@ import pytest
 pytest.importorskip("grpc_tools")
 service_pb2 = pytest.importorskip("tritonclient.grpc.service_pb2")
 
-from google.protobuf import descriptor_pb2  # noqa: E402
+from google.protobuf import descriptor_pb2
 
-from server.grpc_api import generate  # noqa: E402
+from server.grpc_api import generate
 
 
 def our_file(tmp_path) -> descriptor_pb2.FileDescriptorProto:

@@ -80,7 +80,7 @@ async def exchange(port: int, messages, *, timeout: float = 60) -> list[pb.Strea
 
 def open_streams(server) -> float:
     text = httpx.get(server.url + "/metrics", timeout=5).text
-    return float(re.search(r"^interact_grpc_open_streams (\S+)$", text, re.M).group(1))
+    return float(re.search(r"^interact_grpc_open_streams (\S+)$", text, re.MULTILINE).group(1))
 
 
 def wait_for_open_streams(server, value: float, timeout: float = 5.0) -> None:

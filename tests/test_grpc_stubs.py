@@ -6,7 +6,7 @@ import pytest
 
 pytest.importorskip("grpc_tools")
 
-from server.grpc_api import generate  # noqa: E402
+from server.grpc_api import generate
 
 
 def test_regenerated_stubs_match_committed(tmp_path):

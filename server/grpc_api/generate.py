@@ -29,7 +29,8 @@ def proto_files(root: Path = PROTO_ROOT) -> list[Path]:
 
 
 def _run_protoc(root: Path, out: Path, files: list[Path]) -> None:
-    from grpc_tools import protoc  # dev-only dependency: imported here, never by the server
+    # A dev-only dependency: imported here, never by the server.
+    from grpc_tools import protoc
 
     args = ["grpc_tools.protoc", f"-I{root}", f"--python_out={out}", f"--grpc_python_out={out}"]
     args += [f.as_posix() for f in files]
@@ -39,7 +40,8 @@ def _run_protoc(root: Path, out: Path, files: list[Path]) -> None:
 
 def _rewrite_imports(text: str, proto_packages: set[str]) -> str:
     """`from interact.v1 import x_pb2` -> `from server.grpc_api.gen.interact.v1 import x_pb2`."""
-    pattern = re.compile(r"^from (" + "|".join(map(re.escape, sorted(proto_packages))) + r") import ", re.M)
+    packages = "|".join(map(re.escape, sorted(proto_packages)))
+    pattern = re.compile(rf"^from ({packages}) import ", re.MULTILINE)
     return pattern.sub(lambda m: f"from {PACKAGE}.{m.group(1)} import ", text)
 
 

@@ -111,20 +111,27 @@ class InferenceServicer(pb_grpc.GRPCInferenceServiceServicer):
         ready = [str(e.version) for e in self.service.store.versions(entry.name) if e.ready]
 
         def tensors(specs):
-            return [pb.ModelMetadataResponse.TensorMetadata(name=s.name, datatype=s.datatype, shape=s.shape) for s in specs]
+            return [
+                pb.ModelMetadataResponse.TensorMetadata(name=s.name, datatype=s.datatype, shape=s.shape) for s in specs
+            ]
 
         return pb.ModelMetadataResponse(
-            name=entry.name, versions=ready, platform=card.platform, inputs=tensors(card.inputs), outputs=tensors(card.outputs)
+            name=entry.name,
+            versions=ready,
+            platform=card.platform,
+            inputs=tensors(card.inputs),
+            outputs=tensors(card.outputs),
         )
 
-    async def ModelInfer(self, request: pb.ModelInferRequest, context: grpc.aio.ServicerContext) -> pb.ModelInferResponse:
+    async def ModelInfer(self, request: pb.ModelInferRequest, context: grpc.aio.ServicerContext):
         received = time.monotonic()
         try:
             tensors = decode_inputs(request)
             remaining = context.time_remaining()
             if remaining is not None and remaining <= 0:
                 raise DeadlineExceeded("the call's deadline had passed when it arrived")
-            specs = {spec.name: spec for spec in self.service.resolve(request.model_name or None, request.model_version or None).card.outputs}
+            model = self.service.resolve(request.model_name or None, request.model_version or None)
+            specs = {spec.name: spec for spec in model.card.outputs}
             names = [o.name for o in request.outputs] or list(specs)
             for name in names:
                 if name not in specs:

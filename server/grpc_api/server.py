@@ -58,7 +58,7 @@ class GrpcServer:
         )
         self._watcher: asyncio.Task | None = None
 
-    async def start(self) -> "GrpcServer":
+    async def start(self) -> GrpcServer:
         address = f"{self.settings.grpc_host}:{self.settings.grpc_port}"
         try:
             self.port = self._server.add_insecure_port(address)

@@ -11,7 +11,13 @@ import logging
 
 import grpc
 
-from server.errors import DeadlineExceeded, InvalidInput, ModelNotFound, NotReady, Overloaded
+from server.errors import (
+    DeadlineExceeded,
+    InvalidInput,
+    ModelNotFound,
+    NotReady,
+    Overloaded,
+)
 
 log = logging.getLogger("server.grpc")
 

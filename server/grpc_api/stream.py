@@ -16,13 +16,20 @@ import asyncio
 import logging
 import math
 from collections import deque
+from collections.abc import AsyncIterator
 from dataclasses import dataclass
-from typing import Any, AsyncIterator
+from typing import Any
 
 import numpy as np
 
 from server import validation as v
-from server.errors import DeadlineExceeded, InvalidInput, ModelNotFound, NotReady, Overloaded
+from server.errors import (
+    DeadlineExceeded,
+    InvalidInput,
+    ModelNotFound,
+    NotReady,
+    Overloaded,
+)
 from server.forecast import ForecastService
 from server.grpc_api import convert
 from server.grpc_api.gen.interact.v1 import forecast_pb2 as pb
