@@ -88,3 +88,31 @@ def test_bad_tensors_are_invalid_argument(client, comad_window):
     with pytest.raises(InferenceServerException) as error:
         client.infer("nope", good)
     assert "StatusCode.NOT_FOUND" in error.value.status()
+
+
+def test_typed_contents_work_as_well_as_raw_bytes(server, client, comad_window):
+    """A KServe client may send `contents.fp32_contents` instead of raw bytes (tritonclient's messages)."""
+    import grpc
+    from tritonclient.grpc import service_pb2, service_pb2_grpc
+
+    goals = comad_window.robot_goal[None]
+    arrays = {
+        "human_history": comad_window.human_history[None],
+        "robot_history": comad_window.robot_history[None],
+        "candidates": goals[None],
+    }
+    request = service_pb2.ModelInferRequest(model_name="interact", model_version="1")
+    for name, array in arrays.items():
+        tensor = request.inputs.add(name=name, datatype="FP32", shape=array.shape)
+        tensor.contents.fp32_contents.extend(np.asarray(array, np.float32).ravel().tolist())
+    with grpc.insecure_channel(f"127.0.0.1:{server.grpc_port}") as channel:
+        stub = service_pb2_grpc.GRPCInferenceServiceStub(channel)
+        reply = stub.ModelInfer(request, timeout=10)
+        request.outputs.add(name="nope")
+        with pytest.raises(grpc.RpcError) as error:
+            stub.ModelInfer(request, timeout=10)
+    assert error.value.code() == grpc.StatusCode.INVALID_ARGUMENT and "outputs.nope" in error.value.details()
+    (output,) = reply.outputs
+    typed = np.frombuffer(reply.raw_output_contents[0], "<f4").reshape(output.shape)
+    raw = client.infer("interact", inputs(comad_window, goals)).as_numpy("human_future")
+    np.testing.assert_array_equal(typed, raw)
