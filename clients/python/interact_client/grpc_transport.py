@@ -108,13 +108,6 @@ class GrpcTransport(_Base):
         """Open `StreamForecast` on `requests` (an iterator of StreamRequest); the stream helper's hook."""
         return self.stub.StreamForecast(requests, metadata=self.metadata)
 
-    def wait_connected(self, timeout_s: float) -> bool:
-        try:
-            grpc.channel_ready_future(self.channel).result(timeout=timeout_s)
-        except grpc.FutureTimeoutError:
-            return False
-        return True
-
     def close(self) -> None:
         self.channel.close()
 

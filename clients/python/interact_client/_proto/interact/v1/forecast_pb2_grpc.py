@@ -6,7 +6,7 @@ import warnings
 
 from interact_client._proto.interact.v1 import forecast_pb2 as interact_dot_v1_dot_forecast__pb2
 
-GRPC_GENERATED_VERSION = '1.85.4'
+GRPC_GENERATED_VERSION = '1.81.1'
 GRPC_VERSION = grpc.__version__
 _version_not_supported = False
 
