@@ -48,7 +48,7 @@ accuracy: $(VENV)/.all
 	$(PY) -m interact.cli accuracy --out benchmarks/results
 
 proto: $(VENV)/.all
-	$(PY) -m server.grpc.generate
+	$(PY) -m server.grpc_api.generate
 
 clean:
 	rm -rf $(VENV) build *.egg-info .pytest_cache
