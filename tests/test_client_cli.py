@@ -53,6 +53,11 @@ def test_health_and_models(server, capsys):
     assert code == 0 and {m["name"] for m in json.loads(out)} >= {"interact", "interact-marginal"}
     code, out = run(capsys, "health", "--url", f"http://127.0.0.1:{free_port()}")
     assert code == 1 and "not reachable" in out
+    target = f"127.0.0.1:{server.grpc_port}"
+    code, out = run(capsys, "--grpc", target, "health")
+    assert code == 0 and out.strip() == "ready"
+    code, out = run(capsys, "models", "--grpc", target)
+    assert code == 0 and "interact-marginal" in out and "marginal" in out.split("interact-marginal", 1)[1]
 
 
 def test_forecast_from_json(server, capsys, request_json):

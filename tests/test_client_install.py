@@ -59,3 +59,6 @@ def test_console_script_health_against_a_real_server(installed):
         result = subprocess.run([str(script), "--url", srv.url, "models"], capture_output=True, text=True,
                                 timeout=60, cwd=installed)
         assert result.returncode == 0 and "interact-marginal" in result.stdout, result.stderr
+        result = subprocess.run([str(script), "health", "--grpc", f"127.0.0.1:{srv.grpc_port}"],
+                                capture_output=True, text=True, timeout=60, cwd=installed)
+        assert result.returncode == 0 and result.stdout.strip() == "ready", result.stdout + result.stderr
