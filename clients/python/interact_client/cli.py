@@ -195,7 +195,7 @@ def cmd_replay(args) -> int:
     return 0 if summary["forecasts"] else 1
 
 
-def _episode_scene(client, episode, end: int, model: str | None) -> dict:
+def _episode_scene(client, episode, end: int, model: str | None, limits=None) -> dict:
     """Plot arguments for the 15 Hz window ending at 120 Hz frame `end`."""
     from .replay import candidates_at
 
@@ -209,7 +209,8 @@ def _episode_scene(client, episode, end: int, model: str | None) -> dict:
     truth = episode.human[ahead] if ahead[-1] < len(episode) else None
     t = end / episode.rate_hz
     return dict(human_history=human, robot_history=robot, forecasts=result, candidates=goals,
-                recorded_future=truth, title=f"{episode.name}  t = {t:.2f} s  model {result.model} v{result.version}")
+                recorded_future=truth, title=f"{episode.name}  t = {t:.2f} s  model {result.model} v{result.version}",
+                limits=limits)
 
 
 def cmd_plot(args) -> int:
@@ -236,7 +237,9 @@ def cmd_plot(args) -> int:
                 written.append(plot.save_png(args.out, **_episode_scene(client, episode, end, args.model)))
             if args.gif:
                 ends = range(first, len(episode), stride * max(1, args.every))
-                frames = plot.save_gif(args.gif, (_episode_scene(client, episode, i, args.model) for i in ends),
+                limits = plot.scene_limits(episode.human, episode.robot)  # one frame for the whole film
+                scenes = (_episode_scene(client, episode, i, args.model, limits) for i in ends)
+                frames = plot.save_gif(args.gif, scenes,
                                        fps=RATE_HZ / max(1, args.every) * args.speed)
                 written.append(f"{args.gif} ({frames} frames)")
         else:

@@ -55,11 +55,13 @@ def _limits(points: np.ndarray, pad: float = 0.15) -> tuple[np.ndarray, np.ndarr
 
 def draw_scene(axes, human_history: np.ndarray, robot_history: np.ndarray, forecasts=None,
                candidates: Mapping[str, np.ndarray] | None = None, recorded_future: np.ndarray | None = None,
-               title: str | None = None) -> int:
+               title: str | None = None, limits: tuple[np.ndarray, np.ndarray] | None = None) -> int:
     """Draw one scene on two axes (top, side); return how many forecasts were drawn.
 
     forecasts: a ForecastResult (or None); candidates: id -> goal keypoints [2, 3], where known;
-    recorded_future: what the person really did [15, 9, 3], dashed, for comparison.
+    recorded_future: what the person really did [15, 9, 3], dashed, for comparison;
+    limits: (lo, hi) xyz corners of the view, fixed for every frame of an animation (default: this
+    scene's extent).
     """
     human_history = np.asarray(human_history, dtype=float)
     robot_history = np.asarray(robot_history, dtype=float)
@@ -105,13 +107,18 @@ def draw_scene(axes, human_history: np.ndarray, robot_history: np.ndarray, forec
         everything += [np.asarray(recorded_future, dtype=float).reshape(-1, 3)]
     if candidates:
         everything += [np.asarray(v, dtype=float).reshape(-1, 3) for v in candidates.values()]
-    lo, hi = _limits(np.concatenate(everything), pad=0.4)
+    lo, hi = limits if limits is not None else _limits(np.concatenate(everything), pad=0.4)
     for ax, (_, a, b) in zip(axes, VIEWS):
         ax.set_xlim(lo[a], hi[a])
         ax.set_ylim(lo[b], hi[b])
     if title:
         axes[0].figure.suptitle(title, fontsize=10)
     return drawn
+
+
+def scene_limits(*arrays: np.ndarray, pad: float = 0.4) -> tuple[np.ndarray, np.ndarray]:
+    """The (lo, hi) corners that frame all these points (untracked zeros ignored)."""
+    return _limits(np.concatenate([np.asarray(a, dtype=float).reshape(-1, 3) for a in arrays]), pad=pad)
 
 
 def _legend(fig) -> None:
