@@ -144,11 +144,11 @@ def figure():
 
 
 def save_png(path: str | Path, human_history, robot_history, forecasts=None, candidates=None,
-             recorded_future=None, title: str | None = None, dpi: int = 110) -> Path:
+             recorded_future=None, title: str | None = None, limits=None, dpi: int = 110) -> Path:
     """Write one scene as a PNG; return its path."""
     plt = _matplotlib()
     fig, axes = figure()
-    draw_scene(axes, human_history, robot_history, forecasts, candidates, recorded_future, title)
+    draw_scene(axes, human_history, robot_history, forecasts, candidates, recorded_future, title, limits)
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(path, dpi=dpi)
