@@ -116,3 +116,32 @@ def test_comad_loader_reads_the_snapshot():
     assert human.shape == (15, 9, 3) and robot.shape == (15, 2, 3)
     # z-up: the person's back is above the robot's base plane, in metres
     assert 0.5 < float(np.median(episode.human[:, 0, 2])) < 2.5
+
+
+def test_stream_state_keeps_a_second_and_hides_what_resending_repeats():
+    from interact_client._proto.interact.v1 import forecast_pb2 as pb
+    from interact_client.stream import StreamState, observation
+
+    state = StreamState(candidates={"a": np.zeros((2, 3))}, max_rate_hz=15, keep_s=1.0)
+    for k in range(300):  # 2.5 s at 120 Hz
+        state.record(observation(k / 120, np.zeros((9, 3)), np.zeros((2, 3))))
+    kept = [o.t for o in state.history]
+    assert kept[-1] == pytest.approx(299 / 120)
+    assert kept[0] <= kept[-1] - 1.0 < kept[1]  # the whole last second, and the one sample before it
+    with pytest.raises(ValueError, match="not after"):
+        state.record(observation(1.0, np.zeros((9, 3)), np.zeros(7)))
+
+    opening = state.opening()
+    assert opening[0].HasField("settings") and opening[0].HasField("candidate_set")
+    assert [m.observation.t for m in opening[1:]] == kept and state.replayed == len(kept) + 1
+
+    def answer(index, t, code=0):
+        return pb.StreamResponse(message_index=index, observation_t=t, status=pb.StreamStatus(code=code),
+                                 forecast=pb.ForecastResponse(model="m", version=1) if code == 0 else None)
+
+    short = pb.STREAM_STATUS_INSUFFICIENT_HISTORY
+    assert state.update(answer(1, kept[0], short)) is None  # the re-sent history filling up again
+    assert state.update(answer(len(kept), kept[-1])).ok  # a forecast the caller does not have yet
+    assert state.update(answer(len(kept), kept[-1])) is None  # ... and not twice
+    fresh = state.update(answer(len(kept) + 1, kept[-1] + 0.01, short))
+    assert fresh is not None and fresh.status == "INSUFFICIENT_HISTORY"  # new messages always count
