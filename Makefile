@@ -27,19 +27,18 @@ serve: $(VENV)/.runtime
 test: $(VENV)/.all
 	$(PY) -m pytest -q
 
-# the bundled models: train both variants, evaluate them, export them with their cards
-train: $(VENV)/.all
-	$(PY) -m interact.cli train configs/default.toml --quiet --out runs/default
-	$(PY) -m interact.cli train configs/default.toml --quiet --variant marginal --out runs/default-marginal
-	$(MAKE) export
+# The bundled models come from the accuracy run (make accuracy trains every variant): InteRACT + Align
+# and the Marginal baseline, evaluated on the H-R test split and exported with their cards.
+ACC := runs/accuracy
+train: accuracy export
 
 export: $(VENV)/.all
-	$(PY) -m interact.cli evaluate --config configs/default.toml --checkpoint runs/default/hr.pt --data hr --card --out runs/default/metrics.json > /dev/null
-	$(PY) -m interact.cli evaluate --config configs/default.toml --checkpoint runs/default-marginal/hr.pt --data hr --card --out runs/default-marginal/metrics.json > /dev/null
-	$(PY) -m interact.cli export --checkpoint runs/default/hr.pt --name interact --version 1 --metrics runs/default/metrics.json \
-		--description "InteRACT (conditional on the robot's planned action), paper architecture, trained on generated stand-in data"
-	$(PY) -m interact.cli export --checkpoint runs/default-marginal/hr.pt --name interact-marginal --version 1 --metrics runs/default-marginal/metrics.json \
-		--description "Marginal baseline (the person's own history only), paper architecture, trained on generated stand-in data"
+	$(PY) -m interact.cli evaluate --config configs/accuracy.toml --checkpoint $(ACC)/interact/hr_align.pt --data hr --card --out $(ACC)/interact-card-metrics.json > /dev/null
+	$(PY) -m interact.cli evaluate --config configs/accuracy.toml --checkpoint $(ACC)/marginal/hr.pt --data hr --card --out $(ACC)/marginal-card-metrics.json > /dev/null
+	$(PY) -m interact.cli export --checkpoint $(ACC)/interact/hr_align.pt --name interact --version 1 --metrics $(ACC)/interact-card-metrics.json \
+		--description "InteRACT + Align: conditioned on the robot's planned action; trained on generated stand-in data, not on CoMaD"
+	$(PY) -m interact.cli export --checkpoint $(ACC)/marginal/hr.pt --name interact-marginal --version 1 --metrics $(ACC)/marginal-card-metrics.json \
+		--description "Marginal baseline (the person's own history only); trained on generated stand-in data, not on CoMaD"
 
 bench: $(VENV)/.all
 	$(PY) benchmarks/model_latency.py --out benchmarks/results/model_latency.md

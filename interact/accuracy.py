@@ -49,18 +49,18 @@ def stage_plan(variant: str, budget: dict) -> list[StageConfig]:
     """The stages of one architecture's run; epochs and sizes from the config's [budget]."""
     common = dict(batch_size=budget["batch_size"], max_windows=budget.get("max_windows"))
     ep = budget["epochs"]
-    ms = [max(1, int(ep * 0.6)), max(2, int(ep * 0.85))]
+    common.update(milestones=[max(1, int(ep * 0.75))], gamma=0.3)
+    scratch, tune = budget.get("lr", 3e-4), budget.get("lr_finetune", 2e-4)
     stages = [
-        StageConfig(name="pretrain", data="pretrain", partner="human", epochs=ep, lr=3e-4, milestones=ms, **common),
-        StageConfig(name="hh", data="hh", partner="human", init="pretrain", epochs=ep, lr=1e-4, milestones=ms, **common),
-        StageConfig(name="hr", data="hr", partner="robot", init="hh", epochs=ep, lr=1e-4, milestones=ms, **common),
-        StageConfig(name="hr_only", data="hr", partner="robot", epochs=ep, lr=3e-4, milestones=ms, **common),
+        StageConfig(name="pretrain", data="pretrain", partner="human", epochs=ep, lr=scratch, **common),
+        StageConfig(name="hh", data="hh", partner="human", init="pretrain", epochs=ep, lr=tune, **common),
+        StageConfig(name="hr", data="hr", partner="robot", init="hh", epochs=ep, lr=tune, **common),
+        StageConfig(name="hr_only", data="hr", partner="robot", epochs=ep, lr=scratch, **common),
     ]
     if variant == "interact":
-        stages.append(StageConfig(name="hr_align", data="hr", partner="robot", init="hh", epochs=ep, lr=1e-4,
-                                  milestones=ms, align=True, **common))
-        stages.append(StageConfig(name="hh_scratch", data="hh", partner="human", epochs=ep, lr=3e-4,
-                                  milestones=ms, **common))
+        stages.append(StageConfig(name="hr_align", data="hr", partner="robot", init="hh", epochs=ep, lr=tune,
+                                  align=True, **common))
+        stages.append(StageConfig(name="hh_scratch", data="hh", partner="human", epochs=ep, lr=scratch, **common))
     return stages
 
 

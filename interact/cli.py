@@ -41,9 +41,9 @@ def cmd_evaluate(args) -> int:
 
     options = {}
     if args.config:
-        from interact.train import RunConfig
+        import tomllib
 
-        options = RunConfig.from_toml(args.config).data
+        options = tomllib.loads(Path(args.config).read_text()).get("data", {})
     report = evaluate_checkpoint(Path(args.checkpoint), args.data, seed=args.seed, options=options)
     if args.card:
         report = card_metrics(report, args.data)
