@@ -134,3 +134,19 @@ def test_uploaded_comad_episode_replays(server, browser):
     assert data["model"] == "interact-marginal" and int(data["drawnForecasts"]) == CANDIDATES
     assert not errors, errors
     page.close()
+
+
+@pytest.mark.skipif(not SNAPSHOT_DATA.is_file(), reason="the CoMaD snapshot is not here")
+def test_examples_come_from_the_model_store_and_comad_folders(tmp_path):
+    """Episodes published with a model (`<store>/<model>/<version>/examples/`) are listed, and a
+    CoMaD episode folder is served at 15 Hz like the shipped one."""
+    from server.ui.router import Examples, example_folders
+
+    store = tmp_path / "store"
+    episode = store / "interact" / "1" / "examples" / "cabinet" / "HR"
+    episode.mkdir(parents=True)
+    (episode / "data.json").write_bytes(SNAPSHOT_DATA.read_bytes())
+    examples = Examples(lambda: example_folders(store))
+    assert [e["name"] for e in examples.listing()] == ["comad-cabinet-hr", "cabinet-HR"]
+    converted, shipped = examples.load("cabinet-HR"), examples.load("comad-cabinet-hr")
+    assert converted["human"] == shipped["human"] and converted["robot"] == shipped["robot"]

@@ -4,8 +4,9 @@
 
 `GET /ui/` is the page; `GET /ui/examples/` lists example episodes and `GET /ui/examples/{name}`
 returns one as compact JSON (15 Hz, one flat row of coordinates per frame). Examples come from
-`static/examples/*.json` (shipped) and from any folders named in `INTERACT_UI_EXAMPLES`
-(os.pathsep-separated), which may hold compact JSON files or CoMaD episode folders (`data.json`).
+`static/examples/*.json` (shipped), from `<model store>/<model>/<version>/examples/` (episodes a
+model is published with) and from any folders named in `INTERACT_UI_EXAMPLES` (os.pathsep-separated).
+A folder may hold compact JSON files or CoMaD episode folders (`data.json`, converted on request).
 """
 
 from __future__ import annotations
@@ -13,6 +14,7 @@ from __future__ import annotations
 import json
 import os
 from pathlib import Path
+from typing import Callable
 
 import numpy as np
 from fastapi import APIRouter, FastAPI, HTTPException
@@ -46,14 +48,15 @@ def _compact_from_comad(data_json: Path) -> dict:
 
 
 class Examples:
-    """Example episodes by name: shipped files first, then the configured folders."""
+    """Example episodes by name; the first folder that has a name wins. `folders` is called on
+    every request, so episodes added to the model store show up without a restart."""
 
-    def __init__(self, folders: list[Path]):
+    def __init__(self, folders: Callable[[], list[Path]]):
         self.folders = folders
 
     def _entries(self) -> dict[str, Path]:
         found: dict[str, Path] = {}
-        for folder in self.folders:
+        for folder in self.folders():
             if not folder.is_dir():
                 continue
             for path in sorted(folder.glob("*.json")):
@@ -75,14 +78,24 @@ class Examples:
         return json.loads(path.read_text())
 
 
-def example_folders() -> list[Path]:
+def example_folders(model_store: Path | None = None) -> list[Path]:
+    """Shipped examples, then the model store's, then those named in the environment."""
+    store = sorted(Path(model_store).glob("*/*/examples")) if model_store is not None else []
     extra = [Path(p).expanduser() for p in os.environ.get(ENV_EXAMPLES, "").split(os.pathsep) if p]
-    return [SHIPPED, *extra]
+    return [SHIPPED, *store, *extra]
 
 
 def include_ui(app: FastAPI, folders: list[Path] | None = None) -> None:
     """Serve the page at `/ui/` and the example episodes at `/ui/examples/`."""
-    examples = Examples(example_folders() if folders is None else folders)
+
+    def current_folders() -> list[Path]:
+        if folders is not None:
+            return folders
+        service = getattr(app.state, "service", None)
+        settings = getattr(service, "settings", None)
+        return example_folders(getattr(settings, "model_store", None))
+
+    examples = Examples(current_folders)
     router = APIRouter(tags=["ui"], include_in_schema=False)
 
     @router.get("/ui")
