@@ -225,7 +225,7 @@ def train_stage(model: InteRACT, stage: StageConfig, windows, out_dir: Path, see
         perm = rng.permutation(total)[:n][rank::size]  # a fresh random subset each epoch when capped
         gen = torch.Generator().manual_seed(seed * 1000 + epoch * 10 + rank)
         bar = _progress(steps_per_epoch, f"{stage.name} {epoch + 1}/{stage.epochs}", progress and rank == 0)
-        t0, seen, total = time.perf_counter(), 0, 0.0
+        t0, seen = time.perf_counter(), 0
         for step in range(steps_per_epoch):
             idx = np.sort(perm[step * stage.batch_size:(step + 1) * stage.batch_size])
             batch = to_batch(windows, idx)
@@ -236,7 +236,6 @@ def train_stage(model: InteRACT, stage: StageConfig, windows, out_dir: Path, see
             loss.backward()
             opt.step()
             seen += len(idx)
-            total += parts["mpjpe"]
             rate = seen * size / max(time.perf_counter() - t0, 1e-9)
             if bar is not None:
                 bar.set_postfix(mpjpe_mm=f"{parts['mpjpe'] * 1000:.1f}", win_s=f"{rate:.0f}")
