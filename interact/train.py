@@ -62,6 +62,9 @@ class RunConfig:
     seed: int = 0
     data: dict = field(default_factory=dict)  # options for the data sources (sizes, seeds)
     rotate_augment: bool = True  # random rotation of each scene about the vertical axis
+    # torch threads per process: these small models train fastest on one (on a busy 2-core machine,
+    # two threads were 10x slower than one); scale out with more torchrun processes instead
+    threads: int = 1
 
     @staticmethod
     def from_toml(path: Path) -> "RunConfig":
@@ -80,13 +83,13 @@ class RunConfig:
         return RunConfig(
             name=raw["name"], model=ModelConfig(**raw.get("model", {})), stages=stages,
             seed=raw.get("seed", 0), data=raw.get("data", {}),
-            rotate_augment=raw.get("rotate_augment", True),
+            rotate_augment=raw.get("rotate_augment", True), threads=raw.get("threads", 1),
         )
 
     def to_dict(self) -> dict:
         return {"name": self.name, "model": self.model.to_dict(),
                 "stages": [asdict(s) for s in self.stages], "seed": self.seed, "data": self.data,
-                "rotate_augment": self.rotate_augment}
+                "rotate_augment": self.rotate_augment, "threads": self.threads}
 
 
 # ----------------------------------------------------------------------------------------------
@@ -270,6 +273,7 @@ def run(cfg: RunConfig, out_dir: Path, sources=None, progress: bool = True) -> d
     ``sources``: data source name -> Windows (default: built by interact.datasets from cfg.data).
     """
     maybe_init_distributed()
+    torch.set_num_threads(cfg.threads)
     rank, _ = world()
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
