@@ -28,6 +28,14 @@ import httpx
 import numpy as np
 import pytest
 
+# tritonclient's gRPC stubs and ours both define the protobuf package ``inference`` (the KServe v2
+# contract) with different file layouts, and one process's descriptor pool cannot hold both. The
+# suites that import tritonclient.grpc therefore run in a pytest process of their own, started by
+# tests/test_tritonclient_grpc.py.
+TRITON_GRPC_SUITES = ("test_grpc_kserve.py", "test_grpc_kserve_contract.py")
+TRITON_GRPC_PROCESS = "INTERACT_TEST_TRITON_GRPC_PROCESS"
+collect_ignore = [] if os.environ.get(TRITON_GRPC_PROCESS) == "1" else list(TRITON_GRPC_SUITES)
+
 REPO = Path(__file__).resolve().parents[1]
 SNAPSHOT_EPISODE = REPO.parent / "shared" / "data" / "comad_snapshot" / "cabinet" / "HR" / "data.json"
 HR_HUMAN_INDICES = [0, 1, 2, 3, 4, 5, 6, 9, 10]  # 11 recorded points -> the 9 contract joints
