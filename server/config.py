@@ -85,7 +85,50 @@ class Settings:
     stats_window_requests: int = field(default=10000, metadata={"help": "most samples kept per window"})
     shutdown_grace_s: float = field(default=10.0, metadata={"help": "time to finish in-flight work on SIGTERM"})
     log_level: str = field(default="info", metadata={"help": "logging level"})
-    access_log: bool = field(default=False, metadata={"help": "log every HTTP request"})
+    access_log: bool = field(default=False, metadata={"help": "log every request (HTTP and gRPC), one line each"})
+    log_format: str = field(default="text", metadata={"help": "log lines as text or json (one object per line)"})
+    # --- access ------------------------------------------------------------------------------------
+    auth_tokens: str = field(
+        default="",
+        repr=False,
+        metadata={"help": "bearer tokens, comma-separated (empty and no token file: no authentication)", "secret": True},
+    )
+    auth_token_file: Path | None = field(
+        default=None, metadata={"help": "file of bearer tokens, one per line (# comments); re-read when it changes"}
+    )
+    auth_open_paths: str = field(
+        default="/v2/health/*,/metrics",
+        metadata={"help": "HTTP paths served without a token, comma-separated globs"},
+    )
+    auth_open_grpc: str = field(
+        default="grpc.health.v1.Health",
+        metadata={"help": "gRPC services served without a token, comma-separated full names"},
+    )
+    tls_cert_file: Path | None = field(default=None, metadata={"help": "PEM certificate chain: serve HTTPS and gRPC TLS"})
+    tls_key_file: Path | None = field(default=None, metadata={"help": "PEM private key of tls_cert_file"})
+    tls_client_ca: Path | None = field(
+        default=None, metadata={"help": "PEM CA bundle: require client certificates signed by it (mTLS)"}
+    )
+    # --- limits ------------------------------------------------------------------------------------
+    grpc_max_receive_bytes: int | None = field(
+        default=None, metadata={"help": "largest gRPC message accepted (none: max_body_bytes)"}
+    )
+    grpc_max_concurrent_rpcs: int | None = field(
+        default=None, metadata={"help": "gRPC calls handled at once; more are refused (none: no limit)"}
+    )
+    http_max_concurrency: int | None = field(
+        default=None, metadata={"help": "HTTP connections plus requests at once; more get 503 (none: no limit)"}
+    )
+    # --- models and tracing ------------------------------------------------------------------------
+    model_control: str = field(
+        default="none",
+        metadata={"help": "model repository changes: none, explicit (load/unload calls) or poll (watch the store)"},
+    )
+    model_poll_s: float = field(default=5.0, metadata={"help": "how often model_control=poll looks at the store"})
+    otel: bool = field(
+        default=False,
+        metadata={"help": "OpenTelemetry tracing (also on when OTEL_EXPORTER_OTLP_ENDPOINT is set)"},
+    )
 
     @property
     def default_deadline_s(self) -> float | None:
@@ -114,7 +157,24 @@ class Settings:
             raise ValueError("max_coordinate_m must be > 0")
         if self.default_deadline_ms is not None and self.default_deadline_ms <= 0:
             raise ValueError("default_deadline_ms must be > 0")
+        for name in ("grpc_max_receive_bytes", "grpc_max_concurrent_rpcs", "http_max_concurrency"):
+            if getattr(self, name) is not None and getattr(self, name) < 1:
+                raise ValueError(f"{name} must be >= 1 or none, got {getattr(self, name)}")
+        if self.log_format not in ("text", "json"):
+            raise ValueError(f"log_format must be text or json, got {self.log_format!r}")
+        if self.model_control not in ("none", "explicit", "poll"):
+            raise ValueError(f"model_control must be none, explicit or poll, got {self.model_control!r}")
+        if not self.model_poll_s > 0:
+            raise ValueError("model_poll_s must be > 0")
+        if (self.tls_cert_file is None) != (self.tls_key_file is None):
+            raise ValueError("tls_cert_file and tls_key_file go together: give both or neither")
+        if self.tls_client_ca is not None and self.tls_cert_file is None:
+            raise ValueError("tls_client_ca needs tls_cert_file and tls_key_file (client certificates need TLS)")
         return self
+
+    @property
+    def grpc_max_receive(self) -> int:
+        return self.max_body_bytes if self.grpc_max_receive_bytes is None else self.grpc_max_receive_bytes
 
     # --- loading --------------------------------------------------------------------------------
 
@@ -149,10 +209,22 @@ class Settings:
                 dest=f.name,
                 default=argparse.SUPPRESS,
                 type=lambda text, f=f: _convert(f, text),
-                help=f"{f.metadata.get('help', '')} (env {ENV_PREFIX}{f.name.upper()}; now {getattr(base, f.name)!r})",
+                help=f"{f.metadata.get('help', '')} (env {ENV_PREFIX}{f.name.upper()}; now {_shown(base, f)})",
             )
         overrides = vars(parser.parse_args(argv))
         return dataclasses.replace(base, **overrides).validate()
+
+
+def _shown(settings: Settings, f: dataclasses.Field) -> str:
+    """A setting's current value for ``--help``; secrets only say whether they are set."""
+    value = getattr(settings, f.name)
+    if f.metadata.get("secret"):
+        return "set" if value else "unset"
+    return repr(value)
+
+
+def _optional(convert, text: str):
+    return None if text.strip().lower() in ("", "none") else convert(text)
 
 
 def _convert(f: dataclasses.Field, text: str):
@@ -168,6 +240,10 @@ def _convert(f: dataclasses.Field, text: str):
         return _optional_float(text)
     if kind == "Path":
         return Path(text).expanduser()
+    if kind == "Path | None":
+        return _optional(lambda t: Path(t).expanduser(), text)
+    if kind == "int | None":
+        return _optional(int, text)
     if kind == "tuple[float, ...] | None":
         return _parse_pose(text)
     return text

@@ -1,8 +1,13 @@
 """Entry point: build the runtime once, serve it over HTTP (and gRPC), shut down gracefully.
 
 One process, one event loop, one ``ForecastService`` (model store, executor, metrics) shared by
-every protocol. On SIGTERM or SIGINT the service turns unready at once, the servers stop accepting,
-in-flight requests finish (up to ``shutdown_grace_s``), queued work drains, and the process exits 0.
+every protocol, and one token set, tracer and TLS configuration shared by both servers.
+
+On SIGTERM or SIGINT the service turns unready on the loop's next turn (so a request that the loop
+is in the middle of handling is still accepted), the servers stop accepting, in-flight requests and
+streams finish (up to ``shutdown_grace_s``), queued work drains, and the process exits 0. Bad
+settings (an unreadable certificate or token file) stop the start with exit code 2 and one line
+that names the setting.
 """
 
 from __future__ import annotations
@@ -14,10 +19,15 @@ from typing import Awaitable, Callable, Sequence
 
 import uvicorn
 
+from server import tls as tls_files
+from server import tracing
+from server.auth import TokenSet
 from server.config import Settings
 from server.forecast import ForecastService
 from server.grpc_api import start_grpc_server
 from server.http import create_app
+from server.logs import setup_logging
+from server.reload import ModelReloader
 
 log = logging.getLogger("server.main")
 
@@ -34,30 +44,42 @@ class _HttpServer(uvicorn.Server):
         super().handle_exit(sig, frame)
 
 
-def _setup_logging(level: str) -> None:
-    logging.basicConfig(level=level.upper(), format="%(asctime)s %(levelname)s %(name)s: %(message)s")
-
-
-async def serve(settings: Settings) -> None:
+async def serve(settings: Settings, *, tls=None, tokens: TokenSet | None = None) -> None:
     """Run every server on this loop until a stop signal, then shut them all down together."""
+    tls = tls_files.load(settings) if tls is None else tls
+    tokens = TokenSet.from_settings(settings) if tokens is None else tokens
+    tracer = tracing.setup(settings)
     service = ForecastService(settings)
+    reloader = ModelReloader(service)
     loop = asyncio.get_running_loop()
     stopping = asyncio.Event()
 
-    def on_exit() -> None:  # runs in the signal handler: flag only, the loop does the rest
-        service.begin_shutdown()
-        loop.call_soon_threadsafe(stopping.set)
+    def turn_unready() -> None:
+        if not stopping.is_set():
+            service.begin_shutdown()
+            stopping.set()
+            log.info("stopping: unready, finishing in-flight work (up to %g s)", settings.shutdown_grace_s)
 
+    def on_exit() -> None:
+        # Runs in the signal handler, between any two bytecodes of the loop's thread; the flag flips
+        # on the loop's next turn, so a request being handled right now is not refused halfway.
+        loop.call_soon_threadsafe(turn_unready)
+
+    if tokens.enabled:
+        log.info("authentication on: bearer tokens required except on %s and gRPC %s",
+                 settings.auth_open_paths or "no path", settings.auth_open_grpc or "no service")
     http = _HttpServer(
         uvicorn.Config(
-            create_app(service),
+            create_app(service, tokens=tokens, tracer=tracer, reloader=reloader),
             host=settings.http_host,
             port=settings.http_port,
             log_level=settings.log_level.lower(),
-            access_log=settings.access_log,
+            access_log=False,  # server.http.middleware writes the request lines
             timeout_graceful_shutdown=settings.shutdown_grace_s,
+            limit_concurrency=settings.http_max_concurrency,
             lifespan="off",
             log_config=None,
+            **(tls.uvicorn_options() if tls is not None else {}),
         ),
         on_exit=on_exit,
     )
@@ -66,7 +88,7 @@ async def serve(settings: Settings) -> None:
     stoppers: list[Callable[[], Awaitable[None]]] = []
 
     # --- gRPC: same loop, same service (server/grpc_api) ----------------------------------------------
-    grpc_server = await start_grpc_server(service, settings)  # binds settings.grpc_host:grpc_port
+    grpc_server = await start_grpc_server(service, settings, tokens=tokens, tracer=tracer, tls=tls)
     stoppers.append(lambda: grpc_server.stop(settings.shutdown_grace_s))
     # -------------------------------------------------------------------------------------------------
 
@@ -74,8 +96,13 @@ async def serve(settings: Settings) -> None:
         await stopping.wait()
         await asyncio.gather(*(stop() for stop in stoppers))
 
+    async def load_then_watch() -> None:
+        await service.start()
+        if settings.model_control == "poll":
+            await reloader.poll_forever(settings.model_poll_s)
+
     others = asyncio.create_task(stop_others(), name="stop-servers")
-    loading = asyncio.create_task(service.start(), name="load-models")
+    loading = asyncio.create_task(load_then_watch(), name="load-models")
     try:
         await http.serve()
     finally:
@@ -85,22 +112,30 @@ async def serve(settings: Settings) -> None:
         if not loading.done():
             loading.cancel()
         drained = await service.close(timeout=settings.shutdown_grace_s)
+        if tracer is not None:
+            tracer.shutdown()
         log.info("stopped%s", "" if drained else " (some inference work did not finish in time)")
 
 
 def main(argv: Sequence[str] | None = None) -> int:
     """The ``interact-server`` console script."""
     settings = Settings.from_args(argv)
-    _setup_logging(settings.log_level)
+    setup_logging(settings.log_level, settings.log_format)
     # uvicorn re-raises the stop signal after its graceful shutdown; these handlers take it so that
     # the rest of the shutdown runs and the process exits 0.
     for sig in (signal.SIGTERM, signal.SIGINT):
         signal.signal(sig, lambda *_: None)
     try:
+        tls = tls_files.load(settings)
+        tokens = TokenSet.from_settings(settings)
+    except ValueError as error:  # a file a setting names cannot be used
+        log.error("cannot start: %s", error)
+        return 2
+    try:
         import uvloop  # optional: a faster event loop
     except ImportError:
-        asyncio.run(serve(settings))
+        asyncio.run(serve(settings, tls=tls, tokens=tokens))
     else:
         with asyncio.Runner(loop_factory=uvloop.new_event_loop) as runner:
-            runner.run(serve(settings))
+            runner.run(serve(settings, tls=tls, tokens=tokens))
     return 0

@@ -8,6 +8,10 @@
 - ``interact_queue_depth``, ``interact_inflight_requests``: executor gauges, read at scrape time.
 - ``interact_model_load_state{model,version,state}``: 1 for the version's current state, else 0.
 - ``interact_server_ready``: 1 when the server takes requests.
+- ``interact_auth_failures_total{protocol}``: calls refused for a missing or wrong token.
+- ``interact_model_reloads_total{model,result}``: model repository loads and unloads (``ok``, ``failed``,
+  ``unloaded``), by explicit call or by watching the store.
+- ``interact_model_reload_duration_seconds``: how long a load (read, check, warm up) took.
 
 Requests that fail before a model is known (a malformed body, an unknown model) are counted with
 ``model=""`` so that clients cannot grow the label space with made-up names.
@@ -27,6 +31,7 @@ from prometheus_client import (
     generate_latest,
 )
 
+from server import request_context
 from server.model_store import LoadState, ModelVersion
 
 # Seconds: the hot path lives between 1 ms and 100 ms.
@@ -50,6 +55,7 @@ LATENCY_BUCKETS_S = (
     2.5,
 )
 CANDIDATE_BUCKETS = (1, 2, 4, 8, 16, 32, 64, 128, 256, 512, 1024)
+BATCH_BUCKETS = (1, 2, 3, 4, 6, 8, 12, 16, 24, 32, 48, 64)
 
 # The *_created series double every metric for no use here.
 disable_created_metrics()
@@ -101,6 +107,18 @@ class Metrics:
             registry=r,
         )
         self.ready = Gauge("interact_server_ready", "1 when the server is ready for requests", registry=r)
+        self.auth_failures = Counter(
+            "interact_auth_failures", "Calls refused for a missing or wrong bearer token", ["protocol"], registry=r
+        )
+        self.reloads = Counter(
+            "interact_model_reloads", "Model repository loads and unloads by result", ["model", "result"], registry=r
+        )
+        self.reload_duration = Histogram(
+            "interact_model_reload_duration_seconds",
+            "Time to read, check and warm up a model version",
+            buckets=(0.05, 0.1, 0.25, 0.5, 1.0, 2.5, 5.0, 10.0, 30.0),
+            registry=r,
+        )
         self._children: dict[tuple, tuple] = {}
 
     def bind(
@@ -125,6 +143,9 @@ class Metrics:
     ) -> None:
         """Count one request; durations and K are recorded for successful ones."""
         self.requests.labels(model, version, protocol, code).inc()
+        info = request_context.current()
+        if info is not None:  # the request's log line and span name what the service resolved
+            info.observe(model, version, code, candidates)
         if code != "ok":
             return
         key = (model, version, protocol)

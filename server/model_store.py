@@ -6,8 +6,12 @@ sha256, and the graph's own inputs and outputs are checked against the card's te
 fails any check is refused with one log line and a recorded reason; the other versions keep serving.
 Only JSON and ONNX are read: nothing is ever unpickled.
 
-Each version has a load state (loading, warming, ready, failed) that health checks, ``/v1/models`` and
-the load-state metric report. "Latest" is the highest version that is ready.
+Each version has a load state (loading, warming, ready, failed; unavailable once unloaded) that health
+checks, ``/v1/models`` and the load-state metric report. "Latest" is the highest version that is ready.
+
+Reloading (``server.reload``) never changes a serving version in place: it loads a fresh
+``ModelVersion`` next to it (``candidate`` + ``load``), warms it, and ``install``s it in one step under
+the store's lock; requests already holding the old version finish on the old session.
 """
 
 from __future__ import annotations
@@ -51,6 +55,7 @@ class LoadState(str, enum.Enum):
     WARMING = "warming"
     READY = "ready"
     FAILED = "failed"
+    UNAVAILABLE = "unavailable"  # unloaded (by a repository call, or its folder went away)
 
 
 class CardError(ValueError):
@@ -150,6 +155,7 @@ class ModelVersion:
     graph_inputs: tuple[str, ...] = ()
     output_names: tuple[str, ...] = ()
     loaded_at: float | None = None
+    fingerprint: tuple = ()  # the folder's files (name, size, mtime) when it was last read
     _listeners: list[Callable[["ModelVersion"], None]] = field(default_factory=list, repr=False)
 
     @property
@@ -364,6 +370,7 @@ class ModelStore:
         self._options_factory = options_factory
         self._providers = list(providers)
         self._versions: dict[tuple[str, int], ModelVersion] = {}
+        self._unloaded: dict[tuple[str, int], ModelVersion] = {}
         self._lock = threading.Lock()
         self._listeners: list[Callable[[ModelVersion], None]] = []
 
@@ -405,6 +412,7 @@ class ModelStore:
     def load(self, entry: ModelVersion) -> bool:
         """Check and load one version. True if it loaded; otherwise it is FAILED with a reason."""
         started = time.perf_counter()
+        entry.fingerprint = fingerprint(entry.path)  # before reading: a change while loading shows up later
         try:
             card, session, graph_inputs = self._load(entry)
         except (CardError, OSError) as error:
@@ -461,6 +469,68 @@ class ModelStore:
         graph_inputs = _check_graph_against_card(session, card)
         return card, session, graph_inputs
 
+    # --- reloading -----------------------------------------------------------------------------------
+
+    def folders(self, name: str | None = None) -> dict[tuple[str, int], Path]:
+        """The ``<model>/<version>`` folders on disk now (of one model if ``name``), without registering."""
+        found: dict[tuple[str, int], Path] = {}
+        if not self.root.is_dir():
+            return found
+        try:
+            models = [self.root / name] if name is not None else list(self.root.iterdir())
+            for model_dir in models:
+                if model_dir.name.startswith(".") or not _NAME_RE.match(model_dir.name) or not model_dir.is_dir():
+                    continue
+                for version_dir in model_dir.iterdir():
+                    if version_dir.is_dir() and version_dir.name.isdigit() and int(version_dir.name) >= 1:
+                        found[(model_dir.name, int(version_dir.name))] = version_dir
+        except OSError as error:  # a folder vanished while being listed: report what was seen
+            log.warning("model store: listing %s: %s", self.root, error)
+        return dict(sorted(found.items()))
+
+    def entry(self, name: str, version: int) -> ModelVersion | None:
+        """The registered version (any state), or None."""
+        with self._lock:
+            return self._versions.get((name, version))
+
+    def candidate(self, name: str, version: int, path: Path) -> ModelVersion:
+        """A fresh, unregistered version to load and warm before it replaces anything."""
+        return ModelVersion(name=name, version=version, path=path)
+
+    def install(self, entry: ModelVersion) -> ModelVersion | None:
+        """Make ``entry`` the registered version for its key, in one step; returns the one it replaced."""
+        with self._lock:
+            old = self._versions.get(entry.key)
+            entry._listeners[:] = self._listeners
+            self._versions[entry.key] = entry
+            self._unloaded.pop(entry.key, None)
+        entry.set_state(entry.state, entry.reason)
+        return old
+
+    def unload(self, name: str, version: int, reason: str = "unloaded") -> ModelVersion | None:
+        """Stop serving a version: it leaves the lookup at once (requests holding it finish) and is
+        remembered as unavailable for the repository index. Returns the version removed."""
+        with self._lock:
+            old = self._versions.pop((name, version), None)
+            if old is None:
+                return None
+            record = ModelVersion(name=name, version=version, path=old.path, state=LoadState.UNAVAILABLE)
+            record._listeners[:] = self._listeners
+            self._unloaded[(name, version)] = record
+        record.set_state(LoadState.UNAVAILABLE, reason)
+        return old
+
+    def forget(self, name: str, version: int) -> None:
+        """Drop every record of a version whose folder is gone and that never served."""
+        with self._lock:
+            self._versions.pop((name, version), None)
+            self._unloaded.pop((name, version), None)
+
+    def unloaded(self) -> list[ModelVersion]:
+        """Versions unloaded and not loaded again, by name then version."""
+        with self._lock:
+            return sorted(self._unloaded.values(), key=lambda v: v.key)
+
     # --- lookup -------------------------------------------------------------------------------------
 
     def versions(self, name: str | None = None) -> list[ModelVersion]:
@@ -495,6 +565,21 @@ class ModelStore:
                 return entry
         known = ", ".join(str(v.version) for v in entries)
         raise ModelNotFound(f"model {name!r} has no version {number}; versions: {known}")
+
+
+def valid_model_name(name: object) -> bool:
+    """A name a model folder may have (and so a name worth looking up)."""
+    return isinstance(name, str) and _NAME_RE.fullmatch(name) is not None
+
+
+def fingerprint(path: Path) -> tuple:
+    """What a version folder holds now: (file name, size, mtime) of each file; () if it is gone."""
+    try:
+        return tuple(
+            sorted((p.name, st.st_size, st.st_mtime_ns) for p in Path(path).iterdir() if p.is_file() for st in [p.stat()])
+        )
+    except OSError:
+        return ()
 
 
 def parse_version(version: int | str) -> int:

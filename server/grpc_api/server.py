@@ -3,6 +3,11 @@
 Sharing the loop with uvicorn means one process, one executor, one set of metrics for both
 protocols. Health (`grpc.health.v1`) reports SERVING only while the runtime is ready (models loaded
 and warmed, not shutting down); reflection lists every service so tools like grpcurl work as is.
+
+Interceptors (`interceptors.py`) give every call a request id, log and trace it, and check its
+bearer token when authentication is on; TLS (and client-certificate checks) come from `server.tls`.
+Limits: `grpc_max_receive_bytes` per message, `grpc_max_concurrent_rpcs` calls at once,
+`max_streams` forecast streams.
 """
 
 from __future__ import annotations
@@ -16,11 +21,13 @@ from grpc_health.v1 import health_pb2, health_pb2_grpc
 from grpc_health.v1._async import HealthServicer
 from grpc_reflection.v1alpha import reflection
 
+from server.auth import TokenSet, open_grpc_services
 from server.config import Settings
 from server.forecast import ForecastService
 from server.grpc_api.forecast_service import ForecastServicer
 from server.grpc_api.gen.inference import grpc_predict_v2_pb2, grpc_predict_v2_pb2_grpc
 from server.grpc_api.gen.interact.v1 import forecast_pb2, forecast_pb2_grpc
+from server.grpc_api.interceptors import AuthInterceptor, RequestInterceptor
 from server.grpc_api.kserve import InferenceServicer
 from server.grpc_api.metrics import StreamMetrics
 
@@ -36,18 +43,41 @@ READINESS_POLL_S = 0.05
 class GrpcServer:
     """A started gRPC server; `stop()` ends it (health first turns NOT_SERVING)."""
 
-    def __init__(self, service: ForecastService, settings: Settings):
+    def __init__(
+        self,
+        service: ForecastService,
+        settings: Settings,
+        *,
+        tokens: TokenSet | None = None,
+        tracer=None,
+        tls=None,
+    ):
         self.service = service
         self.settings = settings
         self.port: int | None = None
+        self.tls = tls  # server.tls.TlsFiles, or None for a plaintext port
         self.metrics = StreamMetrics(service.metrics.registry)
         self.forecast = ForecastServicer(service, self.metrics)
         self.health = HealthServicer()
+        tokens = TokenSet.from_settings(settings) if tokens is None else tokens
+        interceptors = [
+            RequestInterceptor(access_log=settings.access_log, tracer=tracer, record_failure=service.record_failure)
+        ]
+        if tokens.enabled:
+            interceptors.append(
+                AuthInterceptor(
+                    tokens,
+                    open_grpc_services(settings.auth_open_grpc),
+                    on_refusal=service.metrics.auth_failures.labels("grpc").inc,
+                )
+            )
         self._server = grpc.aio.server(
+            interceptors=interceptors,
             options=[
                 ("grpc.so_reuseport", 0),  # a port in use is an error, not a second listener
-                ("grpc.max_receive_message_length", settings.max_body_bytes),
-            ]
+                ("grpc.max_receive_message_length", settings.grpc_max_receive),
+            ],
+            maximum_concurrent_rpcs=settings.grpc_max_concurrent_rpcs,
         )
         forecast_pb2_grpc.add_ForecastServiceServicer_to_server(self.forecast, self._server)
         grpc_predict_v2_pb2_grpc.add_GRPCInferenceServiceServicer_to_server(InferenceServicer(service), self._server)
@@ -61,7 +91,10 @@ class GrpcServer:
     async def start(self) -> GrpcServer:
         address = f"{self.settings.grpc_host}:{self.settings.grpc_port}"
         try:
-            self.port = self._server.add_insecure_port(address)
+            if self.tls is not None:
+                self.port = self._server.add_secure_port(address, self.tls.grpc_credentials())
+            else:
+                self.port = self._server.add_insecure_port(address)
         except RuntimeError as error:
             raise OSError(f"gRPC cannot bind {address}: {error}") from None
         if not self.port:
@@ -69,7 +102,12 @@ class GrpcServer:
         await self._set_health(False)
         await self._server.start()
         self._watcher = asyncio.create_task(self._follow_readiness(), name="grpc-health")
-        log.info("gRPC listening on %s:%d", self.settings.grpc_host, self.port)
+        log.info(
+            "gRPC listening on %s:%d%s",
+            self.settings.grpc_host,
+            self.port,
+            "" if self.tls is None else (" (TLS, client certificates required)" if self.tls.mutual else " (TLS)"),
+        )
         return self
 
     async def stop(self, grace_s: float | None = None) -> None:
@@ -98,6 +136,7 @@ class GrpcServer:
             await asyncio.sleep(READINESS_POLL_S)
 
 
-async def start_grpc_server(service: ForecastService, settings: Settings) -> GrpcServer:
-    """Build and start the gRPC server for ``service`` on ``settings.grpc_host:grpc_port``."""
-    return await GrpcServer(service, settings).start()
+async def start_grpc_server(service: ForecastService, settings: Settings, **options) -> GrpcServer:
+    """Build and start the gRPC server for ``service`` on ``settings.grpc_host:grpc_port``
+    (``options``: ``tokens``, ``tracer``, ``tls``, as ``GrpcServer`` takes them)."""
+    return await GrpcServer(service, settings, **options).start()

@@ -2,6 +2,9 @@
 
 ``create_app(service)`` builds the app around an existing ``ForecastService``; it does not own the
 service's lifecycle (``server.main`` starts and stops it, so HTTP and gRPC share one).
+
+Two pure ASGI middlewares wrap the routes: ``RequestMiddleware`` (outermost: request id, request log
+line, trace span) and, when tokens are configured, ``AuthMiddleware`` (401 before anything is read).
 """
 
 from __future__ import annotations
@@ -10,9 +13,12 @@ from fastapi import FastAPI
 from fastapi.openapi.utils import get_openapi
 from pydantic.json_schema import models_json_schema
 
+from server.auth import OpenPaths, TokenSet
 from server.forecast import ForecastService
 from server.http import errors
-from server.http.routers import forecast, kserve, metrics, models, stats
+from server.http.middleware import RequestMiddleware
+from server.http.middleware_auth import AuthMiddleware
+from server.http.routers import forecast, kserve, metrics, models, repository, stats
 from server.http.schemas import REQUEST_SCHEMAS
 from server.ui import include_ui
 
@@ -32,15 +38,36 @@ All coordinates are world frame, z-up, metres; quaternions are xyzw. Errors are 
 """
 
 
-def create_app(service: ForecastService) -> FastAPI:
+def create_app(
+    service: ForecastService | None,
+    *,
+    tokens: TokenSet | None = None,
+    tracer=None,
+    reloader=None,
+) -> FastAPI:
+    """The app; ``tokens`` (default: from the service's settings), ``tracer`` (``server.tracing``) and
+    ``reloader`` (``server.reload``, default: made on first use) are shared with the gRPC side."""
     app = FastAPI(title=TITLE, description=DESCRIPTION, version="1")
     app.state.service = service
+    app.state.reloader = reloader
     errors.install(app)
+    settings = service.settings if service is not None else None
+    if tokens is None and settings is not None:
+        tokens = TokenSet.from_settings(settings)
+    if tokens is not None and tokens.enabled:
+        app.add_middleware(
+            AuthMiddleware,
+            tokens=tokens,
+            open_paths=OpenPaths.from_setting(settings.auth_open_paths if settings else ""),
+            on_refusal=service.metrics.auth_failures.labels("http").inc if service is not None else None,
+        )
+    app.add_middleware(RequestMiddleware, access_log=bool(settings and settings.access_log), tracer=tracer)
     app.include_router(forecast.router)
     app.include_router(models.router)
     app.include_router(stats.router)  # before kserve: /v2/models/stats is not a model named "stats"
     app.include_router(kserve.router)
     app.include_router(metrics.router)
+    app.include_router(repository.router)
     include_ui(app)  # the /ui page and its example episodes
 
     def openapi() -> dict:

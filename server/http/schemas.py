@@ -205,4 +205,32 @@ class InferResponse(BaseModel):
     outputs: list[InferOutputTensor]
 
 
+# --- model repository (Triton's extension) -------------------------------------------------------
+
+
+class RepositoryIndexEntry(BaseModel):
+    name: str
+    version: str
+    state: Literal["READY", "LOADING", "UNAVAILABLE"]
+    reason: Optional[str] = None
+
+
+class RepositoryVersionResult(BaseModel):
+    name: str
+    version: int
+    result: Literal["ok", "unchanged", "failed", "loading", "unloaded", "forgotten"]
+    state: str
+    reason: Optional[str] = None
+
+
+class RepositoryLoadResponse(BaseModel):
+    name: str
+    versions: list[RepositoryVersionResult]
+
+
+class RepositoryLoadError(ErrorBody):
+    name: Optional[str] = None
+    versions: Optional[list[RepositoryVersionResult]] = None
+
+
 REQUEST_SCHEMAS = (ForecastRequest, InferRequest)

@@ -1,0 +1,246 @@
+"""Server interceptors: the gRPC counterparts of the HTTP middlewares, wrapped around every method.
+
+``RequestInterceptor`` (outermost) gives each call a request id (the client's ``x-request-id``
+metadata when it is a safe token, else fresh), sends it back as initial metadata, logs one line per
+call with ``access_log`` (and every call that failed on the server's side), opens a trace span
+when tracing is on, and guards two things grpc would otherwise answer badly:
+
+- a request that is not a valid protobuf message is INVALID_ARGUMENT ("request is not a valid
+  ForecastRequest message"), not UNKNOWN with the parser's exception text;
+- an exception a servicer let escape is INTERNAL "internal error", logged with the request id,
+  not UNKNOWN with the exception's text.
+
+``AuthInterceptor`` refuses calls without an accepted ``authorization: Bearer <token>`` metadata
+entry with UNAUTHENTICATED before the request is even parsed; services named in
+``auth_open_grpc`` (health, by default) are open.
+"""
+
+from __future__ import annotations
+
+import inspect
+import logging
+from typing import Any, Callable
+
+import grpc
+
+from server import request_context
+from server.auth import TokenSet
+from server.logs import log_request
+from server.request_context import RequestInfo
+from server.tracing import GRPC_SERVER_ERRORS
+from server.validation import MalformedBody
+
+log = logging.getLogger("server.grpc")
+
+# Codes that are the server's fault; such calls are always logged.
+SERVER_FAULTS = frozenset({grpc.StatusCode.INTERNAL, grpc.StatusCode.UNKNOWN, grpc.StatusCode.DATA_LOSS})
+
+
+class _Malformed:
+    """What the guarded deserializer returns for bytes that do not parse."""
+
+    __slots__ = ("error",)
+
+    def __init__(self, error: Exception):
+        self.error = error
+
+
+def _guarded(deserialize: Callable[[bytes], Any] | None) -> Callable[[bytes], Any] | None:
+    if deserialize is None:
+        return None
+
+    def parse(data: bytes):
+        try:
+            return deserialize(data)
+        except Exception as error:  # protobuf's DecodeError, or anything a parser raises
+            return _Malformed(error)
+
+    return parse
+
+
+def _message_name(deserialize) -> str:
+    owner = getattr(deserialize, "__self__", None)
+    return getattr(owner, "__name__", "protobuf")
+
+
+def _kind(handler: grpc.RpcMethodHandler) -> tuple[str, Callable, Callable]:
+    """(kind, behavior, factory) of a method handler."""
+    if handler.request_streaming and handler.response_streaming:
+        return "stream_stream", handler.stream_stream, grpc.stream_stream_rpc_method_handler
+    if handler.request_streaming:
+        return "stream_unary", handler.stream_unary, grpc.stream_unary_rpc_method_handler
+    if handler.response_streaming:
+        return "unary_stream", handler.unary_stream, grpc.unary_stream_rpc_method_handler
+    return "unary_unary", handler.unary_unary, grpc.unary_unary_rpc_method_handler
+
+
+def _metadata(details: grpc.HandlerCallDetails, key: str):
+    for item in details.invocation_metadata or ():
+        if item.key == key:
+            return item.value
+    return None
+
+
+# --- request id, logs, traces, guards -------------------------------------------------------------
+
+
+class RequestInterceptor(grpc.aio.ServerInterceptor):
+    def __init__(self, *, access_log: bool = False, tracer=None, record_failure=None):
+        self.access_log = access_log
+        self.tracer = tracer
+        self.record_failure = record_failure  # ForecastService.record_failure: malformed requests count too
+
+    async def intercept_service(self, continuation, details: grpc.HandlerCallDetails):
+        handler = await continuation(details)
+        if handler is None:
+            return None
+        kind, behavior, factory = _kind(handler)
+        method = details.method.lstrip("/")
+        message = _message_name(handler.request_deserializer)
+        begin, finish, record_failure = self._begin, self._finish, self.record_failure
+
+        async def reject(context):
+            error = MalformedBody("body", f"request is not a valid {message} message")
+            info = request_context.current()
+            if info is not None:
+                info.code = "malformed_body"
+                if record_failure is not None:
+                    record_failure(error, "grpc", info.started)
+            await context.abort(grpc.StatusCode.INVALID_ARGUMENT, error.reason)
+
+        if kind in ("unary_unary", "stream_unary"):
+
+            async def wrapped(request, context):
+                info, token, span = await begin(method, details, context)
+                try:
+                    if isinstance(request, _Malformed):
+                        await reject(context)
+                    if kind == "stream_unary":
+                        request = _checked_stream(request, context, reject)
+                    return await behavior(request, context)
+                except BaseException as error:
+                    await _internal_unless_handled(error, context, info)
+                    raise
+                finally:
+                    finish(info, token, span, context)
+
+        else:
+
+            async def wrapped(request, context):
+                info, token, span = await begin(method, details, context)
+                try:
+                    if isinstance(request, _Malformed):
+                        await reject(context)
+                    if kind == "stream_stream":
+                        request = _checked_stream(request, context, reject)
+                    result = behavior(request, context)
+                    if inspect.isasyncgen(result):
+                        async for response in result:
+                            yield response
+                    else:
+                        await result
+                except BaseException as error:
+                    await _internal_unless_handled(error, context, info)
+                    raise
+                finally:
+                    finish(info, token, span, context)
+
+        return factory(
+            wrapped,
+            request_deserializer=_guarded(handler.request_deserializer),
+            response_serializer=handler.response_serializer,
+        )
+
+    async def _begin(self, method: str, details, context):
+        request_id = request_context.accept_request_id(_metadata(details, request_context.HEADER))
+        info = RequestInfo(request_id, "grpc", method)
+        token = request_context.begin(info)
+        span = None
+        if self.tracer is not None:
+            carrier = {m.key: m.value for m in details.invocation_metadata or () if isinstance(m.value, str)}
+            service, _, name = method.partition("/")
+            span = self.tracer.start(
+                method, carrier, {"rpc.system": "grpc", "rpc.service": service, "rpc.method": name}, info
+            )
+        try:
+            await context.send_initial_metadata(((request_context.HEADER, request_id),))
+        except Exception:  # the client is already gone; the call ends as cancelled
+            pass
+        return info, token, span
+
+    def _finish(self, info: RequestInfo, token, span, context) -> None:
+        request_context.end(token)
+        code = _code(context)
+        info.status = code.name
+        failed = code in SERVER_FAULTS
+        if self.access_log or failed:
+            log_request(info, code.name, failed=failed)
+        if span is not None:
+            self.tracer.end(span, info, {"rpc.grpc.status_code": code.value[0]}, code.name in GRPC_SERVER_ERRORS)
+
+
+def _code(context) -> grpc.StatusCode:
+    try:
+        code = context.code()
+    except Exception:  # an older grpc without ServicerContext.code()
+        return grpc.StatusCode.UNKNOWN
+    if code is None:
+        cancelled = getattr(context, "cancelled", None)
+        return grpc.StatusCode.CANCELLED if cancelled is not None and cancelled() else grpc.StatusCode.OK
+    return code
+
+
+async def _internal_unless_handled(error: BaseException, context, info: RequestInfo) -> None:
+    """An exception no servicer turned into a status: INTERNAL, no text from the exception."""
+    if isinstance(error, (grpc.aio.AbortError, GeneratorExit)) or not isinstance(error, Exception):
+        return  # an abort already set the status; cancellation and exit pass through
+    log.error("unexpected error in %s", info.method, exc_info=error)
+    info.code = "internal"
+    await context.abort(grpc.StatusCode.INTERNAL, "internal error")
+
+
+async def _checked_stream(requests, context, reject):
+    """A client stream whose malformed messages end the call with INVALID_ARGUMENT."""
+    async for request in requests:
+        if isinstance(request, _Malformed):
+            await reject(context)
+        yield request
+
+
+# --- tokens -----------------------------------------------------------------------------------------
+
+
+async def _deny(context) -> None:
+    info = request_context.current()
+    if info is not None:
+        info.code = "unauthenticated"
+    await context.abort(grpc.StatusCode.UNAUTHENTICATED, "unauthenticated")
+
+
+async def _deny_unary(request, context):
+    await _deny(context)
+
+
+async def _deny_stream(request, context):
+    await _deny(context)
+    yield  # never reached: it makes this an async generator, as streaming handlers are
+
+
+class AuthInterceptor(grpc.aio.ServerInterceptor):
+    def __init__(self, tokens: TokenSet, open_services: frozenset[str], on_refusal=None):
+        self.tokens = tokens
+        self.open_services = open_services
+        self.on_refusal = on_refusal
+
+    async def intercept_service(self, continuation, details: grpc.HandlerCallDetails):
+        service = details.method.lstrip("/").partition("/")[0]
+        if service in self.open_services or self.tokens.accepts_header(_metadata(details, "authorization")):
+            return await continuation(details)
+        handler = await continuation(details)
+        if handler is None:
+            return None
+        if self.on_refusal is not None:
+            self.on_refusal()
+        kind, _, factory = _kind(handler)
+        deny = _deny_stream if handler.response_streaming else _deny_unary
+        return factory(deny, request_deserializer=None, response_serializer=handler.response_serializer)

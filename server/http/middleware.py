@@ -1,0 +1,89 @@
+"""Per-request context for HTTP: request id, request log line, trace span, and a last-resort 500.
+
+A pure ASGI middleware (no per-request task or body buffering, unlike Starlette's
+``BaseHTTPMiddleware``), outermost in the app so that every answer, refusals by the auth check and
+unexpected failures included, carries ``X-Request-ID`` and is logged and traced:
+
+- the id is the client's ``X-Request-ID`` when it is a safe token (``request_context``), else fresh;
+- with ``access_log`` on, one line per request (``server.logs.log_request``); 5xx always;
+- with tracing on, one server span per request, named by the route template (``POST /v1/forecast``,
+  ``GET /v2/models/{name}``) so the span names stay few.
+
+An exception that escapes the app before it answered is answered here with the standard error body
+(500, ``internal``) and logged with the request id, rather than left to the server's default page.
+"""
+
+from __future__ import annotations
+
+from server import request_context
+from server.http.wire import error_response
+from server.logs import log_request
+from server.request_context import RequestInfo
+
+_ID_HEADER = request_context.HEADER.encode()
+
+
+def _client_request_id(scope) -> bytes | None:
+    for key, value in scope["headers"]:
+        if key == _ID_HEADER:
+            return value
+    return None
+
+
+class RequestMiddleware:
+    def __init__(self, app, *, access_log: bool = False, tracer=None):
+        self.app = app
+        self.access_log = access_log
+        self.tracer = tracer
+
+    async def __call__(self, scope, receive, send):
+        if scope["type"] != "http":
+            await self.app(scope, receive, send)
+            return
+        request_id = request_context.accept_request_id(_client_request_id(scope))
+        info = RequestInfo(request_id, "http", f"{scope['method']} {scope['path']}")
+        id_header = (_ID_HEADER, info.request_id.encode())
+        token = request_context.begin(info)
+        span = None
+        if self.tracer is not None:
+            carrier = {k.decode("latin-1"): v.decode("latin-1") for k, v in scope["headers"]}
+            span = self.tracer.start(
+                f"{scope['method']} {scope['path']}",
+                carrier,
+                {"http.request.method": scope["method"], "url.path": scope["path"], "url.scheme": scope["scheme"]},
+                info,
+            )
+        started = False
+
+        async def send_with_id(message):
+            nonlocal started
+            if message["type"] == "http.response.start":
+                started = True
+                info.status = message["status"]
+                message["headers"] = [*message.get("headers", ()), id_header]
+            await send(message)
+
+        try:
+            await self.app(scope, receive, send_with_id)
+        except Exception as error:
+            if started:
+                raise
+            response = error_response(error)  # logs it, with the request id
+            info.code = info.code or "internal"
+            await response(scope, receive, send_with_id)
+        finally:
+            request_context.end(token)
+            status = info.status or 500
+            failed = isinstance(status, int) and status >= 500
+            if self.access_log or failed:
+                client = scope.get("client")
+                log_request(info, status, failed=failed, client=f"{client[0]}:{client[1]}" if client else None)
+            if span is not None:
+                route = scope.get("route")
+                template = getattr(route, "path", None)
+                if template:
+                    span.update_name(f"{scope['method']} {template}")
+                attributes = {"http.response.status_code": status}
+                if template:
+                    attributes["http.route"] = template
+                self.tracer.end(span, info, attributes, failed)
