@@ -64,6 +64,13 @@ class Settings:
     workers: int = field(default=1, metadata={"help": "inference threads (concurrent ORT runs)"})
     ort_intra_threads: int = field(default=1, metadata={"help": "ONNX Runtime intra-op threads per session"})
     ort_inter_threads: int = field(default=1, metadata={"help": "ONNX Runtime inter-op threads per session"})
+    batch_max_rows: int = field(
+        default=16, metadata={"help": "most requests (batch rows) joined into one ONNX Runtime call; 1: no batching"}
+    )
+    batch_max_delay_us: float = field(
+        default=0.0,
+        metadata={"help": "how long a worker waits for more requests to join its batch, microseconds (0: none)"},
+    )
     max_body_bytes: int = field(default=4 * 1024 * 1024, metadata={"help": "largest request body accepted"})
     max_coordinate_m: float = field(
         default=100.0, metadata={"help": "coordinates farther than this from the origin are refused"}
@@ -144,11 +151,12 @@ class Settings:
             "ort_inter_threads",
             "max_body_bytes",
             "max_streams",
+            "batch_max_rows",
         )
         for name in positive:
             if getattr(self, name) < 1:
                 raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
-        for name in ("max_queue", "warmup_runs", "warmup_delay_s", "http_port", "grpc_port"):
+        for name in ("max_queue", "warmup_runs", "warmup_delay_s", "http_port", "grpc_port", "batch_max_delay_us"):
             if getattr(self, name) < 0:
                 raise ValueError(f"{name} must be >= 0, got {getattr(self, name)}")
         if not self.stream_max_gap_s > 0:

@@ -10,8 +10,13 @@ Why it looks like this:
 - Deadlines are absolute ``time.monotonic()`` values. A job whose deadline has passed when a worker
   picks it up is not computed (``DeadlineExceeded``); an async caller also stops waiting at its
   deadline, so a late answer is never delivered.
-- A job carries batch-first arrays for one model version. Workers take jobs through ``_take``, the
-  one place where micro-batching (joining compatible queued jobs into one ORT call) would go.
+- Micro-batching, as Triton's dynamic batcher does it: a worker that takes a job also takes the
+  queued jobs that can share its ORT call (the same model version object, the same shapes past the
+  batch axis), up to ``max_batch`` rows, and concatenates them along the batch axis. One call for B
+  requests costs much less than B calls (the graph's fixed per-call cost is most of a small call),
+  so under load throughput rises and queues stay short. ``batch_delay_s`` lets a worker wait that
+  long for more jobs before it starts; 0 (batch only what is already queued) adds no latency to a
+  lone request. Outputs are split back per job, so a batched answer equals an unbatched one.
 
 Use from asyncio (HTTP, grpc.aio)::
 
@@ -22,7 +27,7 @@ from a thread (a synchronous gRPC servicer)::
     result = executor.run_blocking(model_version, feeds, deadline=...)
 
 ``model_version`` is anything with ``run(feeds) -> dict[str, ndarray]`` and ``name``/``version``
-attributes (``server.model_store.ModelVersion``); ``feeds`` maps input names to arrays.
+attributes (``server.model_store.ModelVersion``); ``feeds`` maps input names to batch-first arrays.
 """
 
 from __future__ import annotations
@@ -30,11 +35,11 @@ from __future__ import annotations
 import asyncio
 import concurrent.futures
 import logging
-import queue
 import threading
 import time
+from collections import deque
 from dataclasses import dataclass
-from typing import Mapping, Protocol
+from typing import Callable, Mapping, Protocol, Sequence
 
 import numpy as np
 
@@ -63,7 +68,7 @@ class ExecutionResult:
 
 
 class _Job:
-    __slots__ = ("model", "feeds", "deadline", "submitted", "future")
+    __slots__ = ("model", "feeds", "deadline", "submitted", "future", "signature", "rows")
 
     def __init__(self, model: Runnable, feeds: Mapping[str, np.ndarray], deadline: float | None):
         self.model = model
@@ -71,25 +76,58 @@ class _Job:
         self.deadline = deadline
         self.submitted = time.monotonic()
         self.future: concurrent.futures.Future = concurrent.futures.Future()
+        self.signature, self.rows = _signature(feeds)
+
+    def joins(self, other: "_Job") -> bool:
+        """Whether this job can share ``other``'s ORT call: same model version object, same shapes."""
+        return self.model is other.model and self.signature is not None and self.signature == other.signature
+
+
+def _signature(feeds: Mapping[str, np.ndarray]) -> tuple[tuple | None, int]:
+    """(input names, shapes past the batch axis and dtypes; batch rows), or (None, 1) if not batchable."""
+    try:
+        signature = tuple((name, array.shape[1:], array.dtype.str) for name, array in feeds.items())
+        rows = {array.shape[0] for array in feeds.values()}
+    except (AttributeError, IndexError):  # not batch-first arrays: runs alone
+        return None, 1
+    if len(rows) != 1:
+        return None, 1
+    return signature, rows.pop()
 
 
 class Executor:
-    """Bounded, deadline-aware execution of model runs on a few worker threads."""
+    """Bounded, deadline-aware execution of model runs on a few worker threads, micro-batched."""
 
-    def __init__(self, *, workers: int = 1, max_queue: int = 32, retry_after_s: float = 0.05, name: str = "infer"):
-        if workers < 1 or max_queue < 0:
-            raise ValueError("workers must be >= 1 and max_queue >= 0")
+    def __init__(
+        self,
+        *,
+        workers: int = 1,
+        max_queue: int = 32,
+        retry_after_s: float = 0.05,
+        name: str = "infer",
+        max_batch: int = 1,
+        batch_delay_s: float = 0.0,
+        on_batch: Callable[[Runnable, int, int], None] | None = None,
+    ):
+        """``max_batch``: most batch rows in one ORT call (1: no batching). ``batch_delay_s``: how long a
+        worker waits for more jobs to join a batch. ``on_batch(model, jobs, rows)`` is told of every call."""
+        if workers < 1 or max_queue < 0 or max_batch < 1 or batch_delay_s < 0:
+            raise ValueError("workers and max_batch must be >= 1, max_queue and batch_delay_s >= 0")
         self.workers = workers
         self.max_queue = max_queue
         self.retry_after_s = retry_after_s
+        self.max_batch = max_batch
+        self.batch_delay_s = batch_delay_s
+        self.on_batch = on_batch
         self._name = name
-        self._jobs: queue.SimpleQueue[_Job | None] = queue.SimpleQueue()
+        self._pending: deque[_Job] = deque()
         self._lock = threading.Lock()
+        self._ready = threading.Condition(self._lock)  # a job was queued, or the executor closed
+        self._idle = threading.Condition(self._lock)  # nothing queued or running
         self._queued = 0  # submitted, not yet picked up by a worker
         self._running = 0  # picked up, not yet finished
         self._closed = False
         self._threads: list[threading.Thread] = []
-        self._idle = threading.Condition(self._lock)
 
     # --- lifecycle ------------------------------------------------------------------------------------
 
@@ -112,8 +150,7 @@ class Executor:
         with self._lock:
             self._closed = True
             threads = list(self._threads)
-        for _ in threads:
-            self._jobs.put(None)
+            self._ready.notify_all()
         end = None if timeout is None else time.monotonic() + timeout
         for thread in threads:
             thread.join(None if end is None else max(0.0, end - time.monotonic()))
@@ -163,7 +200,8 @@ class Executor:
             if self._queued + self._running >= self.workers + self.max_queue:
                 raise Overloaded(self.retry_after_s)
             self._queued += 1
-        self._jobs.put(job)
+            self._pending.append(job)
+            self._ready.notify()
         return job.future
 
     async def run(
@@ -199,14 +237,45 @@ class Executor:
     # --- the workers ----------------------------------------------------------------------------------
 
     def _take(self) -> list[_Job] | None:
-        """The next jobs to run together (one today; the hook for micro-batching). None: stop."""
-        job = self._jobs.get()
+        """The next jobs to run together: the oldest job and the queued jobs that can join it, up to
+        ``max_batch`` rows, waiting up to ``batch_delay_s`` for more. None: stop."""
         with self._lock:
-            if job is None:
-                return None
-            self._queued -= 1
-            self._running += 1
-        return [job]
+            while not self._pending:
+                if self._closed:
+                    return None
+                self._ready.wait()
+            first = self._pending.popleft()
+            jobs = [first]
+            rows = first.rows
+            if self.max_batch > 1 and first.signature is not None:
+                rows = self._gather(first, jobs, rows)
+                if self.batch_delay_s > 0:
+                    end = time.monotonic() + self.batch_delay_s
+                    while rows < self.max_batch and not self._closed:
+                        remaining = end - time.monotonic()
+                        if remaining <= 0:
+                            break
+                        self._ready.wait(remaining)
+                        rows = self._gather(first, jobs, rows)
+            self._queued -= len(jobs)
+            self._running += len(jobs)
+            if self._pending:  # jobs this batch could not take: another worker may
+                self._ready.notify()
+        return jobs
+
+    def _gather(self, first: _Job, jobs: list[_Job], rows: int) -> int:
+        """Move the queued jobs that can join ``first`` into ``jobs`` (in order, within the row bound)."""
+        if not self._pending:
+            return rows
+        kept: deque[_Job] = deque()
+        for job in self._pending:
+            if rows + job.rows <= self.max_batch and job.joins(first):
+                jobs.append(job)
+                rows += job.rows
+            else:
+                kept.append(job)
+        self._pending = kept
+        return rows
 
     def _work(self) -> None:
         while True:
@@ -214,21 +283,31 @@ class Executor:
             if jobs is None:
                 return
             try:
-                for job in jobs:
-                    self._execute(job)
+                self._execute(jobs)
             finally:
                 with self._idle:
                     self._running -= len(jobs)
                     if not self._queued and not self._running:
                         self._idle.notify_all()
 
-    def _execute(self, job: _Job) -> None:
-        if not job.future.set_running_or_notify_cancel():
-            return  # the caller gave up while it was queued
+    def _execute(self, jobs: Sequence[_Job]) -> None:
+        """Run the jobs still wanted (not cancelled, not past their deadline) in one ORT call."""
         started = time.monotonic()
-        if job.deadline is not None and started >= job.deadline:
-            job.future.set_exception(DeadlineExceeded("deadline passed while the request was queued"))
-            return
+        live = []
+        for job in jobs:
+            if not job.future.set_running_or_notify_cancel():
+                continue  # the caller gave up while it was queued
+            if job.deadline is not None and started >= job.deadline:
+                job.future.set_exception(DeadlineExceeded("deadline passed while the request was queued"))
+                continue
+            live.append(job)
+        if len(live) == 1:
+            self._run_alone(live[0])
+        elif live:
+            self._run_together(live)
+
+    def _run_alone(self, job: _Job) -> None:
+        started = time.monotonic()
         try:
             outputs = job.model.run(job.feeds)
         except BaseException as error:  # surfaced to the caller, never kills the worker
@@ -236,4 +315,43 @@ class Executor:
             job.future.set_exception(error)
             return
         finished = time.monotonic()
+        self._observe(job.model, 1, job.rows)
         job.future.set_result(ExecutionResult(outputs, queue_s=started - job.submitted, compute_s=finished - started))
+
+    def _run_together(self, jobs: Sequence[_Job]) -> None:
+        model = jobs[0].model
+        started = time.monotonic()
+        try:
+            feeds = {name: np.concatenate([job.feeds[name] for job in jobs]) for name in jobs[0].feeds}
+            outputs = model.run(feeds)
+            rows = sum(job.rows for job in jobs)
+            if any(np.ndim(value) == 0 or len(value) != rows for value in outputs.values()):
+                raise ValueError("an output is not batch-first")
+        except Exception as error:
+            # A batch fails as a whole; each job then runs alone, so only a bad one fails (with its own error).
+            log.warning("batched run of %d jobs on %s version %s failed (%s); running them one by one",
+                        len(jobs), model.name, model.version, error)
+            for job in jobs:
+                self._run_alone(job)
+            return
+        finished = time.monotonic()
+        self._observe(model, len(jobs), rows)
+        offset = 0
+        for job in jobs:
+            end = offset + job.rows
+            job.future.set_result(
+                ExecutionResult(
+                    {name: value[offset:end] for name, value in outputs.items()},
+                    queue_s=started - job.submitted,
+                    compute_s=finished - started,
+                    batch_size=len(jobs),
+                )
+            )
+            offset = end
+
+    def _observe(self, model: Runnable, jobs: int, rows: int) -> None:
+        if self.on_batch is not None:
+            try:
+                self.on_batch(model, jobs, rows)
+            except Exception:  # metrics must never fail a request
+                log.exception("batch observer failed")

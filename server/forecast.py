@@ -163,14 +163,24 @@ def clearance(
     seconds from now. Distances are between every forecast joint and every robot keypoint.
     Returns (metres [K], seconds [K]).
     """
-    k, horizon = human_future.shape[:2]
-    start = robot_last.astype(np.float64)  # [P, 3]
-    fraction = (np.arange(1, horizon + 1, dtype=np.float64) / horizon)[None, :, None, None]
-    robot = start + fraction * (candidates.astype(np.float64)[:, None] - start)  # [K, H, P, 3]
-    gaps = human_future[:, :, :, None, :] - robot[:, :, None, :, :]  # [K, H, J, P, 3], float64
-    squared = np.einsum("khjpc,khjpc->khjp", gaps, gaps).reshape(k, horizon, -1).min(axis=2)  # [K, H]
+    k, horizon, joints = human_future.shape[:3]
+    # Coordinate-major float32: each step is one pass over a contiguous [K*H, J] array, about twice as
+    # fast as broadcasting over a trailing axis of 3 (float32 is exact to ~1e-7 m at these distances).
+    human = np.ascontiguousarray(np.moveaxis(human_future.astype(np.float32, copy=False), -1, 0))
+    human = human.reshape(3, k * horizon, joints)  # [3, K*H, J]
+    start = robot_last.astype(np.float32)  # [P, 3]
+    step = candidates.astype(np.float32) - start  # [K, P, 3]
+    fraction = np.arange(1, horizon + 1, dtype=np.float32) / horizon  # [H]
+    squared = None
+    for p in range(start.shape[0]):
+        robot = start[p][:, None, None] + step[:, p, :].T[:, :, None] * fraction  # [3, K, H]
+        gaps = human - robot.reshape(3, k * horizon, 1)
+        gaps *= gaps
+        nearest = gaps.sum(axis=0).min(axis=1)  # [K*H]: the closest joint to keypoint p
+        squared = nearest if squared is None else np.minimum(squared, nearest)
+    squared = squared.reshape(k, horizon)
     frame = squared.argmin(axis=1)
-    return np.sqrt(squared[np.arange(k), frame]), (frame + 1) / float(rate_hz)
+    return np.sqrt(squared[np.arange(k), frame].astype(np.float64)), (frame + 1) / float(rate_hz)
 
 
 def ranking(ids: Sequence[str], clearance_m: np.ndarray) -> list[str]:
@@ -214,10 +224,15 @@ class ForecastService:
             settings.model_store,
             options_factory=functools.partial(session_options, settings.ort_intra_threads, settings.ort_inter_threads),
         )
-        self.executor = executor or Executor(
-            workers=settings.workers, max_queue=settings.max_queue, retry_after_s=settings.retry_after_s
-        )
         self.metrics = metrics or Metrics()
+        self.executor = executor or Executor(
+            workers=settings.workers,
+            max_queue=settings.max_queue,
+            retry_after_s=settings.retry_after_s,
+            max_batch=settings.batch_max_rows,
+            batch_delay_s=settings.batch_max_delay_us / 1e6,
+            on_batch=self.metrics.observe_batch,
+        )
         self.stats = stats or LatencyTracker(settings.stats_window_s, settings.stats_window_requests)
         self.started_at = time.time()
         self._loaded = threading.Event()

@@ -5,6 +5,7 @@
 - ``interact_request_duration_seconds``, ``interact_queue_duration_seconds``,
   ``interact_compute_duration_seconds``: histograms of successful requests.
 - ``interact_candidates_per_request``: histogram of K.
+- ``interact_batch_size``: histogram of the requests that shared one ONNX Runtime call (micro-batching).
 - ``interact_queue_depth``, ``interact_inflight_requests``: executor gauges, read at scrape time.
 - ``interact_model_load_state{model,version,state}``: 1 for the version's current state, else 0.
 - ``interact_server_ready``: 1 when the server takes requests.
@@ -98,6 +99,14 @@ class Metrics:
             buckets=CANDIDATE_BUCKETS,
             registry=r,
         )
+        self.batch_size = Histogram(
+            "interact_batch_size",
+            "Requests that shared one ONNX Runtime call",
+            ["model", "version"],
+            buckets=BATCH_BUCKETS,
+            registry=r,
+        )
+        self._batch_children: dict[tuple, Histogram] = {}
         self.queue_depth = Gauge("interact_queue_depth", "Requests waiting for an inference worker", registry=r)
         self.in_flight = Gauge("interact_inflight_requests", "Requests waiting or running", registry=r)
         self.model_state = Gauge(
@@ -166,6 +175,14 @@ class Metrics:
             compute.observe(compute_s)
         if candidates is not None:
             per_request.observe(candidates)
+
+    def observe_batch(self, model: ModelVersion, jobs: int, rows: int) -> None:
+        """Executor listener: one ONNX Runtime call shared by ``jobs`` requests (``rows`` batch rows)."""
+        key = (model.name, model.version)
+        child = self._batch_children.get(key)
+        if child is None:
+            child = self._batch_children[key] = self.batch_size.labels(model.name, str(model.version))
+        child.observe(jobs)
 
     def set_model_state(self, entry: ModelVersion) -> None:
         """Store listener: flip the state-set gauge of one version."""

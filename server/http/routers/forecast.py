@@ -6,6 +6,7 @@ import time
 
 from fastapi import APIRouter, Request
 from fastapi.responses import Response
+from starlette.routing import Route
 
 from server.http.errors import ERROR_RESPONSES
 from server.http.schemas import EXAMPLE_FORECAST_REQUEST, ForecastResponse
@@ -14,23 +15,6 @@ from server.http.wire import json_response, parse_json, read_body
 router = APIRouter(tags=["forecast"])
 
 
-@router.post(
-    "/v1/forecast",
-    summary="Forecast the person's next second for each candidate robot action",
-    response_model=ForecastResponse,
-    responses=ERROR_RESPONSES,
-    openapi_extra={
-        "requestBody": {
-            "required": True,
-            "content": {
-                "application/json": {
-                    "schema": {"$ref": "#/components/schemas/ForecastRequest"},
-                    "example": EXAMPLE_FORECAST_REQUEST,
-                }
-            },
-        }
-    },
-)
 async def forecast(request: Request) -> Response:
     """One scene (the person's and the robot's last second) and K candidate robot goals in; K
     forecasts out, in request order, each with its minimum clearance, plus the ids ranked safest first.
@@ -47,3 +31,29 @@ async def forecast(request: Request) -> Response:
         raise
     result = await service.forecast(document, protocol="http", received=received)
     return json_response(result.to_document())
+
+
+# The endpoint takes nothing but the raw request, so it is served by a plain Starlette route: FastAPI's
+# per-request parameter and dependency handling would add ~30 us to every call. The plain route comes
+# first and answers every request; the FastAPI route after it is never reached and only documents the
+# endpoint in /docs and the OpenAPI schema.
+router.routes.append(Route("/v1/forecast", forecast, methods=["POST"], include_in_schema=False))
+router.add_api_route(
+    "/v1/forecast",
+    forecast,
+    methods=["POST"],
+    summary="Forecast the person's next second for each candidate robot action",
+    response_model=ForecastResponse,
+    responses=ERROR_RESPONSES,
+    openapi_extra={
+        "requestBody": {
+            "required": True,
+            "content": {
+                "application/json": {
+                    "schema": {"$ref": "#/components/schemas/ForecastRequest"},
+                    "example": EXAMPLE_FORECAST_REQUEST,
+                }
+            },
+        }
+    },
+)

@@ -1,0 +1,241 @@
+"""Micro-batching in the executor: same answers as unbatched runs, never across models, versions or
+shapes, and deadlines, cancellation and the queue bound behave as they do for a lone job."""
+
+from __future__ import annotations
+
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+import onnxruntime as ort
+import pytest
+
+from server.errors import DeadlineExceeded, Overloaded
+from server.executor import Executor
+from server.metrics import Metrics
+from server.model_store import ModelStore
+
+REPO = Path(__file__).resolve().parents[1]
+
+
+class Recorder:
+    """A model that records the batch of every call; ``hold`` blocks its calls until released."""
+
+    def __init__(self, name: str = "fake", version: int = 1, hold: bool = False, bad_value: float | None = None):
+        self.name, self.version = name, version
+        self.release = threading.Event()
+        if not hold:
+            self.release.set()
+        self.started = threading.Event()
+        self.calls: list[list[float]] = []
+        self.bad_value = bad_value
+
+    def run(self, feeds):
+        self.started.set()
+        self.release.wait(5)
+        x = feeds["x"]
+        self.calls.append(x[:, 0].tolist())
+        if self.bad_value is not None and np.any(x == self.bad_value):
+            raise ValueError("bad input")
+        return {"y": x * 2}
+
+
+def job(value: float, width: int = 3) -> dict:
+    return {"x": np.full((1, width), value, dtype=np.float32)}
+
+
+@pytest.fixture
+def batching():
+    ex = Executor(workers=1, max_queue=16, max_batch=8).start()
+    yield ex
+    ex.close(timeout=5)
+
+
+def hold_worker(ex: Executor) -> Recorder:
+    """Keep the only worker busy on another model, so that what is submitted next queues up."""
+    blocker = Recorder("blocker", hold=True)
+    ex.submit(blocker, job(-1))
+    assert blocker.started.wait(2)
+    return blocker
+
+
+def test_queued_jobs_share_one_call_and_get_their_own_rows(batching):
+    blocker = hold_worker(batching)
+    model = Recorder()
+    futures = [batching.submit(model, job(i)) for i in range(5)]
+    blocker.release.set()
+    results = [f.result(2) for f in futures]
+    assert model.calls == [[0, 1, 2, 3, 4]]
+    for i, result in enumerate(results):
+        np.testing.assert_array_equal(result.outputs["y"], np.full((1, 3), 2 * i))
+        assert result.batch_size == 5
+
+
+def test_batched_results_equal_unbatched_ones():
+    store = ModelStore(REPO / "model_store")
+    entry = next(e for e in store.discover() if e.name == "interact")
+    assert store.load(entry)
+    direct = ort.InferenceSession(str(entry.path / "model.onnx"), providers=["CPUExecutionProvider"])
+    rng = np.random.default_rng(3)
+    scenes = [
+        {
+            "human_history": (rng.standard_normal((1, 15, 9, 3)) * 0.2 + [1, 0, 1.2]).astype(np.float32),
+            "robot_history": (rng.standard_normal((1, 15, 2, 3)) * 0.2 + [0.4, 0, 1]).astype(np.float32),
+            "candidates": (rng.standard_normal((1, 8, 2, 3)) * 0.2 + [0.4, 0, 1]).astype(np.float32),
+        }
+        for _ in range(6)
+    ]
+    ex = Executor(workers=1, max_queue=16, max_batch=16).start()
+    try:
+        blocker = hold_worker(ex)
+        futures = [ex.submit(entry, feeds) for feeds in scenes]
+        blocker.release.set()
+        results = [f.result(10) for f in futures]
+    finally:
+        ex.close(5)
+    assert all(r.batch_size == len(scenes) for r in results)
+    for feeds, result in zip(scenes, results):
+        expected = direct.run(["human_future"], {k: feeds[k] for k in ("human_history", "robot_history", "candidates")})
+        np.testing.assert_allclose(result.outputs["human_future"], expected[0], rtol=0, atol=1e-5)
+
+
+def test_a_batch_never_mixes_models_versions_or_shapes(batching):
+    blocker = hold_worker(batching)
+    v1, v2, other = Recorder("m", 1), Recorder("m", 2), Recorder("n", 1)
+    twin = Recorder("m", 1)  # same name and version, another object (a reloaded version): not mixed either
+    futures = [
+        batching.submit(v1, job(1)),
+        batching.submit(v2, job(2)),
+        batching.submit(other, job(3)),
+        batching.submit(v1, job(4, width=5)),  # another shape past the batch axis
+        batching.submit(v1, job(5)),
+        batching.submit(twin, job(6)),
+        batching.submit(v2, job(7)),
+    ]
+    blocker.release.set()
+    for f in futures:
+        f.result(2)
+    assert v1.calls == [[1, 5], [4]]
+    assert v2.calls == [[2, 7]]
+    assert other.calls == [[3]] and twin.calls == [[6]]
+
+
+def test_rows_per_call_are_bounded():
+    ex = Executor(workers=1, max_queue=16, max_batch=3).start()
+    try:
+        blocker = hold_worker(ex)
+        model = Recorder()
+        futures = [ex.submit(model, job(i)) for i in range(4)]
+        futures.append(ex.submit(model, {"x": np.full((2, 3), 4, dtype=np.float32)}))  # two rows
+        futures.append(ex.submit(model, {"x": np.full((4, 3), 5, dtype=np.float32)}))  # over the bound alone
+        blocker.release.set()
+        results = [f.result(2) for f in futures]
+    finally:
+        ex.close(5)
+    assert model.calls == [[0, 1, 2], [3, 4, 4], [5, 5, 5, 5]]
+    assert results[4].outputs["y"].shape == (2, 3) and results[5].outputs["y"].shape == (4, 3)
+
+
+def test_expired_deadline_inside_a_batch_is_not_computed(batching):
+    blocker = hold_worker(batching)
+    model = Recorder()
+    early = batching.submit(model, job(1))
+    late = batching.submit(model, job(2), deadline=time.monotonic() + 0.02)
+    after = batching.submit(model, job(3))
+    time.sleep(0.05)
+    blocker.release.set()
+    assert early.result(2).outputs["y"][0, 0] == 2 and after.result(2).outputs["y"][0, 0] == 6
+    with pytest.raises(DeadlineExceeded):
+        late.result(2)
+    assert model.calls == [[1, 3]]
+
+
+def test_cancelled_job_inside_a_batch_is_dropped(batching):
+    blocker = hold_worker(batching)
+    model = Recorder()
+    futures = [batching.submit(model, job(i)) for i in range(3)]
+    assert futures[1].cancel()
+    blocker.release.set()
+    assert futures[0].result(2).batch_size == 2 and futures[2].result(2).outputs["y"][0, 0] == 4
+    assert model.calls == [[0, 2]]
+    assert batching.drain(2) and batching.in_flight == 0
+
+
+def test_a_failing_batch_fails_only_the_bad_job(batching):
+    blocker = hold_worker(batching)
+    model = Recorder(bad_value=2)
+    futures = [batching.submit(model, job(i)) for i in range(4)]
+    blocker.release.set()
+    with pytest.raises(ValueError, match="bad input"):
+        futures[2].result(2)
+    assert [futures[i].result(2).outputs["y"][0, 0] for i in (0, 1, 3)] == [0, 2, 6]
+    assert model.calls[0] == [0, 1, 2, 3]  # the batch, then each job alone
+    assert model.calls[1:] == [[0], [1], [2], [3]]
+
+
+def test_overload_is_still_refused_at_once():
+    ex = Executor(workers=1, max_queue=2, max_batch=8, batch_delay_s=0.5).start()
+    try:
+        blocker = hold_worker(ex)
+        model = Recorder()
+        queued = [ex.submit(model, job(i)) for i in range(2)]
+        started = time.perf_counter()
+        with pytest.raises(Overloaded):
+            ex.submit(model, job(9))
+        assert time.perf_counter() - started < 0.05
+        blocker.release.set()
+        assert [f.result(2).outputs["y"][0, 0] for f in queued] == [0, 2]
+        assert 9 not in sum(model.calls, [])
+    finally:
+        ex.close(5)
+
+
+def test_batch_delay_gathers_jobs_that_arrive_soon_after():
+    ex = Executor(workers=1, max_queue=8, max_batch=8, batch_delay_s=0.2).start()
+    try:
+        model = Recorder()
+        first = ex.submit(model, job(0))
+        time.sleep(0.02)
+        second = ex.submit(model, job(1))
+        assert first.result(2).batch_size == 2 and second.result(2).batch_size == 2
+        assert model.calls == [[0, 1]]
+    finally:
+        ex.close(5)
+
+
+def test_no_delay_means_a_lone_job_is_not_held_back(batching):
+    model = Recorder()
+    started = time.perf_counter()
+    batching.run_blocking(model, job(0))
+    assert time.perf_counter() - started < 0.1
+    assert model.calls == [[0]]
+
+
+def test_every_call_is_reported_to_the_batch_metric():
+    metrics = Metrics()
+    ex = Executor(workers=1, max_queue=8, max_batch=8, on_batch=metrics.observe_batch).start()
+    try:
+        blocker = hold_worker(ex)
+        model = Recorder("m", 3)
+        futures = [ex.submit(model, job(i)) for i in range(3)]
+        blocker.release.set()
+        for f in futures:
+            f.result(2)
+    finally:
+        ex.close(5)
+    text = metrics.exposition().decode()
+    assert 'interact_batch_size_count{model="m",version="3"} 1.0' in text
+    assert 'interact_batch_size_sum{model="m",version="3"} 3.0' in text
+    assert 'interact_batch_size_count{model="blocker",version="1"} 1.0' in text
+
+
+def test_close_finishes_queued_batches():
+    ex = Executor(workers=1, max_queue=8, max_batch=4).start()
+    blocker = hold_worker(ex)
+    model = Recorder()
+    futures = [ex.submit(model, job(i)) for i in range(6)]
+    threading.Timer(0.05, blocker.release.set).start()
+    assert ex.close(timeout=5)
+    assert [f.result(0).outputs["y"][0, 0] for f in futures] == [0, 2, 4, 6, 8, 10]
+    assert model.calls == [[0, 1, 2, 3], [4, 5]]
