@@ -120,6 +120,13 @@ class Settings:
     grpc_max_receive_bytes: int | None = field(
         default=None, metadata={"help": "largest gRPC message accepted (none: max_body_bytes)"}
     )
+    max_inflight: int | None = field(
+        default=None,
+        metadata={
+            "help": "inference requests in progress (being read, queued, computed or answered) over HTTP and "
+            "gRPC together; more are refused at once (none: 2 x (workers + max_queue))"
+        },
+    )
     grpc_max_concurrent_rpcs: int | None = field(
         default=None, metadata={"help": "gRPC calls handled at once; more are refused (none: no limit)"}
     )
@@ -165,7 +172,7 @@ class Settings:
             raise ValueError("max_coordinate_m must be > 0")
         if self.default_deadline_ms is not None and self.default_deadline_ms <= 0:
             raise ValueError("default_deadline_ms must be > 0")
-        for name in ("grpc_max_receive_bytes", "grpc_max_concurrent_rpcs", "http_max_concurrency"):
+        for name in ("grpc_max_receive_bytes", "grpc_max_concurrent_rpcs", "http_max_concurrency", "max_inflight"):
             if getattr(self, name) is not None and getattr(self, name) < 1:
                 raise ValueError(f"{name} must be >= 1 or none, got {getattr(self, name)}")
         if self.log_format not in ("text", "json"):
@@ -179,6 +186,10 @@ class Settings:
         if self.tls_client_ca is not None and self.tls_cert_file is None:
             raise ValueError("tls_client_ca needs tls_cert_file and tls_key_file (client certificates need TLS)")
         return self
+
+    @property
+    def inflight_limit(self) -> int:
+        return 2 * (self.workers + self.max_queue) if self.max_inflight is None else self.max_inflight
 
     @property
     def grpc_max_receive(self) -> int:

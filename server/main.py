@@ -20,6 +20,7 @@ from typing import Awaitable, Callable, Sequence
 import uvicorn
 
 from server import tls as tls_files
+from server.admission import Admission
 from server import tracing
 from server.auth import TokenSet
 from server.config import Settings
@@ -51,6 +52,7 @@ async def serve(settings: Settings, *, tls=None, tokens: TokenSet | None = None)
     tracer = tracing.setup(settings)
     service = ForecastService(settings)
     reloader = ModelReloader(service)
+    admission = Admission.for_service(service)  # one count of requests in progress for both servers
     loop = asyncio.get_running_loop()
     stopping = asyncio.Event()
 
@@ -70,7 +72,7 @@ async def serve(settings: Settings, *, tls=None, tokens: TokenSet | None = None)
                  settings.auth_open_paths or "no path", settings.auth_open_grpc or "no service")
     http = _HttpServer(
         uvicorn.Config(
-            create_app(service, tokens=tokens, tracer=tracer, reloader=reloader),
+            create_app(service, tokens=tokens, tracer=tracer, reloader=reloader, admission=admission),
             host=settings.http_host,
             port=settings.http_port,
             log_level=settings.log_level.lower(),
@@ -88,7 +90,9 @@ async def serve(settings: Settings, *, tls=None, tokens: TokenSet | None = None)
     stoppers: list[Callable[[], Awaitable[None]]] = []
 
     # --- gRPC: same loop, same service (server/grpc_api) ----------------------------------------------
-    grpc_server = await start_grpc_server(service, settings, tokens=tokens, tracer=tracer, tls=tls)
+    grpc_server = await start_grpc_server(
+        service, settings, tokens=tokens, tracer=tracer, tls=tls, admission=admission
+    )
     stoppers.append(lambda: grpc_server.stop(settings.shutdown_grace_s))
     # -------------------------------------------------------------------------------------------------
 

@@ -58,9 +58,11 @@ class ServerProcess:
     grpc_port: int
     log_path: Path
     url: str = field(init=False)
+    scheme: str = "http"
+    verify: object = True  # httpx's verify, for an https server
 
     def __post_init__(self):
-        self.url = f"http://127.0.0.1:{self.port}"
+        self.url = f"{self.scheme}://127.0.0.1:{self.port}"
 
     @property
     def triton_url(self) -> str:
@@ -77,7 +79,7 @@ class ServerProcess:
             if self.process.poll() is not None:
                 pytest.fail(f"server exited with {self.process.returncode}:\n{self.logs()}")
             try:
-                if httpx.get(self.url + path, timeout=1.0).status_code == 200:
+                if httpx.get(self.url + path, timeout=1.0, verify=self.verify).status_code == 200:
                     return
             except httpx.TransportError:
                 pass
@@ -102,8 +104,11 @@ def run_server(
     env: Mapping[str, str] | None = None,
     wait: str | None = "ready",
     timeout: float = 60.0,
+    scheme: str = "http",
+    verify: object = True,
 ) -> Iterator[ServerProcess]:
-    """Start the server; ``wait`` = "ready", "live" or None (return as soon as it is spawned)."""
+    """Start the server; ``wait`` = "ready", "live" or None (return as soon as it is spawned);
+    ``scheme``/``verify`` for a server started with TLS settings."""
     environment = {k: v for k, v in os.environ.items() if not k.startswith("INTERACT_")}
     environment["INTERACT_WARMUP_RUNS"] = "1"  # fast starts; callers may override
     environment.update(env or {})
@@ -118,7 +123,9 @@ def run_server(
     process = subprocess.Popen(
         command, cwd=REPO, env=environment, stdout=log_file, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL
     )
-    server = ServerProcess(process=process, port=port, grpc_port=grpc_port, log_path=Path(log_file.name))
+    server = ServerProcess(
+        process=process, port=port, grpc_port=grpc_port, log_path=Path(log_file.name), scheme=scheme, verify=verify
+    )
     try:
         if wait == "ready":
             server.wait_for("/v2/health/ready", timeout)

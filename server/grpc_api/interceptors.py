@@ -13,18 +13,25 @@ when tracing is on, and guards two things grpc would otherwise answer badly:
 ``AuthInterceptor`` refuses calls without an accepted ``authorization: Bearer <token>`` metadata
 entry with UNAUTHENTICATED before the request is even parsed; services named in
 ``auth_open_grpc`` (health, by default) are open.
+
+``AdmissionInterceptor`` refuses inference calls with RESOURCE_EXHAUSTED, unparsed, while the
+executor is full (``server.admission``).
 """
 
 from __future__ import annotations
 
 import inspect
 import logging
+import time
 from typing import Any, Callable
 
 import grpc
 
 from server import request_context
+from server.admission import INFER_GRPC_METHODS, Admission
 from server.auth import TokenSet
+from server.errors import Overloaded
+from server.grpc_api.status import status_of
 from server.logs import log_request
 from server.request_context import RequestInfo
 from server.tracing import GRPC_SERVER_ERRORS
@@ -244,3 +251,52 @@ class AuthInterceptor(grpc.aio.ServerInterceptor):
         kind, _, factory = _kind(handler)
         deny = _deny_stream if handler.response_streaming else _deny_unary
         return factory(deny, request_deserializer=None, response_serializer=handler.response_serializer)
+
+
+# --- early refusal ------------------------------------------------------------------------------------
+
+
+class AdmissionInterceptor(grpc.aio.ServerInterceptor):
+    """RESOURCE_EXHAUSTED, before the request is even parsed, for inference calls past the bounds of
+    ``server.admission``: the same status, details and ``retry-after-ms`` as the executor's refusal."""
+
+    def __init__(self, service, admission: Admission):
+        self.service = service
+        self.admission = admission
+
+    async def intercept_service(self, continuation, details: grpc.HandlerCallDetails):
+        if details.method not in INFER_GRPC_METHODS:
+            return await continuation(details)
+        handler = await continuation(details)
+        if handler is None or handler.request_streaming or handler.response_streaming:
+            return handler
+        if self.admission.enter():
+            return _leaving(handler, self.admission)
+        service = self.service
+
+        async def refuse(request, context):
+            error = Overloaded(service.executor.retry_after_s)
+            info = request_context.current()
+            service.record_failure(error, "grpc", info.started if info is not None else time.monotonic())
+            if info is not None:
+                info.code = "overloaded"
+            await context.abort(*status_of(error))
+
+        return grpc.unary_unary_rpc_method_handler(
+            refuse, request_deserializer=None, response_serializer=handler.response_serializer
+        )
+
+
+def _leaving(handler: grpc.RpcMethodHandler, admission: Admission) -> grpc.RpcMethodHandler:
+    """The unary handler, leaving the admission count when the call ends however it ends."""
+    behavior = handler.unary_unary
+
+    async def counted(request, context):
+        try:
+            return await behavior(request, context)
+        finally:
+            admission.leave()
+
+    return grpc.unary_unary_rpc_method_handler(
+        counted, request_deserializer=handler.request_deserializer, response_serializer=handler.response_serializer
+    )

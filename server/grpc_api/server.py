@@ -21,13 +21,14 @@ from grpc_health.v1 import health_pb2, health_pb2_grpc
 from grpc_health.v1._async import HealthServicer
 from grpc_reflection.v1alpha import reflection
 
+from server.admission import Admission
 from server.auth import TokenSet, open_grpc_services
 from server.config import Settings
 from server.forecast import ForecastService
 from server.grpc_api.forecast_service import ForecastServicer
 from server.grpc_api.gen.inference import grpc_predict_v2_pb2, grpc_predict_v2_pb2_grpc
 from server.grpc_api.gen.interact.v1 import forecast_pb2, forecast_pb2_grpc
-from server.grpc_api.interceptors import AuthInterceptor, RequestInterceptor
+from server.grpc_api.interceptors import AdmissionInterceptor, AuthInterceptor, RequestInterceptor
 from server.grpc_api.kserve import InferenceServicer
 from server.grpc_api.metrics import StreamMetrics
 
@@ -51,6 +52,7 @@ class GrpcServer:
         tokens: TokenSet | None = None,
         tracer=None,
         tls=None,
+        admission: Admission | None = None,
     ):
         self.service = service
         self.settings = settings
@@ -71,6 +73,8 @@ class GrpcServer:
                     on_refusal=service.metrics.auth_failures.labels("grpc").inc,
                 )
             )
+        admission = Admission.for_service(service) if admission is None else admission
+        interceptors.append(AdmissionInterceptor(service, admission))
         self._server = grpc.aio.server(
             interceptors=interceptors,
             options=[

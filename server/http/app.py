@@ -3,8 +3,9 @@
 ``create_app(service)`` builds the app around an existing ``ForecastService``; it does not own the
 service's lifecycle (``server.main`` starts and stops it, so HTTP and gRPC share one).
 
-Two pure ASGI middlewares wrap the routes: ``RequestMiddleware`` (outermost: request id, request log
-line, trace span) and, when tokens are configured, ``AuthMiddleware`` (401 before anything is read).
+Pure ASGI middlewares wrap the routes, outermost first: ``RequestMiddleware`` (request id, request
+log line, trace span), ``AuthMiddleware`` when tokens are configured (401 before anything is read),
+``AdmissionMiddleware`` (503 before the body is read when the executor is full).
 """
 
 from __future__ import annotations
@@ -13,10 +14,12 @@ from fastapi import FastAPI
 from fastapi.openapi.utils import get_openapi
 from pydantic.json_schema import models_json_schema
 
+from server.admission import Admission
 from server.auth import OpenPaths, TokenSet
 from server.forecast import ForecastService
 from server.http import errors
 from server.http.middleware import RequestMiddleware
+from server.http.middleware_admission import AdmissionMiddleware
 from server.http.middleware_auth import AuthMiddleware
 from server.http.routers import forecast, kserve, metrics, models, repository, stats
 from server.http.schemas import REQUEST_SCHEMAS
@@ -44,14 +47,19 @@ def create_app(
     tokens: TokenSet | None = None,
     tracer=None,
     reloader=None,
+    admission: Admission | None = None,
 ) -> FastAPI:
-    """The app; ``tokens`` (default: from the service's settings), ``tracer`` (``server.tracing``) and
-    ``reloader`` (``server.reload``, default: made on first use) are shared with the gRPC side."""
+    """The app; ``tokens`` (default: from the service's settings), ``tracer`` (``server.tracing``),
+    ``reloader`` (``server.reload``, default: made on first use) and ``admission``
+    (``server.admission``, default: the app's own) are shared with the gRPC side."""
     app = FastAPI(title=TITLE, description=DESCRIPTION, version="1")
     app.state.service = service
     app.state.reloader = reloader
     errors.install(app)
     settings = service.settings if service is not None else None
+    if service is not None:
+        admission = Admission.for_service(service) if admission is None else admission
+        app.add_middleware(AdmissionMiddleware, service=service, admission=admission)
     if tokens is None and settings is not None:
         tokens = TokenSet.from_settings(settings)
     if tokens is not None and tokens.enabled:

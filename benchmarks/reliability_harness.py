@@ -1,0 +1,428 @@
+"""What the reliability campaigns share: a server process, cheap clients, process and metric readings.
+
+The campaigns (``overload.py``, ``soak.py``, ``fuzz_http.py``, ``vanishing_clients.py``,
+``reload_under_load.py``) and their CI-size tests use these so that a figure in RELIABILITY.md and
+the assertion in a test come from the same code:
+
+- ``start_server(env)``: ``python -m server`` on free loopback ports, ready, stopped with SIGTERM.
+- ``RawHttp``: one keep-alive HTTP/1.1 connection on asyncio with prebuilt request bytes, so that
+  the client costs tens of microseconds per call and the figures are the server's.
+- ``proc_stats(pid)``: resident memory, threads and open file descriptors from ``/proc``.
+- ``scrape(url)``: ``/metrics`` as a dict of series to values.
+
+Everything binds to 127.0.0.1 and every loop is bounded in count and time.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import os
+import signal
+import socket
+import subprocess
+import sys
+import tempfile
+import time
+import urllib.error
+import urllib.request
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Iterator, Mapping, Sequence
+
+import numpy as np
+import orjson
+
+REPO = Path(__file__).resolve().parents[1]
+if str(REPO) not in sys.path:
+    sys.path.insert(0, str(REPO))
+
+
+# --- the server ---------------------------------------------------------------------------------------
+
+
+def free_port() -> int:
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as sock:
+        sock.bind(("127.0.0.1", 0))
+        return sock.getsockname()[1]
+
+
+@dataclass
+class Server:
+    process: subprocess.Popen
+    http_port: int
+    grpc_port: int
+    log_path: Path
+    url: str = field(init=False)
+
+    def __post_init__(self):
+        self.url = f"http://127.0.0.1:{self.http_port}"
+
+    @property
+    def pid(self) -> int:
+        return self.process.pid
+
+    @property
+    def grpc_target(self) -> str:
+        return f"127.0.0.1:{self.grpc_port}"
+
+    def logs(self) -> str:
+        return self.log_path.read_text(errors="replace")
+
+    def get(self, path: str, timeout: float = 5.0) -> tuple[int, bytes]:
+        try:
+            with urllib.request.urlopen(self.url + path, timeout=timeout) as response:
+                return response.status, response.read()
+        except urllib.error.HTTPError as error:
+            return error.code, error.read()
+
+    def wait_ready(self, timeout: float = 60.0, path: str = "/v2/health/ready") -> None:
+        end = time.monotonic() + timeout
+        while time.monotonic() < end:
+            if self.process.poll() is not None:
+                raise RuntimeError(f"server exited with {self.process.returncode}:\n{self.logs()[-4000:]}")
+            try:
+                if self.get(path, timeout=1.0)[0] == 200:
+                    return
+            except OSError:
+                pass
+            time.sleep(0.05)
+        raise RuntimeError(f"server not ready after {timeout} s:\n{self.logs()[-4000:]}")
+
+    def stop(self, timeout: float = 20.0) -> int:
+        if self.process.poll() is None:
+            self.process.send_signal(signal.SIGTERM)
+            try:
+                self.process.wait(timeout)
+            except subprocess.TimeoutExpired:
+                self.process.kill()
+                self.process.wait(5)
+        return self.process.returncode
+
+
+@contextlib.contextmanager
+def start_server(
+    env: Mapping[str, str] | None = None, args: Sequence[str] = (), wait: bool = True, timeout: float = 60.0
+) -> Iterator[Server]:
+    """``python -m server`` with a clean ``INTERACT_*`` environment plus ``env``."""
+    environment = {k: v for k, v in os.environ.items() if not k.startswith(("INTERACT_", "OTEL_"))}
+    environment["INTERACT_WARMUP_RUNS"] = "1"
+    environment.update(env or {})
+    environment["PYTHONPATH"] = os.pathsep.join(filter(None, [str(REPO), environment.get("PYTHONPATH")]))
+    http_port, grpc_port = free_port(), free_port()
+    log = tempfile.NamedTemporaryFile(prefix="interact-campaign-", suffix=".log", delete=False)
+    command = [
+        sys.executable, "-m", "server", "--http-host", "127.0.0.1", "--http-port", str(http_port),
+        "--grpc-port", str(grpc_port), *args,
+    ]  # fmt: skip
+    process = subprocess.Popen(command, cwd=REPO, env=environment, stdout=log, stderr=subprocess.STDOUT,
+                               stdin=subprocess.DEVNULL)  # fmt: skip
+    server = Server(process, http_port, grpc_port, Path(log.name))
+    try:
+        if wait:
+            server.wait_ready(timeout)
+        yield server
+    finally:
+        server.stop()
+        log.close()
+        with contextlib.suppress(OSError):
+            os.unlink(log.name)
+
+
+# --- readings -----------------------------------------------------------------------------------------
+
+
+def proc_stats(pid: int) -> dict[str, int]:
+    """Resident memory (kB), threads and open file descriptors of a process, from /proc."""
+    status = Path(f"/proc/{pid}/status").read_text()
+    fields = dict(line.split(":", 1) for line in status.splitlines() if ":" in line)
+    return {
+        "rss_kb": int(fields["VmRSS"].split()[0]),
+        "threads": int(fields["Threads"]),
+        "fds": len(os.listdir(f"/proc/{pid}/fd")),
+    }
+
+
+def scrape(url: str) -> dict[str, float]:
+    """``/metrics`` as {series with labels: value}."""
+    with urllib.request.urlopen(url + "/metrics", timeout=5) as response:
+        text = response.read().decode()
+    out = {}
+    for line in text.splitlines():
+        if line and not line.startswith("#"):
+            series, _, value = line.rpartition(" ")
+            out[series] = float(value)
+    return out
+
+
+def metric_sum(metrics: Mapping[str, float], name: str, **labels: str) -> float:
+    """Sum of every series of ``name`` whose labels include ``labels``."""
+    total = 0.0
+    for series, value in metrics.items():
+        base, _, rest = series.partition("{")
+        if base != name:
+            continue
+        if all(f'{k}="{v}"' in rest for k, v in labels.items()):
+            total += value
+    return total
+
+
+def percentiles(values: Sequence[float], qs: Sequence[float] = (50, 90, 99, 99.9)) -> dict[str, float]:
+    """Percentiles in milliseconds of values in seconds (empty: {})."""
+    if not len(values):
+        return {}
+    array = np.asarray(values) * 1e3
+    out = {f"p{q:g}": round(float(np.percentile(array, q)), 3) for q in qs}
+    out["max"] = round(float(array.max()), 3)
+    return out
+
+
+# --- requests -----------------------------------------------------------------------------------------
+
+
+def scene(k: int, seed: int = 0) -> dict[str, np.ndarray]:
+    """A person 1 m in front of the robot, and K candidate goals (float32, world frame, metres)."""
+    rng = np.random.default_rng(seed)
+    human = np.array([1.0, 0.0, 1.2]) + 0.01 * np.cumsum(rng.standard_normal((15, 9, 3)), axis=0)
+    robot = np.array([0.4, 0.0, 1.0]) + 0.01 * np.cumsum(rng.standard_normal((15, 2, 3)), axis=0)
+    goals = robot[-1] + 0.2 * rng.standard_normal((k, 2, 3))
+    return {"human": human.astype(np.float32), "robot": robot.astype(np.float32), "goals": goals.astype(np.float32)}
+
+
+def forecast_document(k: int, seed: int = 0, **fields) -> dict:
+    s = scene(k, seed)
+    return {
+        "human_history": s["human"].tolist(),
+        "robot_history": {"keypoints": s["robot"].tolist()},
+        "candidates": [{"id": f"c{i}", "keypoints": g.tolist()} for i, g in enumerate(s["goals"])],
+        **fields,
+    }
+
+
+def forecast_body(k: int, seed: int = 0, **fields) -> bytes:
+    return orjson.dumps(forecast_document(k, seed, **fields))
+
+
+def http_request(
+    method: str, path: str, body: bytes = b"", headers: Mapping[str, str] | None = None, host: str = "127.0.0.1"
+) -> bytes:
+    """Prebuilt HTTP/1.1 request bytes (keep-alive)."""
+    lines = [f"{method} {path} HTTP/1.1", f"Host: {host}", f"Content-Length: {len(body)}"]
+    if body:
+        lines.append("Content-Type: application/json")
+    lines += [f"{k}: {v}" for k, v in (headers or {}).items()]
+    return ("\r\n".join(lines) + "\r\n\r\n").encode() + body
+
+
+def grpc_forecast_request(k: int, seed: int = 0):
+    from server.grpc_api.gen.interact.v1 import forecast_pb2 as pb
+
+    s = scene(k, seed)
+
+    def tensor(array):
+        return pb.Tensor(shape=array.shape, data=array.ravel().tolist())
+
+    return pb.ForecastRequest(
+        human_history=tensor(s["human"]),
+        robot_history=pb.RobotHistory(keypoints=tensor(s["robot"])),
+        candidates=[pb.Candidate(id=f"c{i}", keypoints=tensor(g)) for i, g in enumerate(s["goals"])],
+    )
+
+
+# --- a cheap HTTP client --------------------------------------------------------------------------------
+
+
+class HttpError(Exception):
+    """The connection broke before a whole response arrived."""
+
+
+@dataclass
+class Response:
+    status: int
+    headers: dict[str, str]
+    body: bytes
+
+    def json(self):
+        return orjson.loads(self.body)
+
+
+class RawHttp:
+    """One keep-alive HTTP/1.1 connection; one request at a time; Content-Length responses only."""
+
+    def __init__(self, reader: asyncio.StreamReader, writer: asyncio.StreamWriter):
+        self.reader = reader
+        self.writer = writer
+
+    @classmethod
+    async def open(cls, port: int, host: str = "127.0.0.1") -> "RawHttp":
+        reader, writer = await asyncio.open_connection(host, port)
+        return cls(reader, writer)
+
+    async def send(self, request: bytes) -> Response:
+        self.writer.write(request)
+        try:
+            head = await self.reader.readuntil(b"\r\n\r\n")
+        except (asyncio.IncompleteReadError, ConnectionError) as error:
+            raise HttpError(f"connection closed before a response: {error!r}") from None
+        lines = head.decode("latin-1").split("\r\n")
+        status = int(lines[0].split(" ", 2)[1])
+        headers = {}
+        for line in lines[1:]:
+            if ":" in line:
+                key, _, value = line.partition(":")
+                headers[key.strip().lower()] = value.strip()
+        length = int(headers.get("content-length", "0"))
+        try:
+            body = await self.reader.readexactly(length) if length else b""
+        except (asyncio.IncompleteReadError, ConnectionError) as error:
+            raise HttpError(f"connection closed mid-body: {error!r}") from None
+        if headers.get("connection", "").lower() == "close":
+            self.close()
+        return Response(status, headers, body)
+
+    @property
+    def closed(self) -> bool:
+        return self.writer.is_closing()
+
+    def close(self) -> None:
+        with contextlib.suppress(Exception):
+            self.writer.close()
+
+
+class HttpPool:
+    """Keep-alive connections to one server, reused; a broken one is dropped and replaced."""
+
+    def __init__(self, port: int, limit: int = 256):
+        self.port = port
+        self.limit = limit
+        self.idle: list[RawHttp] = []
+        self.open = 0
+
+    async def send(self, request: bytes) -> Response:
+        conn = self.idle.pop() if self.idle else None
+        if conn is None:
+            if self.open >= self.limit:
+                raise HttpError("client connection limit reached")
+            self.open += 1
+            try:
+                conn = await RawHttp.open(self.port)
+            except OSError:
+                self.open -= 1
+                raise
+        try:
+            response = await conn.send(request)
+        except BaseException:
+            conn.close()
+            self.open -= 1
+            raise
+        if conn.closed:
+            self.open -= 1
+        else:
+            self.idle.append(conn)
+        return response
+
+    def close(self) -> None:
+        for conn in self.idle:
+            conn.close()
+        self.idle.clear()
+
+
+@dataclass
+class Sample:
+    """One request of a load run (times from time.perf_counter(), seconds)."""
+
+    scheduled: float
+    sent: float
+    done: float
+    status: int  # 0: no response (transport error)
+    code: str = ""  # the error body's code, for non-200 answers
+
+    @property
+    def latency(self) -> float:
+        return self.done - self.sent
+
+
+def error_code(response: Response) -> str:
+    if response.status == 200:
+        return ""
+    try:
+        return str(response.json().get("code", ""))
+    except Exception:
+        return "unparsed"
+
+
+async def closed_loop(port: int, request: bytes, concurrency: int, duration_s: float) -> list[Sample]:
+    """``concurrency`` clients, each sending its next request as soon as the last is answered."""
+    pool = HttpPool(port, limit=concurrency + 4)
+    end = time.perf_counter() + duration_s
+    samples: list[Sample] = []
+
+    async def client():
+        while time.perf_counter() < end:
+            sent = time.perf_counter()
+            try:
+                response = await pool.send(request)
+                samples.append(Sample(sent, sent, time.perf_counter(), response.status, error_code(response)))
+            except (HttpError, OSError) as error:
+                samples.append(Sample(sent, sent, time.perf_counter(), 0, type(error).__name__))
+
+    await asyncio.gather(*(client() for _ in range(concurrency)))
+    pool.close()
+    return samples
+
+
+async def open_loop(port: int, request: bytes, rate_hz: float, duration_s: float, max_connections: int = 512) -> list[Sample]:
+    """Requests sent at ``rate_hz`` whatever the answers (as many connections as that takes)."""
+    pool = HttpPool(port, limit=max_connections)
+    samples: list[Sample] = []
+    tasks = set()
+    start = time.perf_counter()
+    count = int(rate_hz * duration_s)
+
+    async def one(scheduled: float):
+        sent = time.perf_counter()
+        try:
+            response = await pool.send(request)
+            samples.append(Sample(scheduled, sent, time.perf_counter(), response.status, error_code(response)))
+        except (HttpError, OSError) as error:
+            samples.append(Sample(scheduled, sent, time.perf_counter(), 0, type(error).__name__))
+
+    for i in range(count):
+        scheduled = start + i / rate_hz
+        delay = scheduled - time.perf_counter()
+        if delay > 0:
+            await asyncio.sleep(delay)
+        task = asyncio.create_task(one(scheduled))
+        tasks.add(task)
+        task.add_done_callback(tasks.discard)
+    if tasks:
+        await asyncio.wait(tasks, timeout=30)
+    pool.close()
+    return samples
+
+
+def event_loop_runner():
+    """uvloop when it is installed (a cheaper client), else asyncio's loop."""
+    try:
+        import uvloop
+    except ImportError:
+        return asyncio.Runner()
+    return asyncio.Runner(loop_factory=uvloop.new_event_loop)
+
+
+def summary(samples: Sequence[Sample]) -> dict:
+    """Counts by status/code and latency percentiles of the 200s and of the refusals."""
+    by_status: dict[str, int] = {}
+    for s in samples:
+        key = str(s.status) + (f" {s.code}" if s.code else "")
+        by_status[key] = by_status.get(key, 0) + 1
+    ok = [s.latency for s in samples if s.status == 200]
+    refused = [s.latency for s in samples if s.status == 503]
+    span = (max(s.done for s in samples) - min(s.sent for s in samples)) if samples else 0.0
+    return {
+        "requests": len(samples),
+        "by_status": dict(sorted(by_status.items())),
+        "ok_per_s": round(len(ok) / span, 1) if span else 0.0,
+        "ok_ms": percentiles(ok),
+        "refused_ms": percentiles(refused),
+    }
