@@ -15,8 +15,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from interact.contract import HUMAN_JOINTS
-from interact.data.motion import Channel, minjerk, reach_duration
+from interact.data.motion import Channel, minjerk, reach_duration, smooth_noise
 
 SIDES = ("L", "R")
 _SIGN = {"L": 1.0, "R": -1.0}
@@ -242,19 +241,10 @@ class BodyPlan:
             self.root.move_to(self.home_xy + rng.normal(0.0, 0.01, 2), t0, body_d)
         return t_end
 
-    def hand_at_body(self, side: str, local, t0: float, duration: float) -> float:
-        """Move the hand to a torso-fixed point (e.g. holding an object in front of the chest)."""
-        return self.hands[side].move_to(("body", np.asarray(local, np.float64)), t0, duration)
-
     def circle(self, side: str, level: float, t0: float, duration: float, radius: float, hz: float) -> None:
         """Fade a small horizontal circling of ``side``'s hand (stirring) to ``level`` (0..1)."""
         self.circle_radius, self.circle_hz = radius, hz
         self.circle_level[side].move_to(level, t0, duration)
-
-    def step_to(self, xy, t0: float, duration: float) -> None:
-        """Move the whole person (a step or a shuffle) to ``xy``; the new spot becomes home."""
-        self.root.move_to(np.asarray(xy, np.float64), t0, duration)
-        self.home_xy = np.asarray(xy, np.float64)
 
     def free_hand(self, target, t: float) -> str:
         """The hand a person would use for ``target``: the one on its side, else the preferred hand."""
@@ -267,8 +257,6 @@ class BodyPlan:
 
     def render(self, t: np.ndarray, rng: np.random.Generator, sway: float = 0.01) -> dict[str, np.ndarray]:
         """Joint and marker positions at times ``t`` [T]: a dict of name -> [T, 3] (no marker noise)."""
-        from interact.data.motion import smooth_noise
-
         shape = self.shape
         n = len(t)
         root = self.root.at(t) + smooth_noise(rng, t, (2,), sway)
@@ -326,11 +314,6 @@ class BodyPlan:
             path += minjerk((t - t0) / duration)[:, None] * (current - previous)
             previous = current
         return path + circling
-
-
-def joints_from_markers(markers: dict[str, np.ndarray]) -> np.ndarray:
-    """The contract's 9 joints [T, 9, 3] from a rendered marker dict."""
-    return np.stack([markers[name] for name in HUMAN_JOINTS], axis=1)
 
 
 def arm_ik(shoulder: np.ndarray, hand: np.ndarray, rot: np.ndarray, shape: BodyShape, side: str):

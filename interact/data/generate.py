@@ -19,15 +19,17 @@ Human-human tasks (kind "HH"), Person_1 and Person_2 both simulated people:
 
 Human-robot tasks (kind "HR"), the robot a Franka FR3 moved through IK and smooth joint trajectories,
 its points from forward kinematics; ``teleop`` is the tele-operator's wrist and hand that led it:
-- ``cabinet``: two objects on a cabinet shelf, one near the person, one far. The robot takes one at
-  random; if it takes the far one the person takes the near one, if it takes the near one the person
-  waits (or, having started first, aborts the reach) and sometimes takes the far one once the robot
-  has left.
+- ``cabinet``: two objects on a cabinet shelf, one near the person, one far. The robot comes in to
+  the middle of the shelf, then takes one at random; if it takes the far one the person takes the
+  near one (0.15-0.45 s after the robot's choice shows), if it takes the near one the person waits
+  (or, having started first, aborts the reach) and sometimes takes the far one once the robot has
+  left.
 - ``cart``: the robot brings objects from its table to one of 2-3 cart slots; the person takes the
   object from the slot the robot filled, after the robot has withdrawn. Sometimes the person goes
   first, and the robot waits and then refills the slot the person emptied.
 - ``tabletop``: two objects between them; each takes one, never the same. Usually the robot moves in
-  first and the person waits for it; sometimes the person goes first and the robot takes the other.
+  first (above the middle, then down to its choice) and the person goes for the other once the choice
+  shows; sometimes the person goes first and the robot takes the other.
 
 Bodies have plausible proportions (see ``body``), hands follow minimum-jerk reaches at 0.5-1.5 m/s
 peak, torsos lean, twist and step with the reach, reaction delays and gaps vary, and markers carry
@@ -50,7 +52,7 @@ from typing import Iterable, Sequence
 import numpy as np
 
 from interact.contract import CAPTURE_RATE_HZ, HUMAN_JOINTS
-from interact.data.body import SIDES, BodyPlan, BodyShape, joints_from_markers
+from interact.data.body import SIDES, BodyPlan, BodyShape
 from interact.data.comad import HH_MARKERS, HR_PERSON_POINTS, Episode, write_episode
 from interact.data.robot import IKError, RobotArm, teleop_from_robot
 from interact.data.windows import split_counts
@@ -313,11 +315,12 @@ def _robot_drop(scene: _Scene) -> np.ndarray:
     return robot.to_world(local)
 
 
-def _robot_take(scene: _Scene, target, approach, t0: float, place=None) -> dict:
-    """The robot picks at ``target``, drops it off (its own side by default) and goes home. Event times."""
+def _robot_take(scene: _Scene, target, approach, t0: float, place=None, via=None) -> dict:
+    """The robot picks at ``target`` (through the staging point ``via``, if given), drops it off (its
+    own side by default) and goes home. Event times."""
     rng = scene.rng
     robot = scene.robot
-    events = robot.pick(target, approach, t0, rng)
+    events = robot.pick(target, approach, t0, rng, via=via)
     place = _robot_drop(scene) if place is None else place
     t_place = robot.move_to(place, [0.0, 0.0, -1.0], events["clear"] - 0.2, rng)
     t_release = t_place + rng.uniform(0.2, 0.4)
@@ -360,10 +363,12 @@ def _hr_cabinet(scene: _Scene) -> None:
         hand = person.free_hand(near, t)
         person_goal, aborted, person_start, person_arrive = None, False, None, None
         t_robot = t + rng.uniform(0.2, 0.7) if person_first else t
-        r_ev = _robot_take(scene, objects[robot_goal] + np.array([0.0, -side * 0.02, 0.0]), into, t_robot)
+        # the arm comes in to the middle of the shelf first: its choice shows only after that
+        stage = objects.mean(axis=0) + np.array([rng.normal(0.0, 0.04), -side * rng.uniform(0.12, 0.2), 0.02])
+        r_ev = _robot_take(scene, objects[robot_goal] + np.array([0.0, -side * 0.02, 0.0]), into, t_robot, via=stage)
         t_end = r_ev["home"]
         if robot_goal == 1:  # the robot goes far: the person takes the near object
-            person_start = t if person_first else t_robot + rng.uniform(0.3, 0.8)
+            person_start = t if person_first else r_ev["commit"] + rng.uniform(0.15, 0.45)
             p_ev = scene.take_and_place(person, hand, near, person_start)
             person_goal, person_arrive = 0, p_ev["arrive"]
             t_end = max(t_end, p_ev["rest"])
@@ -381,7 +386,8 @@ def _hr_cabinet(scene: _Scene) -> None:
             {
                 "objects_pos": objects.tolist(), "robot_goal": robot_goal, "person_goal": person_goal,
                 "person_first": person_first, "aborted": aborted, "robot_start": t_robot,
-                "robot_arrive": r_ev["arrive"], "person_start": person_start, "person_arrive": person_arrive,
+                "robot_commit": r_ev["commit"], "robot_arrive": r_ev["arrive"], "person_start": person_start,
+                "person_arrive": person_arrive,
             }
         )  # fmt: skip
         return t_end + rng.uniform(0.2, 1.0)
@@ -433,12 +439,13 @@ def _hr_tabletop(scene: _Scene) -> None:
     def cycle(t: float) -> float:
         person = scene.person
         objects = _objects_row(scene, 2, rng.uniform(0.45, 0.55))
+        stage = objects.mean(axis=0) + np.array([rng.uniform(0.05, 0.15), rng.normal(0.0, 0.03), rng.uniform(0.12, 0.2)])
         robot_first = rng.random() < 0.65
         if robot_first:
             robot_goal = int(rng.integers(2))
             person_goal = 1 - robot_goal
-            r_ev = _robot_take(scene, objects[robot_goal], down, t)
-            t_person = r_ev["arrive"] - rng.uniform(0.0, 0.6)  # waits until the robot is committed
+            r_ev = _robot_take(scene, objects[robot_goal], down, t, via=stage)
+            t_person = r_ev["commit"] + rng.uniform(0.15, 0.5)  # waits until the robot has chosen
         else:
             person_goal = int(rng.integers(2))
             robot_goal = 1 - person_goal
@@ -449,7 +456,8 @@ def _hr_tabletop(scene: _Scene) -> None:
         scene.info["cycles"].append(
             {
                 "objects_pos": objects.tolist(), "robot_goal": robot_goal, "person_goal": person_goal,
-                "robot_first": robot_first, "robot_start": r_ev["start"], "robot_arrive": r_ev["arrive"],
+                "robot_first": robot_first, "robot_start": r_ev["start"], "robot_commit": r_ev["commit"],
+                "robot_arrive": r_ev["arrive"],
                 "person_start": t_person, "person_arrive": p_ev["arrive"],
             }
         )  # fmt: skip

@@ -155,17 +155,27 @@ class RobotArm:
         duration = max(0.5 + distance / rng.uniform(0.28, 0.42) * 0.6, 0.45 + 0.5 * float(np.max(np.abs(self.q_home - self.goal))))
         return self.move_joints(self.q_home + rng.normal(0.0, 0.02, 7), t0, duration)
 
-    def pick(self, target, approach, t0: float, rng: np.random.Generator, hold: float | None = None) -> dict:
-        """Approach along ``approach`` (via a point 0.1 m short), grasp, back off; returns event times."""
+    def pick(self, target, approach, t0: float, rng: np.random.Generator, hold: float | None = None,
+             via=None) -> dict:  # fmt: skip
+        """Approach along ``approach`` (via a point 0.1 m short), grasp, back off; returns event times.
+
+        ``via``: a staging point (between the candidate objects) the arm goes to first, hovers at
+        briefly, and only then heads for ``target``; until that moment ("commit") its motion does not
+        tell which object it is after, as when an operator brings the arm in before deciding.
+        """
         approach = np.asarray(approach, np.float64) / np.linalg.norm(approach)
         target = np.asarray(target, np.float64)
         pre = target - 0.1 * approach
-        t_pre = self.move_to(pre, approach, t0, rng)
+        t_commit = t0
+        if via is not None:
+            t_via = self.move_to(via, approach, t0, rng)
+            t_commit = t_via + rng.uniform(-0.25, 0.35)  # blend through, or hover, before choosing
+        t_pre = self.move_to(pre, approach, t_commit, rng)
         # blend the approach into the final move: start the last 0.1 m before the pre-grasp is reached
         t_arrive = self.move_to(target, approach, t_pre - 0.25, rng, speed=rng.uniform(0.15, 0.25))
         t_leave = t_arrive + (rng.uniform(0.3, 0.7) if hold is None else hold)
         t_back = self.move_to(pre + np.array([0.0, 0.0, 0.04]), approach, t_leave, rng, speed=rng.uniform(0.2, 0.3))
-        return {"start": t0, "arrive": t_arrive, "leave": t_leave, "clear": t_back}
+        return {"start": t0, "commit": t_commit, "arrive": t_arrive, "leave": t_leave, "clear": t_back}
 
     # --- rendering ----------------------------------------------------------------------------------
 
