@@ -69,7 +69,9 @@ def create_app(
             open_paths=OpenPaths.from_setting(settings.auth_open_paths if settings else ""),
             on_refusal=service.metrics.auth_failures.labels("http").inc if service is not None else None,
         )
-    app.add_middleware(RequestMiddleware, access_log=bool(settings and settings.access_log), tracer=tracer)
+    app.add_middleware(
+        RequestMiddleware, access_log=bool(settings and settings.access_log), tracer=tracer, routes=app.router.routes
+    )
     app.include_router(forecast.router)
     app.include_router(models.router)
     app.include_router(stats.router)  # before kserve: /v2/models/stats is not a model named "stats"

@@ -30,11 +30,36 @@ def _client_request_id(scope) -> bytes | None:
     return None
 
 
+def _leaf_routes(routes):
+    """Routes, with the ones of included routers in their place (FastAPI keeps those nested)."""
+    for route in routes:
+        inner = getattr(getattr(route, "original_router", None), "routes", None)
+        if inner is not None:
+            yield from _leaf_routes(inner)
+        else:
+            yield route
+
+
+def route_template(scope, routes) -> str | None:
+    """The path template of the route that answered (``/v2/models/{name}``), for span names."""
+    route = scope.get("route")
+    if getattr(route, "path", None):
+        return route.path
+    from starlette.routing import Match
+
+    for candidate in _leaf_routes(routes or ()):
+        match, _ = candidate.matches(scope)
+        if match is Match.FULL:
+            return getattr(candidate, "path", None)
+    return None
+
+
 class RequestMiddleware:
-    def __init__(self, app, *, access_log: bool = False, tracer=None):
+    def __init__(self, app, *, access_log: bool = False, tracer=None, routes=None):
         self.app = app
         self.access_log = access_log
         self.tracer = tracer
+        self.routes = routes  # the app's routes, to name spans by template when the scope does not say
 
     async def __call__(self, scope, receive, send):
         if scope["type"] != "http":
@@ -48,7 +73,7 @@ class RequestMiddleware:
         if self.tracer is not None:
             carrier = {k.decode("latin-1"): v.decode("latin-1") for k, v in scope["headers"]}
             span = self.tracer.start(
-                f"{scope['method']} {scope['path']}",
+                scope["method"],  # renamed to "METHOD /route/{template}" once the route is known
                 carrier,
                 {"http.request.method": scope["method"], "url.path": scope["path"], "url.scheme": scope["scheme"]},
                 info,
@@ -79,8 +104,7 @@ class RequestMiddleware:
                 client = scope.get("client")
                 log_request(info, status, failed=failed, client=f"{client[0]}:{client[1]}" if client else None)
             if span is not None:
-                route = scope.get("route")
-                template = getattr(route, "path", None)
+                template = route_template(scope, self.routes)
                 if template:
                     span.update_name(f"{scope['method']} {template}")
                 attributes = {"http.response.status_code": status}
