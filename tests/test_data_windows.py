@@ -120,6 +120,10 @@ def test_split_counts():
     assert split_counts(20) == (16, 2, 2)
     assert split_counts(3) == (1, 1, 1)
     assert split_counts(1) == (1, 0, 0)
+    assert split_counts(2) == (1, 0, 1)
+    assert split_counts(2, (8, 1, 0)) == (1, 1, 0)
+    assert split_counts(9, (8, 1, 0)) == (8, 1, 0)
+    assert split_counts(5) == (3, 1, 1)
     assert sum(split_counts(37)) == 37
 
 

@@ -269,15 +269,18 @@ def _intern(table: list[str], name: str) -> int:
 
 
 def split_counts(n: int, ratios: Sequence[int] = SPLIT_RATIOS) -> tuple[int, ...]:
-    """How many of ``n`` episodes go to each split: 10 -> (8, 1, 1); val/test get one each from n >= 3."""
+    """How many of ``n`` episodes go to each split: 10 -> (8, 1, 1), 3 -> (1, 1, 1), 2 -> (1, 0, 1).
+
+    Each later split with a non-zero ratio gets at least one episode as long as one is left for the
+    first (test before val); a zero ratio always gets none.
+    """
     total = sum(ratios)
     counts = [int(np.floor(n * r / total)) for r in ratios]
-    if n >= len(ratios):
-        for k in range(1, len(ratios)):
-            counts[k] = max(counts[k], 1 if ratios[k] else 0)
-    elif n == 2 and len(ratios) == 3:
-        counts = [1, 0, 1]
-    counts[0] = n - sum(counts[1:])
+    counts[0] = 0
+    for k in reversed(range(1, len(ratios))):
+        if ratios[k] and counts[k] == 0 and n - sum(counts) > 1:
+            counts[k] = 1
+    counts[0] = n - sum(counts)
     return tuple(counts)
 
 
