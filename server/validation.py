@@ -8,6 +8,7 @@ nested list went wrong runs only once a field is already known to be bad.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Mapping
 from typing import Any, Sequence
 
@@ -16,6 +17,7 @@ import numpy as np
 from server.errors import InvalidInput
 
 MAX_ID_LENGTH = 128
+_FLOAT_MAX = float(np.finfo(np.float64).max)
 
 
 class MalformedBody(InvalidInput):
@@ -45,8 +47,10 @@ def _explain_layout(value: Any, shape: Sequence[int], field: str, names: Sequenc
 
     def walk(node: Any, depth: int, path: str) -> InvalidInput | None:
         if depth == len(shape):
-            if isinstance(node, bool) or not isinstance(node, (int, float, np.number)):
+            if isinstance(node, (bool, np.bool_)) or not isinstance(node, (int, float, np.number)):
                 return InvalidInput(path, f"must be a number, got {describe(node)}")
+            if isinstance(node, int) and abs(node) > _FLOAT_MAX:
+                return InvalidInput(path, f"is too large a number (at most {_FLOAT_MAX:.4g})")
             return None
         what = names[depth] if depth < len(names) else "values"
         if isinstance(node, np.ndarray):
@@ -85,11 +89,15 @@ def array(
         raise InvalidInput(field, f"is required (an array of shape {'x'.join(map(str, shape))})")
     try:
         raw = np.asarray(value)
-    except (ValueError, TypeError):
+    except (ValueError, TypeError, OverflowError):
         raise _explain_layout(value, shape, field, names) from None
+    if raw.shape == shape and raw.dtype == object:
+        raw = _integers_as_floats(value, shape, field, names)  # ints past 64 bits make an object array
     if raw.shape != shape or raw.dtype.kind not in "fiu":
         raise _explain_layout(value, shape, field, names)
     values = raw.astype(np.float64, copy=False)
+    if not isinstance(value, np.ndarray) and _may_hold_booleans(values) and _holds_boolean(value):
+        raise _explain_layout(value, shape, field, names)  # numpy would have read true/false as 1/0
     finite = np.isfinite(values)
     if not finite.all():
         where = tuple(np.argwhere(~finite)[0])
@@ -101,7 +109,32 @@ def array(
             raise InvalidInput(
                 index_path(field, where), f"{values[where]:.6g} is beyond the {bound:g} m bound on coordinates"
             )
-    return np.ascontiguousarray(values, dtype=dtype)
+    out = np.ascontiguousarray(values, dtype=dtype)
+    return out if out.shape == shape else out.reshape(shape)  # ascontiguousarray makes 0-d arrays 1-d
+
+
+def _integers_as_floats(value: Any, shape: Sequence[int], field: str, names: Sequence[str]) -> np.ndarray:
+    """Nested numbers where some ints do not fit 64 bits: as float64, or the error naming the bad one."""
+    error = _explain_layout(value, shape, field, names)
+    if error.field != field or "shape" not in error.reason:
+        raise error  # a non-number, or an int too large for any float
+    return np.asarray(value, dtype=np.float64)
+
+
+def _may_hold_booleans(values: np.ndarray) -> bool:
+    """Whether parsed JSON could have had a true/false here: numpy turns them into exact 1 and 0.
+
+    Real coordinates are rarely exactly 0 or 1, so the walk that looks for booleans (tens of
+    microseconds for a history) runs only when there are such values."""
+    return bool(np.any((values == 0.0) | (values == 1.0)))
+
+
+def _holds_boolean(node: Any) -> bool:
+    if isinstance(node, bool):
+        return True
+    if isinstance(node, (list, tuple)):
+        return any(_holds_boolean(child) for child in node)
+    return False
 
 
 def obj(value: Any, field: str, *, allowed: Sequence[str], required: Sequence[str] = ()) -> Mapping[str, Any]:
@@ -135,11 +168,18 @@ def identifier(value: Any, field: str) -> str:
 
 
 def positive_number(value: Any, field: str, *, maximum: float | None = None) -> float:
-    if isinstance(value, bool) or not isinstance(value, (int, float)) or not np.isfinite(value) or value <= 0:
-        raise InvalidInput(field, f"must be a positive number, got {value!r}")
-    if maximum is not None and value > maximum:
-        raise InvalidInput(field, f"must be at most {maximum:g}, got {value!r}")
-    return float(value)
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        raise InvalidInput(field, f"must be a positive number, got {describe(value)}")
+    try:
+        number = float(value)  # a JSON integer may be too large for any float
+    except OverflowError:
+        raise InvalidInput(field, f"must be a positive number, got an integer of {len(str(abs(value)))} digits") from None
+    if not math.isfinite(number) or number <= 0:
+        shown = repr(value) if isinstance(value, float) else f"{number:g}"
+        raise InvalidInput(field, f"must be a positive number, got {shown}")
+    if maximum is not None and number > maximum:
+        raise InvalidInput(field, f"must be at most {maximum:g}, got {number:g}")
+    return number
 
 
 def pose(value: Any, field: str, *, bound: float | None) -> tuple[np.ndarray, np.ndarray]:
@@ -151,6 +191,9 @@ def pose(value: Any, field: str, *, bound: float | None) -> tuple[np.ndarray, np
     quaternion = array(
         value["quaternion"], (4,), f"{field}.quaternion", names=("components (x, y, z, w)",), dtype=np.float64
     )
+    largest = float(np.max(np.abs(quaternion)))
+    if largest > 1e100:  # the same rotation, scaled so that its norm does not overflow
+        quaternion = quaternion / largest
     if np.linalg.norm(quaternion) < 1e-6:
         raise InvalidInput(f"{field}.quaternion", "has zero norm; a rotation needs a non-zero quaternion (xyzw)")
     return position, quaternion
