@@ -40,8 +40,9 @@ export: $(VENV)/.all
 	$(PY) -m interact.cli export --checkpoint $(ACC)/marginal/hr.pt --name interact-marginal --version 1 --metrics $(ACC)/marginal-card-metrics.json \
 		--description "Marginal baseline (the person's own history only); trained on generated stand-in data, not on CoMaD"
 
+# Model, service (HTTP, KServe, gRPC), streams and the peer, one run (~10 min; see benchmarks/latency.py)
 bench: $(VENV)/.all
-	$(PY) benchmarks/model_latency.py --out benchmarks/results/model_latency.md
+	$(PY) benchmarks/latency.py --out benchmarks/results/latency.md
 
 accuracy: $(VENV)/.all
 	$(PY) -m interact.cli accuracy --out benchmarks/results

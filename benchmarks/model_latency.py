@@ -5,6 +5,7 @@
 "Shared" is the design: one forward pass with the K candidates on the decoder's query axis.
 "Separate" is what a naive service does: K forward passes with one candidate each. Each figure is
 the median of repeated calls on one scene (batch 1); the ratio column compares within one run.
+``measure`` is what ``benchmarks/latency.py`` calls for its model-level table.
 """
 
 from __future__ import annotations
@@ -33,7 +34,8 @@ def timed(fn, repeats: int, warmup: int = 5) -> dict:
         samples.append(time.perf_counter() - t)
     samples.sort()
     return {"p50_ms": statistics.median(samples) * 1e3,
-            "p90_ms": samples[int(0.9 * (len(samples) - 1))] * 1e3}
+            "p90_ms": samples[int(0.9 * (len(samples) - 1))] * 1e3,
+            "p99_ms": samples[int(0.99 * (len(samples) - 1))] * 1e3}
 
 
 def session(path: Path, threads: int) -> ort.InferenceSession:
@@ -41,6 +43,7 @@ def session(path: Path, threads: int) -> ort.InferenceSession:
     opts.intra_op_num_threads = threads
     opts.inter_op_num_threads = 1
     opts.execution_mode = ort.ExecutionMode.ORT_SEQUENTIAL
+    opts.graph_optimization_level = ort.GraphOptimizationLevel.ORT_ENABLE_ALL
     return ort.InferenceSession(str(path), opts, providers=["CPUExecutionProvider"])
 
 
@@ -53,6 +56,88 @@ def scene(k: int, seed: int = 0) -> dict[str, np.ndarray]:
     }
 
 
+def measure(model: Path, ks: list[int], threads: list[int], repeats: int = 100, torch_model=None,
+            log=print) -> list[dict]:
+    """One row per (threads, K): ORT and (when given) torch eager, shared and separate, milliseconds."""
+    rows = []
+    for t in threads:
+        sess = session(model, t)
+        if torch_model is not None:
+            import torch
+
+            torch.set_num_threads(t)
+        for k in ks:
+            feeds = scene(k)
+            shared = timed(lambda: sess.run(None, feeds), repeats)
+            singles = [{**feeds, "candidates": feeds["candidates"][:, i:i + 1]} for i in range(k)]
+            reps = max(5, repeats // max(1, k // 4))
+            separate = timed(lambda: [sess.run(None, f) for f in singles], reps)
+            row = {"threads": t, "K": k, "ort_shared_ms": shared["p50_ms"], "ort_shared_p90_ms": shared["p90_ms"],
+                   "ort_shared_p99_ms": shared["p99_ms"], "ort_separate_ms": separate["p50_ms"]}
+            if torch_model is not None:
+                import torch
+
+                tf = {n: torch.from_numpy(v) for n, v in feeds.items()}
+                tsingles = [tf["candidates"][:, i:i + 1] for i in range(k)]
+                h, r = tf["human_history"], tf["robot_history"]
+                with torch.inference_mode():
+                    eager = timed(lambda: torch_model(h, r, tf["candidates"]), max(10, repeats // 2))
+                    eager_separate = timed(lambda: [torch_model(h, r, c) for c in tsingles],
+                                           max(3, repeats // max(1, k // 2)))
+                row["torch_shared_ms"] = eager["p50_ms"]
+                row["torch_separate_ms"] = eager_separate["p50_ms"]
+            rows.append(row)
+            log(json.dumps({k2: round(v, 3) if isinstance(v, float) else v for k2, v in row.items()}))
+    return rows
+
+
+def torch_twin(onnx_path: Path):
+    """The torch model behind the graph, for an eager comparison (None without torch).
+
+    The bundled model's checkpoint (``checkpoints/<model>-<version>.pt``) when it is there, else a
+    model of the card's architecture with random weights: a forward pass costs the same either way.
+    """
+    try:
+        import torch
+
+        from interact.model import InteRACT, ModelConfig
+    except ImportError:
+        return None
+    card = json.loads((onnx_path.parent / "model.json").read_text())
+    checkpoint = REPO / "checkpoints" / f"{card['name']}-{card['version']}.pt"
+    if checkpoint.exists():
+        from interact.checkpoint import load_checkpoint
+
+        return load_checkpoint(checkpoint)[0].eval()
+    torch.manual_seed(0)
+    return InteRACT(ModelConfig(**card["config"])).eval()
+
+
+def markdown(rows: list[dict], title: str = "# Model latency (batch 1, one scene)") -> list[str]:
+    with_torch = "torch_shared_ms" in rows[0]
+    k1 = {r["threads"]: r["ort_shared_ms"] for r in rows if r["K"] == 1}
+    lines = [
+        title,
+        "",
+        "Median (p50) of repeated calls, milliseconds. *shared*: one pass, K candidates on the decoder's "
+        "query axis. *separate*: K passes of one candidate each.",
+        "",
+        "| threads | K | ORT shared | ORT shared p99 | vs K=1 | ORT separate | separate / shared |"
+        + (" torch eager shared | torch eager separate | torch shared / ORT | torch separate / ORT |"
+           if with_torch else ""),
+        "|---|---|---|---|---|---|---|" + ("---|---|---|---|" if with_torch else ""),
+    ]
+    for r in rows:
+        line = (f"| {r['threads']} | {r['K']} | {r['ort_shared_ms']:.3f} | {r['ort_shared_p99_ms']:.3f} | "
+                f"{r['ort_shared_ms'] / k1.get(r['threads'], r['ort_shared_ms']):.2f}x | {r['ort_separate_ms']:.2f} | "
+                f"{r['ort_separate_ms'] / r['ort_shared_ms']:.1f}x |")
+        if with_torch:
+            line += (f" {r['torch_shared_ms']:.2f} | {r['torch_separate_ms']:.2f} | "
+                     f"{r['torch_shared_ms'] / r['ort_shared_ms']:.1f}x | {r['torch_separate_ms'] / r['ort_shared_ms']:.1f}x |")
+        lines.append(line)
+    return lines
+
+
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__)
     p.add_argument("--model", default=str(REPO / "model_store" / "interact" / "1" / "model.onnx"))
@@ -63,56 +148,14 @@ def main() -> None:
                    help="also time torch eager (needs the [train] extra)")
     p.add_argument("--out", default=None, help="write a markdown table here (and .json beside it)")
     args = p.parse_args()
-    ks = [int(k) for k in args.ks.split(",")]
-    threads = [int(t) for t in args.threads.split(",")]
-
-    torch_model = _torch_twin(Path(args.model)) if args.torch else None
-
-    rows = []
-    for t in threads:
-        sess = session(Path(args.model), t)
-        if torch_model is not None:
-            import torch
-            torch.set_num_threads(t)
-        for k in ks:
-            feeds = scene(k)
-            shared = timed(lambda: sess.run(None, feeds), args.repeats)
-            singles = [{**feeds, "candidates": feeds["candidates"][:, i:i + 1]} for i in range(k)]
-            reps = max(5, args.repeats // max(1, k // 4))
-            separate = timed(lambda: [sess.run(None, f) for f in singles], reps)
-            row = {"threads": t, "K": k, "ort_shared_ms": shared["p50_ms"], "ort_shared_p90_ms": shared["p90_ms"],
-                   "ort_separate_ms": separate["p50_ms"]}
-            if torch_model is not None:
-                import torch
-                tf = {n: torch.from_numpy(v) for n, v in feeds.items()}
-                with torch.inference_mode():
-                    eager = timed(lambda: torch_model(tf["human_history"], tf["robot_history"], tf["candidates"]),
-                                  max(10, args.repeats // 2))
-                row["torch_shared_ms"] = eager["p50_ms"]
-            rows.append(row)
-            print(json.dumps({k2: round(v, 3) if isinstance(v, float) else v for k2, v in row.items()}), flush=True)
-
-    k1 = {r["threads"]: r["ort_shared_ms"] for r in rows if r["K"] == 1}
-    lines = [
-        "# Model latency (batch 1, one scene)",
-        "",
-        f"Command: `python benchmarks/model_latency.py --out benchmarks/results/model_latency.md`  ",
-        f"Machine: {platform.machine()}, {os.cpu_count()} cores, {platform.processor() or 'cpu'}; "
-        f"onnxruntime {ort.__version__}; model `{Path(args.model).relative_to(REPO) if Path(args.model).is_relative_to(REPO) else args.model}`.  ",
-        "Median (p50) of repeated calls, milliseconds. *shared*: one pass, K candidates on the decoder's "
-        "query axis. *separate*: K passes of one candidate each.",
-        "",
-        "| threads | K | ORT shared | ORT shared p90 | vs K=1 | ORT separate | separate / shared |"
-        + (" torch eager shared | torch / ORT |" if torch_model is not None else ""),
-        "|---|---|---|---|---|---|---|" + ("---|---|" if torch_model is not None else ""),
-    ]
-    for r in rows:
-        line = (f"| {r['threads']} | {r['K']} | {r['ort_shared_ms']:.2f} | {r['ort_shared_p90_ms']:.2f} | "
-                f"{r['ort_shared_ms'] / k1[r['threads']]:.2f}x | {r['ort_separate_ms']:.2f} | "
-                f"{r['ort_separate_ms'] / r['ort_shared_ms']:.1f}x |")
-        if torch_model is not None:
-            line += f" {r['torch_shared_ms']:.2f} | {r['torch_shared_ms'] / r['ort_shared_ms']:.1f}x |"
-        lines.append(line)
+    model = Path(args.model)
+    rows = measure(model, [int(k) for k in args.ks.split(",")], [int(t) for t in args.threads.split(",")],
+                   args.repeats, torch_twin(model) if args.torch else None)
+    shown = model.relative_to(REPO) if model.is_relative_to(REPO) else model
+    lines = markdown(rows)
+    lines[1:1] = ["", "Command: `python benchmarks/model_latency.py --out benchmarks/results/model_latency.md`  ",
+                  f"Machine: {platform.machine()}, {os.cpu_count()} cores; onnxruntime {ort.__version__}; "
+                  f"model `{shown}`."]
     text = "\n".join(lines) + "\n"
     print(text)
     if args.out:
@@ -120,22 +163,6 @@ def main() -> None:
         out.parent.mkdir(parents=True, exist_ok=True)
         out.write_text(text)
         out.with_suffix(".json").write_text(json.dumps(rows, indent=2) + "\n")
-
-
-def _torch_twin(onnx_path: Path):
-    """The torch model of the graph's architecture, for an eager comparison (None without torch).
-
-    Its weights are random: the cost of a forward pass does not depend on their values.
-    """
-    try:
-        import torch
-
-        from interact.model import InteRACT, ModelConfig
-    except ImportError:
-        return None
-    card = json.loads((onnx_path.parent / "model.json").read_text())
-    torch.manual_seed(0)
-    return InteRACT(ModelConfig(**card["config"])).eval()
 
 
 if __name__ == "__main__":

@@ -1,0 +1,226 @@
+"""The latency and throughput benchmark: model, service and streams, beside ONNX Runtime alone and a peer.
+
+    python benchmarks/latency.py                      # the full run (make bench), ~8-10 minutes
+    python benchmarks/latency.py --quick --out /tmp/x.md   # a smoke run, seconds per point
+
+One command, one machine, every figure side by side:
+
+1. Model level: torch eager vs ONNX Runtime, shared encoders vs K separate passes, K x threads.
+2. The reference: the raw ONNX Runtime call on the same scene (latency per K; throughput of one and
+   of two callers; latency when called at 15 Hz, as a stream calls it).
+3. Ways there: server settings (micro-batching, its delay, thread layout) swept, each on a fresh
+   server, so the chosen defaults are measured choices; the int8 graph and the codecs in process.
+4. Service level, K = 8: HTTP ``/v1/forecast``, KServe JSON and binary, gRPC ``Forecast``, at
+   several concurrencies, from a load generator in its own process (``loadgen.py``); K swept at
+   concurrency 1; the HTTP figures cross-checked with ``wrk``.
+5. Streams: N ``StreamForecast`` streams at 120 Hz in, 15 Hz out (``stream_load.py``).
+6. The peer (``peer_service.py``: FastAPI + torch eager, a pass per candidate), same load.
+
+Writes ``<out>.md``, ``<out>.json`` and ``<out>.png``. Every server listens on 127.0.0.1 on free
+ports and is stopped before the next starts.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import shutil
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from benchmarks import codecs, model_latency, payloads, quantized, raw_ort, report, servers  # noqa: E402
+
+REPO = Path(__file__).resolve().parents[1]
+MODEL = REPO / "model_store" / "interact" / "1" / "model.onnx"
+TARGETS = ("http-v1", "http-kserve-json", "http-kserve-binary", "grpc")
+# Server settings tried in "ways there" (each on a fresh server); the first is the shipped default.
+SWEEP = (
+    ("defaults", {}),
+    ("no micro-batching", {"INTERACT_BATCH_MAX_ROWS": "1"}),
+    ("batch delay 200 us", {"INTERACT_BATCH_MAX_DELAY_US": "200"}),
+    ("batch delay 1000 us", {"INTERACT_BATCH_MAX_DELAY_US": "1000"}),
+    ("2 workers x 1 ORT thread", {"INTERACT_WORKERS": "2"}),
+    ("1 worker x 2 ORT threads", {"INTERACT_ORT_INTRA_THREADS": "2"}),
+)
+
+
+def log(message: str) -> None:
+    print(f"[{time.strftime('%H:%M:%S')}] {message}", flush=True)
+
+
+def load_average() -> list[float]:
+    return [round(x, 2) for x in os.getloadavg()]
+
+
+class Bench:
+    """Runs the load generators in their own processes and keeps every result."""
+
+    def __init__(self, duration_s: float, warmup_s: float):
+        self.duration_s = duration_s
+        self.warmup_s = warmup_s
+
+    def _child(self, script: str, args: list[str], timeout: float) -> dict:
+        command = [sys.executable, str(REPO / "benchmarks" / script), *args]
+        done = subprocess.run(command, capture_output=True, text=True, timeout=timeout, cwd=REPO)
+        if done.returncode != 0:
+            raise RuntimeError(f"{script} failed ({done.returncode}): {done.stderr[-2000:]}")
+        return json.loads(done.stdout.strip().splitlines()[-1])
+
+    def load(self, server: servers.Server, target: str, k: int, concurrency: int,
+             duration_s: float | None = None) -> dict:
+        """One closed-loop run, with the server's CPU time per answered request."""
+        duration = self.duration_s if duration_s is None else duration_s
+        address = server.grpc if target == "grpc" else server.http
+        cpu_before = server.cpu_s()
+        result = self._child("loadgen.py", ["--target", target, "--address", address, "-k", str(k),
+                                            "-c", str(concurrency), "--duration", str(duration),
+                                            "--warmup", str(self.warmup_s)], timeout=duration + 120)
+        cpu = server.cpu_s() - cpu_before
+        result["server_cpu_us_per_request"] = cpu / result["answered"] * 1e6 if result["answered"] else None
+        result["server"] = server.name
+        log(f"{server.name} {target} K={k} c={concurrency}: p50 {result.get('p50_ms', 0):.3f} ms, "
+            f"p99 {result.get('p99_ms', 0):.3f} ms, {result['throughput_rps']:.0f}/s, errors {result['errors']}")
+        return result
+
+    def streams(self, server: servers.Server, streams: int, aligned: bool = False) -> dict:
+        args = ["--address", server.grpc, "--streams", str(streams), "--duration", str(self.duration_s),
+                "--warmup", str(max(1.5, self.warmup_s))]
+        result = self._child("stream_load.py", args + (["--aligned"] if aligned else []),
+                             timeout=self.duration_s + 120)
+        log(f"streams N={streams}{' aligned' if aligned else ''}: p99 {result.get('p99_ms', 0):.2f} ms, "
+            f"forecasts {result['forecasts']}/{result['expected_forecasts']}, skipped {result['skipped']}")
+        return result
+
+
+def wrk(server: servers.Server, k: int, concurrency: int, duration_s: float) -> dict | None:
+    """The HTTP figure again, measured by wrk (POSTing the same body from a Lua script)."""
+    if shutil.which("wrk") is None:
+        return None
+    with tempfile.TemporaryDirectory() as folder:
+        body = Path(folder) / "body.json"
+        body.write_bytes(payloads.forecast_body(k))
+        script = Path(folder) / "post.lua"
+        script.write_text(
+            'wrk.method = "POST"\nwrk.headers["Content-Type"] = "application/json"\n'
+            f'local f = io.open("{body}", "rb")\nwrk.body = f:read("*all")\nf:close()\n'
+        )
+        seconds = max(1, round(duration_s))
+        done = subprocess.run(
+            ["wrk", "-t1", f"-c{concurrency}", f"-d{seconds}s", "--latency", "-s", str(script),
+             f"http://{server.http}/v1/forecast"],
+            capture_output=True, text=True, timeout=seconds + 60,
+        )
+    result = report.parse_wrk(done.stdout)
+    result.update(k=k, concurrency=concurrency, tool="wrk 1 thread")
+    log(f"wrk c={concurrency}: p50 {result.get('p50_ms', 0):.3f} ms, {result.get('throughput_rps', 0):.0f}/s")
+    return result
+
+
+def run(args: argparse.Namespace) -> dict:
+    bench = Bench(args.duration, args.warmup)
+    results: dict = {
+        "command": " ".join(["python", "benchmarks/latency.py", *sys.argv[1:]]),
+        "machine": {"cpus": os.cpu_count(), "platform": platform.platform(), "python": platform.python_version(),
+                    "processor": platform.processor() or platform.machine()},
+        "load_average_start": load_average(),
+        "settings": {"duration_s": args.duration, "warmup_s": args.warmup, "concurrency": args.concurrency,
+                     "ks": args.ks, "streams": args.streams},
+        "started": time.strftime("%Y-%m-%d %H:%M:%S"),
+    }
+    import onnxruntime
+    import torch
+
+    results["versions"] = {"onnxruntime": onnxruntime.__version__, "torch": torch.__version__}
+    results["model"] = str(MODEL.relative_to(REPO))
+    results["model_card_description"] = json.loads((MODEL.parent / "model.json").read_text()).get("description", "")
+
+    # 1. Model level
+    log("model level")
+    results["model_level"] = model_latency.measure(MODEL, args.ks, [1, 2], args.model_repeats,
+                                                   model_latency.torch_twin(MODEL), log=lambda line: None)
+
+    # 2. The reference
+    log("raw ONNX Runtime reference")
+    results["raw"] = {str(k): raw_ort.latency(MODEL, k, args.raw_repeats) for k in args.ks}
+    results["raw_throughput"] = [raw_ort.throughput(MODEL, 8, callers, max(1.0, args.duration / 2))
+                                 for callers in (1, 2)]
+    results["raw_paced"] = raw_ort.latency(MODEL, 8, max(15, int(args.duration * 10)), gap_s=1 / 15)
+
+    # 3. Ways there
+    if not args.skip_sweep:
+        log("ways there: int8, codecs, server settings")
+        results["int8"] = quantized.compare(MODEL, [8, 64], repeats=args.raw_repeats)
+        results["codecs"] = codecs.compare((8, 64), repeats=max(100, args.raw_repeats))
+        sweep = []
+        for name, env in SWEEP:
+            with servers.start_service(env) as server:
+                rows = [bench.load(server, "http-v1", 8, c, args.sweep_duration) for c in (1, 16)]
+                rows.append(bench.load(server, "grpc", 8, 16, args.sweep_duration))
+                metrics = server.get("/metrics").decode()
+            sweep.append({"name": name, "env": env, "runs": rows, "mean_batch": report.mean_batch(metrics)})
+        results["sweep"] = sweep
+
+    # 4. + 5. Service level and streams, with the shipped defaults
+    with servers.start_service() as server:
+        log("service level")
+        service = [bench.load(server, target, 8, c) for target in TARGETS for c in args.concurrency]
+        for target in ("http-v1", "grpc"):
+            service += [bench.load(server, target, k, 1) for k in args.ks if k != 8]
+        results["service"] = service
+        results["wrk"] = [r for r in (wrk(server, 8, c, args.duration) for c in (1, 16)) if r]
+        log("streams")
+        results["streams"] = [bench.streams(server, n) for n in args.streams]
+        if not args.quick:
+            results["streams"].append(bench.streams(server, max(args.streams), aligned=True))
+        results["service_metrics"] = {"mean_batch": report.mean_batch(server.get("/metrics").decode())}
+
+    # 6. The peer
+    if not args.skip_peer:
+        with servers.start_peer() as peer:
+            log("peer")
+            runs = [bench.load(peer, "http-v1", 8, c, args.peer_duration) for c in args.concurrency]
+            runs += [bench.load(peer, "http-v1", k, 1, args.peer_duration) for k in args.ks if k not in (8,)]
+            results["peer"] = runs
+
+    results["load_average_end"] = load_average()
+    results["finished"] = time.strftime("%Y-%m-%d %H:%M:%S")
+    return results
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--out", type=Path, default=REPO / "benchmarks" / "results" / "latency.md")
+    parser.add_argument("--duration", type=float, default=4.0, help="measured seconds per service point")
+    parser.add_argument("--warmup", type=float, default=1.0, help="seconds of load before measuring")
+    parser.add_argument("--sweep-duration", type=float, default=3.0, help="measured seconds per sweep point")
+    parser.add_argument("--peer-duration", type=float, default=5.0, help="measured seconds per peer point")
+    parser.add_argument("--concurrency", type=lambda s: [int(x) for x in s.split(",")], default=[1, 4, 16, 64])
+    parser.add_argument("--ks", type=lambda s: [int(x) for x in s.split(",")], default=[1, 8, 64, 256])
+    parser.add_argument("--streams", type=lambda s: [int(x) for x in s.split(",")], default=[1, 8, 32])
+    parser.add_argument("--model-repeats", type=int, default=100)
+    parser.add_argument("--raw-repeats", type=int, default=500)
+    parser.add_argument("--skip-sweep", action="store_true")
+    parser.add_argument("--skip-peer", action="store_true")
+    parser.add_argument("--quick", action="store_true", help="tiny durations and lists: a smoke run")
+    args = parser.parse_args(argv)
+    if args.quick:
+        args.duration, args.warmup, args.sweep_duration, args.peer_duration = 0.5, 0.2, 0.3, 0.5
+        args.concurrency, args.ks, args.streams = [1, 4], [1, 8], [2]
+        args.model_repeats, args.raw_repeats = 5, 20
+    started = time.monotonic()
+    results = run(args)
+    results["wall_s"] = round(time.monotonic() - started, 1)
+    report.write(results, args.out)
+    log(f"wrote {args.out} (+ .json, .png) in {results['wall_s']} s")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,239 @@
+"""A closed-loop load generator: C clients, each sending its next request as soon as the last is answered.
+
+    python benchmarks/loadgen.py --target http-v1 --address 127.0.0.1:8000 -k 8 -c 16 --duration 5
+
+Prints one JSON object: latency percentiles (ms), throughput (requests/s), and error counts.
+
+It runs in its own process so that its cost is not the server's. The clients are chosen to cost as
+little as possible per call, so that the figures are the server's and not the client's:
+
+- HTTP: raw keep-alive connections on a uvloop event loop (``asyncio.Protocol``): the request is
+  prebuilt bytes, and a response is complete once ``Content-Length`` bytes of body arrived. About
+  15 us of client time per call, against ~1 ms for an ``httpx`` call on this machine.
+- gRPC: ``grpc.aio`` on one channel (one HTTP/2 connection, calls multiplexed), or at concurrency 1
+  the blocking stub, which is the lower-latency client for sequential calls.
+
+Latency is from the request's first byte written to its last byte read. Only calls that start after
+the warm-up and end before the measurement window closes are counted.
+"""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+import json
+import sys
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from benchmarks import payloads  # noqa: E402
+
+TARGETS = ("http-v1", "http-kserve-json", "http-kserve-binary", "grpc")
+
+
+class Window:
+    """The measurement window and the samples inside it."""
+
+    def __init__(self, warmup_s: float, duration_s: float):
+        now = time.perf_counter()
+        self.start = now + warmup_s
+        self.end = self.start + duration_s
+        self.latencies: list[float] = []
+        self.errors: dict[str, int] = {}
+        self.answered = 0  # every answer, warm-up included (what the server spent its CPU on)
+
+    def record(self, started: float, finished: float, error: str | None = None) -> None:
+        self.answered += 1
+        if started < self.start or finished > self.end:
+            return
+        if error is None:
+            self.latencies.append(finished - started)
+        else:
+            self.errors[error] = self.errors.get(error, 0) + 1
+
+    @property
+    def over(self) -> bool:
+        return time.perf_counter() >= self.end
+
+    def summary(self) -> dict:
+        seconds = self.end - self.start
+        if not self.latencies:
+            return {"requests": 0, "answered": self.answered, "errors": self.errors, "throughput_rps": 0.0}
+        ms = np.asarray(self.latencies) * 1e3
+        p50, p90, p99, p999 = np.percentile(ms, [50, 90, 99, 99.9])
+        return {
+            "requests": len(ms),
+            "answered": self.answered,
+            "errors": self.errors,
+            "throughput_rps": len(ms) / seconds,
+            "p50_ms": float(p50),
+            "p90_ms": float(p90),
+            "p99_ms": float(p99),
+            "p999_ms": float(p999),
+            "mean_ms": float(ms.mean()),
+            "max_ms": float(ms.max()),
+        }
+
+
+# --- HTTP -----------------------------------------------------------------------------------------
+
+
+class _HttpClient(asyncio.Protocol):
+    """One keep-alive connection sending the same request over and over."""
+
+    def __init__(self, request: bytes, window: Window, done: asyncio.Future):
+        self.request = request
+        self.window = window
+        self.done = done
+        self.buffer = bytearray()
+        self.started = 0.0
+        self.transport = None
+
+    def connection_made(self, transport) -> None:
+        self.transport = transport
+        self._send()
+
+    def _send(self) -> None:
+        if self.window.over:
+            self.transport.close()
+            return
+        self.started = time.perf_counter()
+        self.transport.write(self.request)
+
+    def data_received(self, data: bytes) -> None:
+        self.buffer += data
+        end = self.buffer.find(b"\r\n\r\n")
+        if end < 0:
+            return
+        length = 0
+        for line in bytes(self.buffer[:end]).lower().split(b"\r\n"):
+            if line.startswith(b"content-length:"):
+                length = int(line[15:])
+        if len(self.buffer) < end + 4 + length:
+            return
+        finished = time.perf_counter()
+        status = int(self.buffer[9:12])
+        del self.buffer[: end + 4 + length]
+        self.window.record(self.started, finished, None if status == 200 else f"http_{status}")
+        self._send()
+
+    def connection_lost(self, exc) -> None:
+        if not self.done.done():
+            self.done.set_result(exc)
+
+
+async def _run_http(host: str, port: int, request: bytes, concurrency: int, window: Window) -> None:
+    loop = asyncio.get_running_loop()
+    finished = []
+    for _ in range(concurrency):
+        done = loop.create_future()
+        await loop.create_connection(lambda done=done: _HttpClient(request, window, done), host, port)
+        finished.append(done)
+    await asyncio.gather(*finished)
+
+
+# --- gRPC -----------------------------------------------------------------------------------------
+
+
+def _run_grpc_blocking(address: str, request, window: Window) -> None:
+    import grpc
+
+    from server.grpc_api.gen.interact.v1 import forecast_pb2_grpc as pb_grpc
+
+    with grpc.insecure_channel(address) as channel:
+        call = pb_grpc.ForecastServiceStub(channel).Forecast
+        while not window.over:
+            started = time.perf_counter()
+            try:
+                call(request, timeout=10)
+                error = None
+            except grpc.RpcError as failure:
+                error = f"grpc_{failure.code().name.lower()}"
+            window.record(started, time.perf_counter(), error)
+
+
+async def _run_grpc_async(address: str, request, concurrency: int, window: Window) -> None:
+    import grpc
+
+    from server.grpc_api.gen.interact.v1 import forecast_pb2_grpc as pb_grpc
+
+    async with grpc.aio.insecure_channel(address) as channel:
+        call = pb_grpc.ForecastServiceStub(channel).Forecast
+
+        async def client() -> None:
+            while not window.over:
+                started = time.perf_counter()
+                try:
+                    await call(request, timeout=10)
+                    error = None
+                except grpc.aio.AioRpcError as failure:
+                    error = f"grpc_{failure.code().name.lower()}"
+                window.record(started, time.perf_counter(), error)
+
+        await asyncio.gather(*(client() for _ in range(concurrency)))
+
+
+# --- entry ----------------------------------------------------------------------------------------
+
+
+def http_request_for(target: str, k: int, model: str = "interact") -> bytes:
+    if target == "http-v1":
+        return payloads.http_request("/v1/forecast", payloads.forecast_body(k))
+    if target == "http-kserve-json":
+        return payloads.http_request(f"/v2/models/{model}/infer", payloads.kserve_json_body(k))
+    if target == "http-kserve-binary":
+        body, header = payloads.kserve_binary_body(k)
+        return payloads.http_request(
+            f"/v2/models/{model}/infer", body, {payloads.HEADER_LENGTH: str(header)}
+        )
+    raise ValueError(target)
+
+
+def run(target: str, address: str, k: int, concurrency: int, duration_s: float, warmup_s: float) -> dict:
+    """One closed-loop run; the summary dict that ``main`` prints."""
+    host, port = address.rsplit(":", 1)
+    window = Window(warmup_s, duration_s)
+    if target == "grpc":
+        request = payloads.grpc_request(k)
+        if concurrency == 1:
+            thread = threading.Thread(target=_run_grpc_blocking, args=(address, request, window))
+            thread.start()
+            thread.join()
+        else:
+            _event_loop(_run_grpc_async(address, request, concurrency, window))
+    else:
+        _event_loop(_run_http(host, int(port), http_request_for(target, k), concurrency, window))
+    return {"target": target, "k": k, "concurrency": concurrency, **window.summary()}
+
+
+def _event_loop(coroutine) -> None:
+    try:
+        import uvloop
+    except ImportError:
+        asyncio.run(coroutine)
+        return
+    with asyncio.Runner(loop_factory=uvloop.new_event_loop) as runner:
+        runner.run(coroutine)
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--target", choices=TARGETS, default="http-v1")
+    parser.add_argument("--address", default="127.0.0.1:8000", help="host:port (the gRPC port for grpc)")
+    parser.add_argument("-k", "--candidates", type=int, default=8)
+    parser.add_argument("-c", "--concurrency", type=int, default=1)
+    parser.add_argument("--duration", type=float, default=5.0, help="measured seconds")
+    parser.add_argument("--warmup", type=float, default=1.0, help="seconds before measuring")
+    args = parser.parse_args(argv)
+    result = run(args.target, args.address, args.candidates, args.concurrency, args.duration, args.warmup)
+    print(json.dumps(result))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,384 @@
+"""The benchmark's results as ``latency.md`` (tables, targets), ``latency.json`` (everything) and
+``latency.png`` (latency and throughput against concurrency and K)."""
+
+from __future__ import annotations
+
+import json
+import re
+from pathlib import Path
+
+from benchmarks import model_latency
+
+INTERFACES = {
+    "http-v1": "HTTP /v1/forecast",
+    "http-kserve-json": "HTTP KServe infer, JSON",
+    "http-kserve-binary": "HTTP KServe infer, binary",
+    "grpc": "gRPC Forecast",
+}
+
+
+# --- readings --------------------------------------------------------------------------------------
+
+
+def parse_wrk(text: str) -> dict:
+    """p50/p90/p99 (ms) and requests per second from ``wrk --latency`` output."""
+    units = {"us": 1e-3, "ms": 1.0, "s": 1e3}
+    out: dict = {}
+    for percent, key in (("50", "p50_ms"), ("90", "p90_ms"), ("99", "p99_ms")):
+        match = re.search(rf"^\s+{percent}%\s+([\d.]+)(us|ms|s)\s*$", text, re.MULTILINE)
+        if match:
+            out[key] = float(match.group(1)) * units[match.group(2)]
+    match = re.search(r"Requests/sec:\s+([\d.]+)", text)
+    if match:
+        out["throughput_rps"] = float(match.group(1))
+    match = re.search(r"Non-2xx or 3xx responses:\s+(\d+)", text)
+    out["errors"] = int(match.group(1)) if match else 0
+    return out
+
+
+def mean_batch(metrics_text: str) -> float | None:
+    """Requests per ONNX Runtime call, from the ``interact_batch_size`` histogram."""
+    total = count = 0.0
+    for line in metrics_text.splitlines():
+        if line.startswith("interact_batch_size_sum"):
+            total += float(line.rsplit(" ", 1)[1])
+        elif line.startswith("interact_batch_size_count"):
+            count += float(line.rsplit(" ", 1)[1])
+    return total / count if count else None
+
+
+# --- helpers -----------------------------------------------------------------------------------------
+
+
+def _find(rows, **match):
+    for row in rows or ():
+        if all(row.get(k) == v for k, v in match.items()):
+            return row
+    return None
+
+
+def _ms(value) -> str:
+    return "-" if value is None else f"{value:.3f}" if value < 10 else f"{value:.1f}"
+
+
+def _x(value) -> str:
+    return "-" if value is None else f"{value:.2f}x" if value < 10 else f"{value:.0f}x"
+
+
+def _ratio(a, b):
+    return None if a is None or b in (None, 0) else a / b
+
+
+def _rps(value) -> str:
+    return "-" if value is None else f"{value:.0f}"
+
+
+def ort_alone_rps(results: dict) -> float:
+    return max(r["throughput_rps"] for r in results["raw_throughput"])
+
+
+def targets(results: dict) -> list[dict]:
+    """Each target: what was measured, the goal, whether it is met."""
+    service, raw = results["service"], results["raw"]
+    raw8 = raw["8"]["p50_ms"]
+    out = []
+
+    def add(name, measured, goal, met, detail=""):
+        out.append({"target": name, "measured": measured, "goal": goal, "met": bool(met), "detail": detail})
+
+    http1 = _find(service, target="http-v1", k=8, concurrency=1)
+    grpc1 = _find(service, target="grpc", k=8, concurrency=1)
+    if http1:
+        over = http1["p50_ms"] - raw8
+        add("HTTP /v1/forecast, K=8, c=1: p50 over the raw ORT call", f"{over:.3f} ms "
+            f"({http1['p50_ms']:.3f} vs {raw8:.3f})", "<= 1.0 ms", over <= 1.0)
+        spread = http1["p99_ms"] / http1["p50_ms"]
+        add("HTTP /v1/forecast, K=8, c=1: p99 / p50", f"{spread:.2f} ({http1['p99_ms']:.3f} ms)", "< 2", spread < 2)
+    if grpc1:
+        over = grpc1["p50_ms"] - raw8
+        add("gRPC Forecast, K=8, c=1: p50 over the raw ORT call", f"{over:.3f} ms "
+            f"({grpc1['p50_ms']:.3f} vs {raw8:.3f})", "<= 0.5 ms", over <= 0.5)
+    for target in ("http-v1", "grpc"):
+        k1, k64 = _find(service, target=target, k=1, concurrency=1), _find(service, target=target, k=64, concurrency=1)
+        if k1 and k64:
+            ratio = k64["p50_ms"] / k1["p50_ms"]
+            add(f"{INTERFACES[target]}: K=64 / K=1 end to end (p50, c=1)",
+                f"{ratio:.2f} ({k64['p50_ms']:.3f} / {k1['p50_ms']:.3f} ms)", "< 2", ratio < 2)
+    alone = ort_alone_rps(results)
+    c16 = [r for r in service if r["k"] == 8 and r["concurrency"] == 16]
+    if c16:
+        best = max(c16, key=lambda r: r["throughput_rps"])
+        share = best["throughput_rps"] / alone
+        add("Throughput at c=16 / ONNX Runtime alone (best interface)",
+            f"{share:.0%} ({INTERFACES[best['target']]}: {best['throughput_rps']:.0f}/s vs {alone:.0f}/s)",
+            ">= 70%", share >= 0.7,
+            "; ".join(f"{INTERFACES[r['target']]} {r['throughput_rps'] / alone:.0%}" for r in c16))
+    streams = [s for s in results.get("streams", []) if s["streams"] == 32 and not s.get("aligned")]
+    if streams:
+        s = streams[0]
+        ok = s.get("p99_ms", 1e9) < 10 and s["skipped"] == 0 and s["forecasts"] > 0
+        add("32 streams, 120 Hz in / 15 Hz out: p99 and forecasts skipped",
+            f"p99 {s.get('p99_ms', float('nan')):.2f} ms, skipped {s['skipped']} of {s['forecasts'] + s['skipped']}",
+            "< 10 ms, 0 skipped", ok)
+    peer = results.get("peer")
+    if peer:
+        ours = max((r for r in service if r["k"] == 8 and r["target"] == "http-v1"), key=lambda r: r["throughput_rps"])
+        theirs = max((r for r in peer if r["k"] == 8), key=lambda r: r["throughput_rps"])
+        ratio = ours["throughput_rps"] / theirs["throughput_rps"]
+        add("Throughput vs the peer at K=8 (best of each, HTTP /v1/forecast)",
+            f"{ratio:.0f}x ({ours['throughput_rps']:.0f}/s at c={ours['concurrency']} vs "
+            f"{theirs['throughput_rps']:.0f}/s at c={theirs['concurrency']})", ">= 5x", ratio >= 5)
+    return out
+
+
+# --- markdown ------------------------------------------------------------------------------------------
+
+
+def markdown(results: dict, png_name: str) -> str:
+    raw = results["raw"]
+    alone = ort_alone_rps(results)
+    peer = results.get("peer") or []
+    lines = [
+        "# Latency and throughput: model, service, streams, against ONNX Runtime alone and a peer",
+        "",
+        f"Command: `make bench` (`{results['command']}`), {results['wall_s']} s.  ",
+        f"Machine: {results['machine']['cpus']} cores ({results['machine']['processor']}), "
+        f"{results['machine']['platform']}, Python {results['machine']['python']}, onnxruntime "
+        f"{results['versions']['onnxruntime']}, torch {results['versions']['torch']}.  ",
+        f"Load average (1, 5, 15 min) at the start {results['load_average_start']}, at the end "
+        f"{results['load_average_end']} (other work shares these 2 cores: compare within this run).  ",
+        f"Model: `{results['model']}` ({results['model_card_description']}). Started {results['started']}.",
+        "",
+        "Latencies in milliseconds, from the client (request's first byte written to the answer's last byte "
+        "read), closed loop: each of the *c* clients sends its next request when the last is answered. "
+        "*x raw*: the figure divided by the raw ONNX Runtime call on the same input (`session.run`, "
+        "same scene, same K, back to back, the server's thread settings). *ORT alone*: the most calls "
+        f"per second ONNX Runtime itself makes on these cores ({alone:.0f}/s: the best of one and two "
+        "threads calling one session). Load generators run in their own process: HTTP on raw keep-alive "
+        "sockets (asyncio + uvloop, prebuilt request bytes; about 15 us per call, where httpx costs "
+        "~1 ms), gRPC on `grpc.aio` (the blocking stub at c=1).",
+        "",
+        f"![latency and throughput]({png_name})",
+        "",
+        "## Targets",
+        "",
+        "| target | measured | goal | met |",
+        "|---|---|---|---|",
+    ]
+    for t in targets(results):
+        detail = f" ({t['detail']})" if t["detail"] else ""
+        lines.append(f"| {t['target']} | {t['measured']}{detail} | {t['goal']} | {'yes' if t['met'] else '**no**'} |")
+
+    lines += [
+        "",
+        "## Service level, K = 8",
+        "",
+        "| interface | c | p50 | p90 | p99 | per s | p50 x raw | p99 x raw p99 | per s / ORT alone | "
+        "per s x peer | server CPU per request (us) |",
+        "|---|---|---|---|---|---|---|---|---|---|---|",
+    ]
+    raw8 = raw["8"]
+    for target in INTERFACES:
+        for r in [r for r in results["service"] if r["target"] == target and r["k"] == 8]:
+            p = _find(peer, k=8, concurrency=r["concurrency"])
+            lines.append(
+                f"| {INTERFACES[target]} | {r['concurrency']} | {_ms(r.get('p50_ms'))} | {_ms(r.get('p90_ms'))} | "
+                f"{_ms(r.get('p99_ms'))} | {_rps(r['throughput_rps'])} | {_x(_ratio(r.get('p50_ms'), raw8['p50_ms']))} | "
+                f"{_x(_ratio(r.get('p99_ms'), raw8['p99_ms']))} | {r['throughput_rps'] / alone:.0%} | "
+                f"{_x(_ratio(r['throughput_rps'], p and p['throughput_rps']))} | "
+                f"{_rps(r.get('server_cpu_us_per_request'))} |"
+                + (f" errors {r['errors']}" if r["errors"] else "")
+            )
+    for r in [r for r in peer if r["k"] == 8]:
+        lines.append(
+            f"| peer (FastAPI + torch eager, a pass per candidate) | {r['concurrency']} | {_ms(r.get('p50_ms'))} | "
+            f"{_ms(r.get('p90_ms'))} | {_ms(r.get('p99_ms'))} | {_rps(r['throughput_rps'])} | "
+            f"{_x(_ratio(r.get('p50_ms'), raw8['p50_ms']))} | {_x(_ratio(r.get('p99_ms'), raw8['p99_ms']))} | "
+            f"{r['throughput_rps'] / alone:.0%} | 1x | {_rps(r.get('server_cpu_us_per_request'))} |"
+        )
+
+    lines += [
+        "",
+        "## End to end against K (c = 1, p50)",
+        "",
+        "| K | raw ORT | HTTP /v1/forecast | x raw | vs K=1 | gRPC Forecast | x raw | vs K=1 | peer | peer / HTTP |",
+        "|---|---|---|---|---|---|---|---|---|---|",
+    ]
+    for k in sorted(int(k) for k in raw):
+        h, g = _find(results["service"], target="http-v1", k=k, concurrency=1), _find(results["service"], target="grpc", k=k, concurrency=1)
+        h1, g1 = _find(results["service"], target="http-v1", k=1, concurrency=1), _find(results["service"], target="grpc", k=1, concurrency=1)
+        p = _find(peer, k=k, concurrency=1)
+        rk = raw[str(k)]["p50_ms"]
+        lines.append(
+            f"| {k} | {_ms(rk)} | {_ms(h and h['p50_ms'])} | {_x(_ratio(h and h['p50_ms'], rk))} | "
+            f"{_x(_ratio(h and h['p50_ms'], h1 and h1['p50_ms']))} | {_ms(g and g['p50_ms'])} | "
+            f"{_x(_ratio(g and g['p50_ms'], rk))} | {_x(_ratio(g and g['p50_ms'], g1 and g1['p50_ms']))} | "
+            f"{_ms(p and p.get('p50_ms'))} | {_x(_ratio(p and p.get('p50_ms'), h and h['p50_ms']))} |"
+        )
+
+    paced = results["raw_paced"]
+    lines += [
+        "",
+        "## Streams: StreamForecast at 120 Hz in, 15 Hz out (K = 8)",
+        "",
+        "Latency from an observation written to the forecast for it read. Streams are spread over one "
+        "output period (independent sensors); *aligned*: every stream in the same phase, so all their "
+        "forecasts fall due at once (the worst case). A model called at 15 Hz runs from cold caches: "
+        f"the raw ORT call at that pace takes p50 {paced['p50_ms']:.3f} / p99 {paced['p99_ms']:.3f} ms "
+        f"(back to back: {raw8['p50_ms']:.3f} / {raw8['p99_ms']:.3f} ms); *x raw* uses the paced figure.",
+        "",
+        "| streams | forecasts / due | p50 | p90 | p99 | skipped | p99 x raw (paced) | client behind (ticks) |",
+        "|---|---|---|---|---|---|---|---|",
+    ]
+    for s in results.get("streams", []):
+        lines.append(
+            f"| {s['streams']}{' aligned' if s.get('aligned') else ''} | {s['forecasts']} / {s['expected_forecasts']} | "
+            f"{_ms(s.get('p50_ms'))} | {_ms(s.get('p90_ms'))} | {_ms(s.get('p99_ms'))} | "
+            f"{s['skipped']} ({s['skipped_fraction']:.1%}) | {_x(_ratio(s.get('p99_ms'), paced['p99_ms']))} | "
+            f"{s['client_late_ticks']} |"
+        )
+
+    if results.get("wrk"):
+        lines += [
+            "",
+            "## Cross-check: wrk (1 thread, Lua script POSTing the same body) against the load generator",
+            "",
+            "| c | wrk p50 | wrk p99 | wrk per s | loadgen p50 | loadgen p99 | loadgen per s |",
+            "|---|---|---|---|---|---|---|",
+        ]
+        for w in results["wrk"]:
+            r = _find(results["service"], target="http-v1", k=8, concurrency=w["concurrency"])
+            lines.append(
+                f"| {w['concurrency']} | {_ms(w.get('p50_ms'))} | {_ms(w.get('p99_ms'))} | {_rps(w.get('throughput_rps'))} | "
+                f"{_ms(r and r.get('p50_ms'))} | {_ms(r and r.get('p99_ms'))} | {_rps(r and r['throughput_rps'])} |"
+                + (f" non-2xx {w['errors']}" if w.get("errors") else "")
+            )
+
+    lines += [""] + model_latency.markdown(results["model_level"], "## Model level (batch 1, one scene)")
+    lines += [
+        "",
+        "## The reference: ONNX Runtime alone",
+        "",
+        "| K | p50 | p90 | p99 |",
+        "|---|---|---|---|",
+    ]
+    for k, r in sorted(raw.items(), key=lambda kv: int(kv[0])):
+        lines.append(f"| {k} | {_ms(r['p50_ms'])} | {_ms(r['p90_ms'])} | {_ms(r['p99_ms'])} |")
+    lines.append("")
+    lines.append("Throughput, K = 8: " + ", ".join(
+        f"{r['callers']} caller{'s' if r['callers'] > 1 else ''} {r['throughput_rps']:.0f}/s"
+        for r in results["raw_throughput"]) + ".")
+    lines += what_we_tried(results)
+    return "\n".join(lines) + "\n"
+
+
+def what_we_tried(results: dict) -> list[str]:
+    lines = ["", "## What we tried", ""]
+    if results.get("sweep"):
+        lines += [
+            "Server settings, each on a fresh server (K = 8; mean batch: requests per ONNX Runtime call over "
+            "the three runs):",
+            "",
+            "| setting | HTTP c=1 p50 | HTTP c=1 p99 | HTTP c=16 per s | HTTP c=16 p99 | gRPC c=16 per s | mean batch | "
+            "server CPU per request, HTTP c=16 (us) |",
+            "|---|---|---|---|---|---|---|---|",
+        ]
+        for s in results["sweep"]:
+            h1 = _find(s["runs"], target="http-v1", concurrency=1)
+            h16 = _find(s["runs"], target="http-v1", concurrency=16)
+            g16 = _find(s["runs"], target="grpc", concurrency=16)
+            env = ", ".join(f"`{k}={v}`" for k, v in s["env"].items()) or "shipped defaults"
+            lines.append(
+                f"| {s['name']} ({env}) | {_ms(h1.get('p50_ms'))} | {_ms(h1.get('p99_ms'))} | "
+                f"{_rps(h16['throughput_rps'])} | {_ms(h16.get('p99_ms'))} | {_rps(g16['throughput_rps'])} | "
+                f"{'-' if s['mean_batch'] is None else format(s['mean_batch'], '.2f')} | "
+                f"{_rps(h16.get('server_cpu_us_per_request'))} |"
+            )
+    if results.get("int8"):
+        lines += [
+            "",
+            "int8 graph (dynamic quantisation of the MatMul weights, `benchmarks/quantized.py`), raw ORT p50:",
+            "",
+            "| K | fp32 | int8 | int8 / fp32 |",
+            "|---|---|---|---|",
+        ]
+        for r in results["int8"]:
+            lines.append(f"| {r['k']} | {_ms(r['fp32_p50_ms'])} | {_ms(r['int8_p50_ms'])} | {_x(r['int8_over_fp32'])} |")
+    if results.get("codecs"):
+        lines += [
+            "",
+            "Costs outside the model, in process, median microseconds (`benchmarks/codecs.py`):",
+            "",
+            "| step | K | before | after |",
+            "|---|---|---|---|",
+        ]
+        for r in results["codecs"]:
+            before = "-" if r["before_us"] is None else f"{r['before_us']:.1f}"
+            lines.append(f"| {r['step']} | {r['k']} | {before} | {r['after_us']:.1f} |")
+    notes = Path(__file__).with_name("latency_notes.md")
+    if notes.exists():
+        lines += ["", notes.read_text().strip()]
+    return lines
+
+
+# --- plot --------------------------------------------------------------------------------------------
+
+
+def plot(results: dict, path: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, (lat, thr, ks) = plt.subplots(1, 3, figsize=(16, 4.8))
+    peer = results.get("peer") or []
+    series = [(INTERFACES[t], [r for r in results["service"] if r["target"] == t and r["k"] == 8]) for t in INTERFACES]
+    series.append(("peer", [r for r in peer if r["k"] == 8]))
+    for name, rows in series:
+        rows = sorted((r for r in rows if r.get("p50_ms")), key=lambda r: r["concurrency"])
+        if not rows:
+            continue
+        c = [r["concurrency"] for r in rows]
+        (line,) = lat.plot(c, [r["p50_ms"] for r in rows], marker="o", label=f"{name} p50")
+        lat.plot(c, [r["p99_ms"] for r in rows], marker="x", linestyle="--", color=line.get_color(), label=f"{name} p99")
+        thr.plot(c, [r["throughput_rps"] for r in rows], marker="o", label=name, color=line.get_color())
+    lat.axhline(results["raw"]["8"]["p50_ms"], color="black", linewidth=1, label="raw ORT p50")
+    thr.axhline(ort_alone_rps(results), color="black", linewidth=1, label="ONNX Runtime alone")
+    for axis, title, ylabel in ((lat, "Latency, K = 8", "ms"), (thr, "Throughput, K = 8", "forecasts / s")):
+        axis.set_xscale("log", base=2)
+        axis.set_yscale("log")
+        axis.set_xlabel("concurrent clients")
+        axis.set_ylabel(ylabel)
+        axis.set_title(title)
+        axis.grid(True, which="both", alpha=0.3)
+    lat.legend(fontsize=6, ncol=2)
+    thr.legend(fontsize=7)
+    raw = results["raw"]
+    kk = sorted(int(k) for k in raw)
+    ks.plot(kk, [raw[str(k)]["p50_ms"] for k in kk], marker="o", color="black", label="raw ORT")
+    for name, target, rows in (("HTTP /v1/forecast", "http-v1", results["service"]), ("gRPC Forecast", "grpc", results["service"]),
+                               ("peer", "http-v1", peer)):
+        points = sorted(((r["k"], r["p50_ms"]) for r in rows if r["target"] == target and r["concurrency"] == 1
+                         and r.get("p50_ms")), key=lambda p: p[0])
+        if points:
+            ks.plot([p[0] for p in points], [p[1] for p in points], marker="o", label=name)
+    ks.set_xscale("log", base=2)
+    ks.set_yscale("log")
+    ks.set_xlabel("candidates K")
+    ks.set_ylabel("p50 ms, c = 1")
+    ks.set_title("End to end against K")
+    ks.grid(True, which="both", alpha=0.3)
+    ks.legend(fontsize=7)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def write(results: dict, out: Path) -> None:
+    out = Path(out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    results["targets"] = targets(results)
+    png = out.with_suffix(".png")
+    plot(results, png)
+    out.write_text(markdown(results, png.name))
+    out.with_suffix(".json").write_text(json.dumps(results, indent=1, default=str) + "\n")

@@ -1,0 +1,127 @@
+"""Servers under test as child processes: started on free loopback ports, waited for, stopped.
+
+    with start_service(env={"INTERACT_BATCH_MAX_DELAY_US": "200"}) as server:
+        ...  # server.http, server.grpc ("127.0.0.1:PORT"), server.cpu_s()
+
+Every server gets a clean ``INTERACT_*`` environment plus what the caller asks for, and is stopped
+with SIGTERM (then SIGKILL) when the block ends, whatever happens inside it.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import os
+import signal
+import socket
+import subprocess
+import sys
+import tempfile
+import time
+import urllib.error
+import urllib.request
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Iterator, Mapping, Sequence
+
+REPO = Path(__file__).resolve().parents[1]
+HOST = "127.0.0.1"
+CLOCK_TICKS = os.sysconf("SC_CLK_TCK")
+
+
+def free_port() -> int:
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as sock:
+        sock.bind((HOST, 0))
+        return sock.getsockname()[1]
+
+
+@dataclass
+class Server:
+    """A running server process and where it listens."""
+
+    name: str
+    process: subprocess.Popen
+    http_port: int
+    grpc_port: int | None
+    log_path: Path
+
+    @property
+    def http(self) -> str:
+        return f"{HOST}:{self.http_port}"
+
+    @property
+    def grpc(self) -> str:
+        return f"{HOST}:{self.grpc_port}"
+
+    def cpu_s(self) -> float:
+        """CPU seconds (user + system) the process has used so far, all its threads."""
+        fields = Path(f"/proc/{self.process.pid}/stat").read_text().rsplit(")", 1)[1].split()
+        return (int(fields[11]) + int(fields[12])) / CLOCK_TICKS
+
+    def logs(self) -> str:
+        return self.log_path.read_text(errors="replace")
+
+    def get(self, path: str, timeout: float = 2.0) -> bytes:
+        with urllib.request.urlopen(f"http://{self.http}{path}", timeout=timeout) as response:
+            return response.read()
+
+
+def _wait_ready(server: Server, path: str, timeout: float) -> None:
+    end = time.monotonic() + timeout
+    while time.monotonic() < end:
+        if server.process.poll() is not None:
+            raise RuntimeError(f"{server.name} exited with {server.process.returncode}:\n{server.logs()[-3000:]}")
+        try:
+            server.get(path, timeout=1.0)
+            return
+        except (urllib.error.URLError, ConnectionError, OSError):
+            time.sleep(0.05)
+    raise RuntimeError(f"{server.name} not ready on {path} after {timeout} s:\n{server.logs()[-3000:]}")
+
+
+@contextlib.contextmanager
+def _process(
+    name: str, command: Sequence[str], env: Mapping[str, str], http_port: int, grpc_port: int | None,
+    ready_path: str, timeout: float,
+) -> Iterator[Server]:
+    log_file = tempfile.NamedTemporaryFile(prefix=f"bench-{name}-", suffix=".log", delete=False)
+    process = subprocess.Popen(
+        list(command), cwd=REPO, env=dict(env), stdout=log_file, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL
+    )
+    server = Server(name, process, http_port, grpc_port, Path(log_file.name))
+    try:
+        _wait_ready(server, ready_path, timeout)
+        yield server
+    finally:
+        if process.poll() is None:
+            process.send_signal(signal.SIGTERM)
+            try:
+                process.wait(15)
+            except subprocess.TimeoutExpired:
+                process.kill()
+                process.wait(5)
+        log_file.close()
+        os.unlink(log_file.name)
+
+
+def _environment(env: Mapping[str, str] | None) -> dict[str, str]:
+    environment = {k: v for k, v in os.environ.items() if not k.startswith("INTERACT_")}
+    environment["PYTHONPATH"] = os.pathsep.join(filter(None, [str(REPO), environment.get("PYTHONPATH")]))
+    environment.update(env or {})
+    return environment
+
+
+def start_service(env: Mapping[str, str] | None = None, timeout: float = 90.0):
+    """The forecasting service (``python -m server``): HTTP and gRPC in one process."""
+    http_port, grpc_port = free_port(), free_port()
+    command = [
+        sys.executable, "-m", "server", "--http-host", HOST, "--http-port", str(http_port),
+        "--grpc-host", HOST, "--grpc-port", str(grpc_port),
+    ]  # fmt: skip
+    return _process("service", command, _environment(env), http_port, grpc_port, "/v2/health/ready", timeout)
+
+
+def start_peer(env: Mapping[str, str] | None = None, timeout: float = 90.0):
+    """The peer (``benchmarks/peer_service.py``): FastAPI + torch eager, one pass per candidate."""
+    http_port = free_port()
+    command = [sys.executable, str(REPO / "benchmarks" / "peer_service.py"), "--host", HOST, "--port", str(http_port)]
+    return _process("peer", command, _environment(env), http_port, None, "/health", timeout)

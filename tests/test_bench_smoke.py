@@ -1,0 +1,111 @@
+"""The benchmark's parts work, with tiny durations: load generators against a real server and the
+peer, the stream driver, the raw reference, and the report (tables, targets, plot)."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+
+from benchmarks import loadgen, payloads, raw_ort, report, servers, stream_load
+from tests.conftest import run_server
+
+MODEL = servers.REPO / "model_store" / "interact" / "1" / "model.onnx"
+
+
+@pytest.fixture(scope="module")
+def server():
+    with run_server() as srv:
+        yield srv
+
+
+@pytest.mark.parametrize("target", loadgen.TARGETS)
+def test_load_generator_drives_every_interface(server, target):
+    address = f"127.0.0.1:{server.grpc_port if target == 'grpc' else server.port}"
+    result = loadgen.run(target, address, k=8, concurrency=2, duration_s=0.3, warmup_s=0.1)
+    assert result["errors"] == {} and result["requests"] > 0
+    assert 0 < result["p50_ms"] <= result["p99_ms"] and result["throughput_rps"] > 0
+
+
+def test_load_generator_counts_errors(server):
+    result = loadgen.run("http-v1", f"127.0.0.1:{server.port}", k=300, concurrency=1, duration_s=0.2, warmup_s=0.0)
+    assert result["requests"] == 0 and result["errors"].get("http_422", 0) > 0  # K over the server's limit
+
+
+def test_stream_driver_gets_forecasts(server):
+    result = stream_load.run(f"127.0.0.1:{server.grpc_port}", streams=2, duration_s=0.6, warmup_s=1.2)
+    assert result["forecasts"] > 0 and result["skipped"] >= 0 and result["p99_ms"] > 0
+
+
+def test_the_peer_answers_the_same_body():
+    with servers.start_peer() as peer:
+        result = loadgen.run("http-v1", peer.http, k=2, concurrency=1, duration_s=0.3, warmup_s=0.1)
+        assert result["errors"] == {} and result["requests"] > 0
+        assert peer.cpu_s() > 0
+
+
+def test_raw_reference():
+    latency = raw_ort.latency(MODEL, 8, repeats=10, warmup=2)
+    assert 0 < latency["p50_ms"] <= latency["p99_ms"]
+    assert raw_ort.throughput(MODEL, 8, callers=2, duration_s=0.2)["throughput_rps"] > 0
+
+
+def test_request_bodies_describe_one_scene():
+    document = json.loads(payloads.forecast_body(3))
+    assert len(document["candidates"]) == 3 and len(document["human_history"]) == 15
+    body, header = payloads.kserve_binary_body(3)
+    assert len(body) - header == 4 * (15 * 9 * 3 + 15 * 2 * 3 + 3 * 2 * 3)
+
+
+def test_wrk_output_is_read():
+    text = """Running 1s test @ http://127.0.0.1:1/v1/forecast
+  Latency Distribution
+     50%  812.00us
+     75%    1.01ms
+     90%    1.20ms
+     99%    2.50ms
+  1000 requests in 1.00s, 1.00MB read
+Requests/sec:   1000.50
+"""
+    assert report.parse_wrk(text) == {"p50_ms": 0.812, "p90_ms": 1.2, "p99_ms": 2.5, "throughput_rps": 1000.5,
+                                      "errors": 0}
+
+
+def test_report_writes_tables_targets_and_plot(tmp_path):
+    def run(target, k, c, p50, rps, server="service"):
+        return {"target": target, "k": k, "concurrency": c, "p50_ms": p50, "p90_ms": p50 * 1.2, "p99_ms": p50 * 1.5,
+                "throughput_rps": rps, "errors": {}, "requests": 100, "server": server,
+                "server_cpu_us_per_request": 500.0}
+
+    service = [run(t, 8, c, 1.0 + 0.5 * c, 900 + c) for t in loadgen.TARGETS for c in (1, 16)]
+    service += [run(t, k, 1, 1.0 + k / 100, 800) for t in ("http-v1", "grpc") for k in (1, 64)]
+    latency = {"p50_ms": 0.3, "p90_ms": 0.4, "p99_ms": 0.5}
+    results = {
+        "command": "python benchmarks/latency.py", "wall_s": 1.0, "started": "now",
+        "machine": {"cpus": 2, "processor": "x86_64", "platform": "Linux", "python": "3.11"},
+        "versions": {"onnxruntime": "1", "torch": "2"}, "model": "model_store/interact/1/model.onnx",
+        "model_card_description": "test", "load_average_start": [1, 1, 1], "load_average_end": [1, 1, 1],
+        "model_level": [{"threads": 1, "K": 8, "ort_shared_ms": 0.3, "ort_shared_p90_ms": 0.4, "ort_shared_p99_ms": 0.5,
+                         "ort_separate_ms": 2.0}],
+        "raw": {str(k): dict(latency) for k in (1, 8, 64)},
+        "raw_throughput": [{"callers": 1, "throughput_rps": 3000.0}, {"callers": 2, "throughput_rps": 5000.0}],
+        "raw_paced": dict(latency),
+        "service": service,
+        "streams": [{"streams": 32, "forecasts": 100, "expected_forecasts": 100, "skipped": 0, "skipped_fraction": 0.0,
+                     "p50_ms": 2.0, "p90_ms": 3.0, "p99_ms": 4.0, "client_late_ticks": 0}],
+        "wrk": [{"concurrency": 1, "p50_ms": 1.5, "p99_ms": 2.0, "throughput_rps": 700.0}],
+        "peer": [run("http-v1", 8, c, 10.0 * c, 80, "peer") for c in (1, 16)],
+        "sweep": [{"name": "defaults", "env": {}, "mean_batch": 1.5,
+                   "runs": [run("http-v1", 8, 1, 1.2, 700), run("http-v1", 8, 16, 9.0, 1500), run("grpc", 8, 16, 9.0, 1200)]}],
+        "int8": [{"k": 8, "fp32_p50_ms": 0.3, "int8_p50_ms": 0.31, "int8_over_fp32": 1.03}],
+        "codecs": [{"step": "clearance", "k": 8, "before_us": 50.0, "after_us": 40.0}],
+    }
+    out = tmp_path / "latency.md"
+    report.write(results, out)
+    text = out.read_text()
+    assert "## Targets" in text and "## Streams" in text and "## What we tried" in text
+    assert out.with_suffix(".png").stat().st_size > 10_000
+    saved = json.loads(out.with_suffix(".json").read_text())
+    met = {t["target"]: t["met"] for t in saved["targets"]}
+    assert met["32 streams, 120 Hz in / 15 Hz out: p99 and forecasts skipped"] is True
+    assert met["HTTP /v1/forecast, K=8, c=1: p50 over the raw ORT call"] is False  # 1.5 ms over 0.3 ms
