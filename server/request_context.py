@@ -78,4 +78,9 @@ def begin(info: RequestInfo) -> contextvars.Token:
 
 
 def end(token: contextvars.Token) -> None:
-    _current.reset(token)
+    try:
+        _current.reset(token)
+    except ValueError:
+        # A streaming call's generator closed from another context (the client vanished): that
+        # context is being dropped anyway.
+        pass

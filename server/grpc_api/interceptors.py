@@ -14,8 +14,8 @@ when tracing is on, and guards two things grpc would otherwise answer badly:
 entry with UNAUTHENTICATED before the request is even parsed; services named in
 ``auth_open_grpc`` (health, by default) are open.
 
-``AdmissionInterceptor`` refuses inference calls with RESOURCE_EXHAUSTED, unparsed, while the
-executor is full (``server.admission``).
+``AdmissionInterceptor`` refuses inference calls with RESOURCE_EXHAUSTED, before they are converted
+or validated, while the server is full (``server.admission``).
 """
 
 from __future__ import annotations
@@ -257,46 +257,36 @@ class AuthInterceptor(grpc.aio.ServerInterceptor):
 
 
 class AdmissionInterceptor(grpc.aio.ServerInterceptor):
-    """RESOURCE_EXHAUSTED, before the request is even parsed, for inference calls past the bounds of
-    ``server.admission``: the same status, details and ``retry-after-ms`` as the executor's refusal."""
+    """RESOURCE_EXHAUSTED for inference calls past the bounds of ``server.admission``, before the
+    request is converted or validated: the same status, details and ``retry-after-ms`` as the
+    executor's refusal. The count is taken when the call's handler starts and given back when it
+    ends, so calls that never start (cancelled, oversized) hold nothing."""
 
     def __init__(self, service, admission: Admission):
         self.service = service
         self.admission = admission
 
     async def intercept_service(self, continuation, details: grpc.HandlerCallDetails):
-        if details.method not in INFER_GRPC_METHODS:
-            return await continuation(details)
         handler = await continuation(details)
-        if handler is None or handler.request_streaming or handler.response_streaming:
+        if details.method not in INFER_GRPC_METHODS or handler is None:
             return handler
-        if self.admission.enter():
-            return _leaving(handler, self.admission)
-        service = self.service
+        if handler.request_streaming or handler.response_streaming:
+            return handler
+        behavior, service, admission = handler.unary_unary, self.service, self.admission
 
-        async def refuse(request, context):
-            error = Overloaded(service.executor.retry_after_s)
-            info = request_context.current()
-            service.record_failure(error, "grpc", info.started if info is not None else time.monotonic())
-            if info is not None:
-                info.code = "overloaded"
-            await context.abort(*status_of(error))
+        async def admitted(request, context):
+            if not admission.enter():
+                error = Overloaded(service.executor.retry_after_s)
+                info = request_context.current()
+                service.record_failure(error, "grpc", info.started if info is not None else time.monotonic())
+                if info is not None:
+                    info.code = "overloaded"
+                await context.abort(*status_of(error))
+            try:
+                return await behavior(request, context)
+            finally:
+                admission.leave()
 
         return grpc.unary_unary_rpc_method_handler(
-            refuse, request_deserializer=None, response_serializer=handler.response_serializer
+            admitted, request_deserializer=handler.request_deserializer, response_serializer=handler.response_serializer
         )
-
-
-def _leaving(handler: grpc.RpcMethodHandler, admission: Admission) -> grpc.RpcMethodHandler:
-    """The unary handler, leaving the admission count when the call ends however it ends."""
-    behavior = handler.unary_unary
-
-    async def counted(request, context):
-        try:
-            return await behavior(request, context)
-        finally:
-            admission.leave()
-
-    return grpc.unary_unary_rpc_method_handler(
-        counted, request_deserializer=handler.request_deserializer, response_serializer=handler.response_serializer
-    )
