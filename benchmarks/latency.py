@@ -48,6 +48,7 @@ SWEEP = (
     ("batch delay 1000 us", {"INTERACT_BATCH_MAX_DELAY_US": "1000"}),
     ("2 workers x 1 ORT thread", {"INTERACT_WORKERS": "2"}),
     ("1 worker x 2 ORT threads", {"INTERACT_ORT_INTRA_THREADS": "2"}),
+    ("inline when idle", {"INTERACT_INLINE_WHEN_IDLE": "1"}),
 )
 
 

@@ -71,6 +71,10 @@ class Settings:
         default=0.0,
         metadata={"help": "how long a worker waits for more requests to join its batch, microseconds (0: none)"},
     )
+    inline_when_idle: bool = field(
+        default=False,
+        metadata={"help": "a request finding no other work queued or running computes on the event loop's thread"},
+    )
     max_body_bytes: int = field(default=4 * 1024 * 1024, metadata={"help": "largest request body accepted"})
     max_coordinate_m: float = field(
         default=100.0, metadata={"help": "coordinates farther than this from the origin are refused"}

@@ -3,7 +3,10 @@
 Why it looks like this:
 - ORT releases the GIL while it computes, so a few worker threads run sessions while the asyncio
   event loop keeps parsing and answering other requests. A request costs one hop into a worker and
-  one hop back (``asyncio.wrap_future``); nothing else sits between the caller and ``session.run``.
+  one hop back (``loop.call_soon_threadsafe``); nothing else sits between the caller and
+  ``session.run``. With ``inline_when_idle`` a request that finds nothing queued or running skips
+  both hops and computes on the event loop's thread (lower latency for a lone caller; under load the
+  loop can no longer parse while the model computes, so it is a setting, chosen by measurement).
 - The queue is bounded: past ``workers + max_queue`` requests in flight a new one is refused at once
   with ``Overloaded`` (HTTP 503 + Retry-After, gRPC RESOURCE_EXHAUSTED) instead of waiting without
   limit while its forecast goes stale.
@@ -95,6 +98,23 @@ def _signature(feeds: Mapping[str, np.ndarray]) -> tuple[tuple | None, int]:
     return signature, rows.pop()
 
 
+def _settle(waiter: asyncio.Future, done: concurrent.futures.Future) -> None:
+    """Hand a finished job's outcome to the coroutine waiting for it (on the event loop)."""
+    if waiter.done():  # the caller gave up (deadline or cancellation) first
+        return
+    if done.cancelled():
+        waiter.cancel()
+    elif done.exception() is not None:
+        waiter.set_exception(done.exception())
+    else:
+        waiter.set_result(done.result())
+
+
+def _expire(waiter: asyncio.Future) -> None:
+    if not waiter.done():
+        waiter.set_exception(DeadlineExceeded("deadline passed before the forecast was ready"))
+
+
 class Executor:
     """Bounded, deadline-aware execution of model runs on a few worker threads, micro-batched."""
 
@@ -108,9 +128,11 @@ class Executor:
         max_batch: int = 1,
         batch_delay_s: float = 0.0,
         on_batch: Callable[[Runnable, int, int], None] | None = None,
+        inline_when_idle: bool = False,
     ):
         """``max_batch``: most batch rows in one ORT call (1: no batching). ``batch_delay_s``: how long a
-        worker waits for more jobs to join a batch. ``on_batch(model, jobs, rows)`` is told of every call."""
+        worker waits for more jobs to join a batch. ``on_batch(model, jobs, rows)`` is told of every call.
+        ``inline_when_idle``: an async caller finding nothing queued or running computes on its own thread."""
         if workers < 1 or max_queue < 0 or max_batch < 1 or batch_delay_s < 0:
             raise ValueError("workers and max_batch must be >= 1, max_queue and batch_delay_s >= 0")
         self.workers = workers
@@ -119,6 +141,7 @@ class Executor:
         self.max_batch = max_batch
         self.batch_delay_s = batch_delay_s
         self.on_batch = on_batch
+        self.inline_when_idle = inline_when_idle
         self._name = name
         self._pending: deque[_Job] = deque()
         self._lock = threading.Lock()
@@ -207,16 +230,65 @@ class Executor:
     async def run(
         self, model: Runnable, feeds: Mapping[str, np.ndarray], *, deadline: float | None = None
     ) -> ExecutionResult:
-        """Run one job without blocking the event loop. Cancelling the caller drops a queued job."""
-        future = asyncio.wrap_future(self.submit(model, feeds, deadline=deadline))
-        if deadline is None:
-            return await future
+        """Run one job without blocking the event loop; with ``inline_when_idle``, on the loop itself
+        when no other job is queued or running. Cancelling the caller drops a queued job; at the
+        deadline the caller stops waiting, and a job not yet started is dropped."""
+        if self.inline_when_idle:
+            result = self._run_inline(model, feeds, deadline)
+            if result is not None:
+                return result
+        job = self.submit(model, feeds, deadline=deadline)
+        loop = asyncio.get_running_loop()
+        waiter = loop.create_future()
+
+        def deliver(done: concurrent.futures.Future) -> None:  # on the worker thread
+            try:
+                loop.call_soon_threadsafe(_settle, waiter, done)
+            except RuntimeError:  # the loop is closed: nobody is waiting any more
+                pass
+
+        job.add_done_callback(deliver)
+        timer = None if deadline is None else loop.call_later(max(0.0, deadline - time.monotonic()), _expire, waiter)
         try:
-            return await asyncio.wait_for(future, max(0.0, deadline - time.monotonic()))
-        except DeadlineExceeded:
+            return await waiter
+        except BaseException:
+            job.cancel()  # a job no worker has started is dropped; a finished one is unaffected
             raise
-        except asyncio.TimeoutError:  # wait_for cancelled the job (dropped if it had not started)
-            raise DeadlineExceeded("deadline passed before the forecast was ready") from None
+        finally:
+            if timer is not None:
+                timer.cancel()
+
+    def _run_inline(
+        self, model: Runnable, feeds: Mapping[str, np.ndarray], deadline: float | None
+    ) -> ExecutionResult | None:
+        """The job on the caller's thread if nothing else is queued or running, else None.
+
+        A lone request then skips the two thread hops (~0.1-0.2 ms on a busy machine); it counts as
+        running, so the queue bound and ``drain`` see it.
+        """
+        with self._lock:
+            if self._closed:
+                raise NotReady("server is shutting down")
+            if self._queued or self._running:
+                return None
+            self._running += 1
+        try:
+            started = time.monotonic()
+            if deadline is not None and started >= deadline:
+                raise DeadlineExceeded("deadline passed before the request was queued")
+            try:
+                outputs = model.run(feeds)
+            except Exception:
+                log.exception("inference failed on %s version %s", model.name, model.version)
+                raise
+            finished = time.monotonic()
+            self._observe(model, 1, _signature(feeds)[1])
+            return ExecutionResult(outputs, queue_s=0.0, compute_s=finished - started)
+        finally:
+            with self._idle:
+                self._running -= 1
+                if not self._queued and not self._running:
+                    self._idle.notify_all()
 
     def run_blocking(
         self,

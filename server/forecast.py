@@ -232,6 +232,7 @@ class ForecastService:
             max_batch=settings.batch_max_rows,
             batch_delay_s=settings.batch_max_delay_us / 1e6,
             on_batch=self.metrics.observe_batch,
+            inline_when_idle=settings.inline_when_idle,
         )
         self.stats = stats or LatencyTracker(settings.stats_window_s, settings.stats_window_requests)
         self.started_at = time.time()

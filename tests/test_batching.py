@@ -3,6 +3,7 @@ shapes, and deadlines, cancellation and the queue bound behave as they do for a 
 
 from __future__ import annotations
 
+import asyncio
 import threading
 import time
 from pathlib import Path
@@ -11,7 +12,7 @@ import numpy as np
 import onnxruntime as ort
 import pytest
 
-from server.errors import DeadlineExceeded, Overloaded
+from server.errors import DeadlineExceeded, NotReady, Overloaded
 from server.executor import Executor
 from server.metrics import Metrics
 from server.model_store import ModelStore
@@ -239,3 +240,79 @@ def test_close_finishes_queued_batches():
     assert ex.close(timeout=5)
     assert [f.result(0).outputs["y"][0, 0] for f in futures] == [0, 2, 4, 6, 8, 10]
     assert model.calls == [[0, 1, 2, 3], [4, 5]]
+
+
+class ThreadRecorder(Recorder):
+    def __init__(self, **kwargs):
+        super().__init__(**kwargs)
+        self.threads: list[int] = []
+
+    def run(self, feeds):
+        self.threads.append(threading.get_ident())
+        return super().run(feeds)
+
+
+def test_inline_when_idle_runs_on_the_callers_thread_only_when_nothing_else_is_in_flight():
+    ex = Executor(workers=1, max_queue=4, max_batch=4, inline_when_idle=True).start()
+    try:
+        model = ThreadRecorder()
+
+        async def lone():
+            return threading.get_ident(), await ex.run(model, job(1))
+
+        caller, result = asyncio.run(lone())
+        assert model.threads == [caller] and result.outputs["y"][0, 0] == 2 and result.queue_s == 0.0
+        assert ex.in_flight == 0
+
+        blocker = hold_worker(ex)  # now something is running: the next caller goes to the queue
+
+        async def behind_a_busy_worker():
+            task = asyncio.ensure_future(ex.run(model, job(2)))
+            await asyncio.sleep(0.05)
+            assert ex.queue_depth == 1
+            blocker.release.set()
+            return await task
+
+        assert asyncio.run(behind_a_busy_worker()).outputs["y"][0, 0] == 4
+        assert model.threads[1] != caller
+    finally:
+        ex.close(5)
+
+
+def test_inline_when_idle_still_honours_deadlines_and_shutdown():
+    ex = Executor(workers=1, max_queue=4, inline_when_idle=True).start()
+    model = Recorder()
+    with pytest.raises(DeadlineExceeded):
+        asyncio.run(ex.run(model, job(1), deadline=time.monotonic() - 0.001))
+    assert model.calls == [] and ex.in_flight == 0
+    ex.close(5)
+    with pytest.raises(NotReady):
+        asyncio.run(ex.run(model, job(1)))
+
+
+def test_cancelled_async_caller_drops_its_queued_job(batching):
+    blocker = hold_worker(batching)
+    model = Recorder()
+
+    async def scenario():
+        task = asyncio.ensure_future(batching.run(model, job(5)))
+        await asyncio.sleep(0.02)
+        task.cancel()
+        with pytest.raises(asyncio.CancelledError):
+            await task
+
+    asyncio.run(scenario())
+    blocker.release.set()
+    assert batching.drain(2)
+    assert model.calls == []
+
+
+def test_async_deadline_while_queued_answers_on_time_and_drops_the_job(batching):
+    blocker = hold_worker(batching)
+    model = Recorder()
+    started = time.perf_counter()
+    with pytest.raises(DeadlineExceeded):
+        asyncio.run(batching.run(model, job(5), deadline=time.monotonic() + 0.05))
+    assert time.perf_counter() - started < 1.0  # the held worker would take 5 s
+    blocker.release.set()
+    assert batching.drain(2) and model.calls == []
