@@ -73,17 +73,39 @@ def load_config(path: Path, quick: bool = False) -> dict:
     return raw
 
 
+VARIANTS = ("interact", "marginal", "marginal_hist")
+
+
+def variant_config(raw: dict, variant: str) -> RunConfig:
+    cfg = RunConfig.from_dict({
+        "name": f"accuracy-{variant}", "seed": raw.get("seed", 0),
+        "model": {**raw.get("model", {}), "variant": variant},
+        "data": raw["data"], "stages": [],
+    })
+    cfg.stages = stage_plan(variant, raw["budget"])
+    return cfg
+
+
+def _train_variant(args) -> tuple[str, dict[str, Path]]:
+    raw, variant, out, progress = args
+    return variant, run(variant_config(raw, variant), out / variant, progress=progress)
+
+
 def train_all(raw: dict, out: Path, progress: bool = True) -> dict[str, dict[str, Path]]:
-    finals = {}
-    for variant in ("marginal", "marginal_hist", "interact"):
-        cfg = RunConfig.from_dict({
-            "name": f"accuracy-{variant}", "seed": raw.get("seed", 0),
-            "model": {**raw.get("model", {}), "variant": variant},
-            "data": raw["data"], "stages": [],
-        })
-        cfg.stages = stage_plan(variant, raw["budget"])
-        finals[variant] = run(cfg, out / variant, progress=progress)
-    return finals
+    """One run per architecture; ``parallel`` processes (one torch thread each) share the work."""
+    from interact.datasets import build_sources
+
+    # generate any missing data once, before the runs read it
+    needed = {s.data for v in VARIANTS for s in stage_plan(v, raw["budget"])} | {"hh_test", "hr_test"}
+    build_sources(raw["data"], needed, seed=raw.get("seed", 0))
+    jobs = [(raw, v, out, progress and raw.get("parallel", 1) == 1) for v in VARIANTS]
+    if raw.get("parallel", 1) > 1:
+        import multiprocessing as mp
+        from concurrent.futures import ProcessPoolExecutor
+
+        with ProcessPoolExecutor(raw["parallel"], mp_context=mp.get_context("spawn")) as pool:
+            return dict(pool.map(_train_variant, jobs))
+    return dict(_train_variant(job) for job in jobs)
 
 
 def evaluate_all(finals, raw: dict) -> dict:

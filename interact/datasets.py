@@ -60,7 +60,11 @@ def _generated(opts: DataOptions, kind: str, per_task: int, seed: int) -> Path:
     """Generate (once) a CoMaD-layout folder for one kind; the folder name fingerprints its inputs."""
     from interact.data.generate import generate_dataset
 
-    key = hashlib.sha1(json.dumps([kind, per_task, seed], sort_keys=True).encode()).hexdigest()[:10]
+    import interact.data.generate as generator
+
+    # the generator's own source is part of the fingerprint: a changed generator means new data
+    source = hashlib.sha1(Path(generator.__file__).read_bytes()).hexdigest()
+    key = hashlib.sha1(json.dumps([kind, per_task, seed, source], sort_keys=True).encode()).hexdigest()[:10]
     root = Path(opts.generated_root) / f"{kind.lower()}-{per_task}-s{seed}-{key}"
     done = root / "summary.json"
     if not done.exists():

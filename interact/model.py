@@ -211,10 +211,10 @@ class InteRACT(nn.Module):
         B, T = human_history.shape[:2]
         h_off, o_off = self.offsets(human_history)
         h = human_history.reshape(B, T, C.HUMAN_DIM) - h_off  # [B, T, 27]
-        disp = h[:, 1:] - h[:, :-1]  # [B, T-1, 27]
+        vel = (h[:, 1:] - h[:, :-1]) * C.RATE_HZ  # [B, T-1, 27], m/s: O(1) next to the positions
 
-        # local encoder: the person's displacements, DCT along time
-        x = self.embed_local(self.dct_disp @ disp) + self.pos[: T - 1]  # [B, T-1, D]
+        # local encoder: the person's frame-to-frame motion, DCT along time
+        x = self.embed_local(self.dct_disp @ vel) + self.pos[: T - 1]  # [B, T-1, D]
         x = self.drop(x)
         for layer in self.local_encoder:
             x = layer(x)
@@ -250,8 +250,8 @@ class InteRACT(nn.Module):
             q = layer(q, memory)
         z = self.head_in(q)  # [B, K, D]
         z = self.head_time(z.unsqueeze(-1)).transpose(-1, -2)  # [B, K, F, D]
-        coeffs = self.head_out(z)  # [B, K, F, 27], DCT coefficients of per-frame displacements
-        disp = self.idct_future @ coeffs  # [B, K, F, 27]
+        coeffs = self.head_out(z)  # [B, K, F, 27], DCT coefficients of per-frame velocities (m/s)
+        disp = (self.idct_future @ coeffs) / C.RATE_HZ  # [B, K, F, 27], metres per frame
         future = torch.cumsum(disp, dim=2) + h_off.unsqueeze(1)  # [B, K, F, 27]
         return future.reshape(B, -1, self.cfg.horizon, C.N_JOINTS, 3)
 
