@@ -508,13 +508,16 @@ class ForecastService:
         groups: dict[str, list[int]] = {kind: [] for kind in CANDIDATE_KINDS}
         for i, candidate in enumerate(value):
             field = f"candidates[{i}]"
-            v.obj(candidate, field, allowed=("id", *CANDIDATE_KINDS), required=("id",))
-            cid = v.identifier(candidate["id"], f"{field}.id")
+            cid = candidate.get("id") if type(candidate) is dict and len(candidate) == 2 else None
+            common = type(cid) is str and 0 < len(cid) <= v.MAX_ID_LENGTH and candidate.get("keypoints") is not None
+            if not common:  # the usual {"id", "keypoints"} candidate needs none of these checks
+                v.obj(candidate, field, allowed=("id", *CANDIDATE_KINDS), required=("id",))
+                cid = v.identifier(candidate["id"], f"{field}.id")
             if cid in seen:
                 raise InvalidInput(f"{field}.id", f"duplicate id {cid!r} (also candidates[{seen[cid]}].id)")
             seen[cid] = i
             ids.append(cid)
-            groups[v.one_of(candidate, field, CANDIDATE_KINDS)].append(i)
+            groups["keypoints" if common else v.one_of(candidate, field, CANDIDATE_KINDS)].append(i)
 
         out = np.empty((len(value), keypoints, 3), dtype=np.float32)
         bound = self.settings.max_coordinate_m
