@@ -181,7 +181,7 @@ class InteRACT(nn.Module):
         self.global_encoder = nn.ModuleList(EncoderLayer(cfg) for _ in range(cfg.n_layers))
         self.decoder = nn.ModuleList(DecoderLayer(cfg) for _ in range(cfg.n_layers))
 
-        # output head: one token -> F tokens -> F poses (DCT coefficients of displacements)
+        # output head: one token -> F tokens -> F frames of joint velocities (DCT coefficients, m/s)
         self.head_in = nn.Linear(D, D)
         self.head_time = nn.Linear(1, Fh)
         self.head_out = nn.Linear(D, C.HUMAN_DIM)

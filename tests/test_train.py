@@ -64,16 +64,20 @@ def test_stages_start_from_the_previous_one(trained):
 
 
 def test_training_reduces_the_loss(tiny, sources, tmp_path):
-    """On a fixed small set the training loss falls well below where it starts (zero velocity)."""
-    few = sources["hr"].subset(np.arange(64))
-    stage = StageConfig(name="fit", data="hr", partner="robot", epochs=40, lr=1e-3, batch_size=32,
+    """On a fixed small set of moving windows the loss falls well below where it starts (zero velocity)."""
+    from interact.evaluate import subsets
+
+    moving = np.flatnonzero(subsets(sources["hr"])["moving"])
+    assert len(moving) >= 32
+    few = sources["hr"].subset(moving[:64])
+    stage = StageConfig(name="fit", data="hr", partner="robot", epochs=100, lr=2e-3, batch_size=32,
                         milestones=[100])
     cfg = replace(tiny, stages=[stage], rotate_augment=False)
     run(cfg, tmp_path, sources={"hr": few}, progress=False)
     log = [json.loads(line) for line in (tmp_path / "log.jsonl").read_text().splitlines()]
     first = np.mean([r["mpjpe"] for r in log if r["epoch"] == 0])
-    last = np.mean([r["mpjpe"] for r in log if r["epoch"] >= 37])
-    assert last < 0.7 * first
+    last = np.mean([r["mpjpe"] for r in log if r["epoch"] >= 95])
+    assert last < 0.6 * first, (first, last)
 
 
 def test_resume_continues_from_the_last_epoch(tiny, sources, tmp_path):
