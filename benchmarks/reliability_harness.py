@@ -17,7 +17,9 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import hashlib
 import os
+import shutil
 import signal
 import socket
 import subprocess
@@ -127,6 +129,65 @@ def start_server(
         log.close()
         with contextlib.suppress(OSError):
             os.unlink(log.name)
+
+
+# --- model stores with faults -----------------------------------------------------------------------
+
+
+def copy_store(dest: Path, source: Path = REPO / "model_store") -> Path:
+    """A private copy of a model store (the bundled one by default) to break or change."""
+    shutil.copytree(source, dest, ignore=shutil.ignore_patterns("examples"))
+    return dest
+
+
+def add_version(store: Path, source_model: str, source_version: int, version: int, *, model: str | None = None) -> Path:
+    """``<source_model>/<source_version>`` copied to ``<model>/<version>``, its card renamed and
+    renumbered to match (the graph is the same bytes, so its sha256 still matches)."""
+    name = model or source_model
+    source, dest = store / source_model / str(source_version), store / name / str(version)
+    staging = store / f".staging-{name}-{version}"  # hidden from the store until complete
+    shutil.copytree(source, staging)
+    card = orjson.loads((staging / "model.json").read_bytes())
+    card["name"], card["version"] = name, version
+    (staging / "model.json").write_bytes(orjson.dumps(card, option=orjson.OPT_INDENT_2))
+    dest.parent.mkdir(parents=True, exist_ok=True)
+    os.rename(staging, dest)
+    return dest
+
+
+def graph_path(version_dir: Path) -> Path:
+    card = orjson.loads((version_dir / "model.json").read_bytes())
+    return version_dir / card["graph"]["file"]
+
+
+def tamper_graph(version_dir: Path) -> None:
+    """Flip one byte in the middle of the graph: its sha256 no longer matches the card."""
+    path = graph_path(version_dir)
+    data = bytearray(path.read_bytes())
+    data[len(data) // 2] ^= 0xFF
+    path.write_bytes(bytes(data))
+
+
+def truncate_graph(version_dir: Path, keep: float = 0.5) -> None:
+    path = graph_path(version_dir)
+    data = path.read_bytes()
+    path.write_bytes(data[: int(len(data) * keep)])
+
+
+def break_card(version_dir: Path) -> None:
+    """A card that is not JSON at all."""
+    (version_dir / "model.json").write_text('{"schema_version": 1, "name": ')
+
+
+def reseal_card(version_dir: Path) -> None:
+    """Make the card's sha256 and size match whatever the graph file holds now (a consistent card
+    around a graph that may not parse: the check after the hash has to catch it)."""
+    card_path = version_dir / "model.json"
+    card = orjson.loads(card_path.read_bytes())
+    data = graph_path(version_dir).read_bytes()
+    card["graph"]["sha256"] = hashlib.sha256(data).hexdigest()
+    card["graph"]["bytes"] = len(data)
+    card_path.write_bytes(orjson.dumps(card, option=orjson.OPT_INDENT_2))
 
 
 # --- readings -----------------------------------------------------------------------------------------

@@ -551,11 +551,16 @@ class ModelStore:
         if not entries:
             raise ModelNotFound(f"unknown model {name!r}; known: {', '.join(self.names()) or 'none'}")
         if version is None or version == "" or version == "latest":
-            ready = [v for v in entries if v.ready] if ready_only else entries
-            if not ready:
+            # The latest *ready* version, whatever newer ones are doing (a newer version that failed,
+            # or is still loading, must not take the model out of service). With ``ready_only``
+            # off and nothing ready, the latest version of any state, so the caller can say why.
+            ready = [v for v in entries if v.ready]
+            if ready:
+                return ready[-1]
+            if ready_only:
                 states = ", ".join(f"{v.version}: {v.state.value}" for v in entries)
                 raise ModelNotFound(f"model {name!r} has no ready version ({states})")
-            return ready[-1]
+            return entries[-1]
         number = parse_version(version)
         for entry in entries:
             if entry.version == number:

@@ -14,7 +14,7 @@ from fastapi import FastAPI
 from fastapi.openapi.utils import get_openapi
 from pydantic.json_schema import models_json_schema
 
-from server.admission import Admission
+from server.admission import Admission, is_inference_path
 from server.auth import OpenPaths, TokenSet
 from server.forecast import ForecastService
 from server.http import errors
@@ -22,7 +22,14 @@ from server.http.middleware import RequestMiddleware
 from server.http.middleware_admission import AdmissionMiddleware
 from server.http.middleware_auth import AuthMiddleware
 from server.http.routers import forecast, kserve, metrics, models, repository, stats
-from server.http.schemas import REQUEST_SCHEMAS
+from server.http.schemas import (
+    COMMON_RESPONSES,
+    INFERENCE_RESPONSES,
+    REQUEST_SCHEMAS,
+    RESPONSE_MODELS,
+    RESPONSE_OVERRIDES,
+    ErrorBody,
+)
 from server.ui import include_ui
 
 TITLE = "InteRACT forecasting service"
@@ -82,15 +89,39 @@ def create_app(
 
     def openapi() -> dict:
         # The hot-path routes read their bodies raw; their request schemas are added here so /docs
-        # still shows them.
+        # still shows them. The answers the routes' decorators leave out are added too (see
+        # ``schemas.RESPONSE_OVERRIDES``), so that the document describes every answer sent.
         if app.openapi_schema is None:
             document = get_openapi(title=app.title, version=app.version, description=app.description, routes=app.routes)
             _, definitions = models_json_schema(
-                [(model, "validation") for model in REQUEST_SCHEMAS], ref_template="#/components/schemas/{model}"
+                [(model, "validation") for model in REQUEST_SCHEMAS]
+                + [(model, "serialization") for model in RESPONSE_MODELS],
+                ref_template="#/components/schemas/{model}",
             )
             document.setdefault("components", {}).setdefault("schemas", {}).update(definitions.get("$defs", {}))
+            _document_every_answer(document)
             app.openapi_schema = document
         return app.openapi_schema
 
     app.openapi = openapi
     return app
+
+
+def _response(model, description: str) -> dict:
+    return {"description": description, "content": {"application/json": {"schema": {"$ref": f"#/components/schemas/{model.__name__}"}}}}
+
+
+def _document_every_answer(document: dict) -> None:
+    """Answers the routes give beyond their decorators: readiness 400s, listings, 401, early 503s."""
+    for path, operations in document.get("paths", {}).items():
+        for method, operation in operations.items():
+            responses = operation.setdefault("responses", {})
+            for status, (model, description) in RESPONSE_OVERRIDES.get((method, path), {}).items():
+                responses[str(status)] = _response(model, description)
+            for status, (model, description) in COMMON_RESPONSES.items():
+                responses.setdefault(str(status), _response(model, description))
+            if is_inference_path(method.upper(), path):
+                for status, (model, description) in INFERENCE_RESPONSES.items():
+                    responses.setdefault(str(status), _response(model, description))
+            if "422" in responses:  # validation errors have the one error body, not FastAPI's list
+                responses["422"] = _response(ErrorBody, "A field is wrong: `field` gives its path, `reason` why")

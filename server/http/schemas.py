@@ -7,11 +7,18 @@ is wrong. Keep these in step with those checks: they are the published contract.
 
 from __future__ import annotations
 
-from typing import Any, Literal, Optional, Union
+from typing import Annotated, Any, Literal, Optional, Union
 
 from pydantic import BaseModel, ConfigDict, Field
 
-Vector3 = list[float]
+# The contract of the bundled models (15 frames at 15 Hz, 9 joints, 2 robot keypoints, 7 arm joints)
+# and the server's default bounds (max_coordinate_m, max_candidates, the deadline limit).
+HISTORY_FRAMES, HUMAN_JOINTS, ROBOT_KEYPOINTS, ARM_JOINTS = 15, 9, 2, 7
+MAX_COORDINATE_M, MAX_CANDIDATES, MAX_DEADLINE_MS = 100.0, 256, 60_000.0
+
+Coordinate = Annotated[float, Field(ge=-MAX_COORDINATE_M, le=MAX_COORDINATE_M)]
+Vector3 = Annotated[list[Coordinate], Field(min_length=3, max_length=3)]  # an input point: bounded
+Point3 = Annotated[list[float], Field(min_length=3, max_length=3)]  # an output point: forecasts may go past
 
 
 def _example_request() -> dict[str, Any]:
@@ -48,32 +55,38 @@ class Pose(BaseModel):
     """A rigid pose: position in metres, unit quaternion in xyzw order (normalised by the server)."""
 
     model_config = ConfigDict(extra="forbid")
-    position: Vector3 = Field(min_length=3, max_length=3, examples=[[0.0, 0.0, 0.0]])
+    position: Vector3 = Field(examples=[[0.0, 0.0, 0.0]])
     quaternion: list[float] = Field(
-        min_length=4, max_length=4, description="x, y, z, w", examples=[[0.0, 0.0, 0.0, 1.0]]
+        min_length=4, max_length=4, description="x, y, z, w (not all zero)", examples=[[0.0, 0.0, 0.0, 1.0]]
     )
 
 
 class RobotHistory(BaseModel):
     """The robot over the same 1 s as the human history: give exactly one of the two."""
 
-    model_config = ConfigDict(extra="forbid")
-    keypoints: Optional[list[list[Vector3]]] = Field(
-        None, description="15 frames x 2 keypoints (finger base, grasp point) x xyz, world frame, metres"
-    )
-    joint_positions: Optional[list[list[float]]] = Field(
-        None, description="15 frames x 7 Franka joint angles (rad), turned into keypoints by forward kinematics"
-    )
+    model_config = ConfigDict(extra="forbid", json_schema_extra={"minProperties": 1, "maxProperties": 1})
+    keypoints: Annotated[
+        list[Annotated[list[Vector3], Field(min_length=ROBOT_KEYPOINTS, max_length=ROBOT_KEYPOINTS)]],
+        Field(min_length=HISTORY_FRAMES, max_length=HISTORY_FRAMES),
+    ] = Field(None, description="15 frames x 2 keypoints (finger base, grasp point) x xyz, world frame, metres")
+    joint_positions: Annotated[
+        list[Annotated[list[float], Field(min_length=ARM_JOINTS, max_length=ARM_JOINTS)]],
+        Field(min_length=HISTORY_FRAMES, max_length=HISTORY_FRAMES),
+    ] = Field(None, description="15 frames x 7 Franka joint angles (rad), turned into keypoints by forward kinematics")
 
 
 class Candidate(BaseModel):
     """A candidate robot action: where the end effector will be at t + 1 s. Give exactly one form."""
 
-    model_config = ConfigDict(extra="forbid")
+    model_config = ConfigDict(extra="forbid", json_schema_extra={"minProperties": 2, "maxProperties": 2})
     id: str = Field(min_length=1, max_length=128, description="unique within the request")
-    keypoints: Optional[list[Vector3]] = Field(None, description="2 keypoints x xyz, world frame, metres")
-    joint_positions: Optional[list[float]] = Field(None, description="7 Franka joint angles (rad)")
-    ee_pose: Optional[Pose] = Field(None, description="flange (panda_link8) pose in the robot base frame")
+    keypoints: Annotated[list[Vector3], Field(min_length=ROBOT_KEYPOINTS, max_length=ROBOT_KEYPOINTS)] = Field(
+        None, description="2 keypoints x xyz, world frame, metres"
+    )
+    joint_positions: Annotated[list[float], Field(min_length=ARM_JOINTS, max_length=ARM_JOINTS)] = Field(
+        None, description="7 Franka joint angles (rad)"
+    )
+    ee_pose: Pose = Field(None, description="flange (panda_link8) pose in the robot base frame")
 
 
 class ForecastRequest(BaseModel):
@@ -82,22 +95,23 @@ class ForecastRequest(BaseModel):
     model_config = ConfigDict(extra="forbid", json_schema_extra={"examples": [EXAMPLE_FORECAST_REQUEST]})
     model: Optional[str] = Field(None, description="model name (default: the server's default model)")
     version: Optional[Union[int, str]] = Field(None, description='model version (default: latest ready; or "latest")')
-    human_history: list[list[Vector3]] = Field(
-        description="15 frames (1 s at 15 Hz, oldest first) x 9 joints x xyz, world frame (z-up), metres"
-    )
+    human_history: Annotated[
+        list[Annotated[list[Vector3], Field(min_length=HUMAN_JOINTS, max_length=HUMAN_JOINTS)]],
+        Field(min_length=HISTORY_FRAMES, max_length=HISTORY_FRAMES),
+    ] = Field(description="15 frames (1 s at 15 Hz, oldest first) x 9 joints x xyz, world frame (z-up), metres")
     robot_history: RobotHistory
     robot_base_pose: Optional[Pose] = Field(
         None, description="robot base (panda_link0) in the world, for joint and pose inputs (default: server setting)"
     )
-    candidates: list[Candidate] = Field(min_length=1)
+    candidates: list[Candidate] = Field(min_length=1, max_length=MAX_CANDIDATES, description="ids unique")
     deadline_ms: Optional[float] = Field(
-        None, gt=0, description="answer within this many ms of receipt or not at all (504)"
+        None, gt=0, le=MAX_DEADLINE_MS, description="answer within this many ms of receipt or not at all (504)"
     )
 
 
 class CandidateForecast(BaseModel):
     id: str
-    human_future: list[list[Vector3]] = Field(description="15 future frames x 9 joints x xyz, world frame, metres")
+    human_future: list[list[Point3]] = Field(description="15 future frames x 9 joints x xyz, world frame, metres")
     min_clearance_m: float = Field(description="smallest distance from any forecast joint to the robot's keypoints")
     min_clearance_time_s: float = Field(description="when that distance occurs, seconds from now")
 
@@ -127,6 +141,35 @@ class ErrorBody(BaseModel):
     field: Optional[str] = Field(None, description="path of the offending field, e.g. candidates[1].keypoints[0][2]")
     reason: Optional[str] = None
     retry_after_ms: Optional[float] = None
+
+
+class ReadyFlag(BaseModel):
+    """A readiness answer: the status code is the answer (200 ready, 400 not), the body repeats it."""
+
+    ready: bool
+
+
+class LiveFlag(BaseModel):
+    live: bool
+
+
+class ModelVersionListing(BaseModel):
+    version: int
+    state: Literal["loading", "warming", "ready", "failed", "unavailable"]
+    reason: Optional[str] = Field(None, description="why a version is not serving (or a refused reload)")
+    card: Optional[dict[str, Any]] = Field(None, description="the model card (no file names)")
+
+
+class ModelListing(BaseModel):
+    name: str
+    latest: Optional[int] = Field(description="highest ready version; null when none is ready")
+    default: bool
+    versions: list[ModelVersionListing]
+
+
+class ModelsResponse(BaseModel):
+    default_model: str
+    models: list[ModelListing]
 
 
 # --- KServe v2 ---------------------------------------------------------------------------------------
@@ -234,3 +277,26 @@ class RepositoryLoadError(ErrorBody):
 
 
 REQUEST_SCHEMAS = (ForecastRequest, InferRequest)
+
+# Answers the routes give that their decorators do not declare, added to the OpenAPI document by
+# ``server.http.app`` so that every documented response is the one sent: {(method, path): {status:
+# (model, description)}}.
+_READY = {200: (ReadyFlag, "Ready"), 400: (ReadyFlag, "Not ready (still loading, failed or shutting down)")}
+RESPONSE_OVERRIDES = {
+    ("get", "/v2/health/live"): {200: (LiveFlag, "Live"), 400: (LiveFlag, "Not live")},
+    ("get", "/v2/health/ready"): _READY,
+    ("get", "/v2/models/{name}/ready"): _READY,
+    ("get", "/v2/models/{name}/versions/{version}/ready"): _READY,
+    ("get", "/v1/models"): {200: (ModelsResponse, "Every model, its versions and their states")},
+    ("get", "/v1/models/{name}"): {200: (ModelListing, "One model, its versions and their states")},
+}
+# Every route may answer these (authentication on; the early refusal of the HTTP middleware).
+COMMON_RESPONSES = {
+    401: (ErrorBody, "No valid bearer token (authentication is on)"),
+}
+INFERENCE_RESPONSES = {
+    413: (ErrorBody, "Body over the size limit"),
+    415: (ErrorBody, "A Content-Encoding other than gzip, deflate or identity"),
+    503: (ErrorBody, "Queue full or not ready; see Retry-After"),
+}
+RESPONSE_MODELS = (ReadyFlag, LiveFlag, ModelsResponse, ModelListing, ErrorBody, RepositoryLoadError)
