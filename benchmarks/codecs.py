@@ -11,6 +11,12 @@ Each pair times the earlier way and the current one on the benchmark's scene:
   (``server.forecast.clearance``).
 - JSON out: orjson's own numpy writer vs a vectorised fixed-point writer (numpy digit tables, kept
   here only to show why it was not adopted: it is slower than orjson).
+- the HTTP route: a FastAPI route vs a plain Starlette route, for an endpoint that reads the body
+  and answers (one ASGI call in process, no network).
+- the executor round trip from asyncio, for a model that does nothing: ``asyncio.wrap_future`` +
+  ``asyncio.wait_for`` vs ``Executor.run`` (``call_soon_threadsafe`` and a deadline timer), and
+  ``Executor.run`` with ``inline_when_idle``.
+- parsing a ``/v1/forecast`` document into arrays (``ForecastService.parse``), after only.
 """
 
 from __future__ import annotations
@@ -127,6 +133,98 @@ def grpc_response_lists(result):
     )
 
 
+def route_call_us(repeats: int) -> tuple[float, float]:
+    """One in-process ASGI call through a FastAPI route and through a plain Starlette route."""
+    import asyncio
+
+    from fastapi import APIRouter, FastAPI, Request
+    from fastapi.responses import Response
+    from starlette.routing import Route
+
+    body = payloads.forecast_body(8)
+
+    async def endpoint(request: Request) -> Response:
+        await request.body()
+        return Response(b"{}", media_type="application/json")
+
+    router = APIRouter()
+    router.add_api_route("/fastapi", endpoint, methods=["POST"])
+    router.routes.append(Route("/plain", endpoint, methods=["POST"]))
+    app = FastAPI()
+    app.include_router(router)
+
+    async def call(path: str) -> None:
+        scope = {"type": "http", "asgi": {"version": "3.0"}, "http_version": "1.1", "method": "POST",
+                 "scheme": "http", "path": path, "raw_path": path.encode(), "query_string": b"", "root_path": "",
+                 "headers": [(b"content-type", b"application/json"), (b"content-length", str(len(body)).encode())],
+                 "client": ("127.0.0.1", 1), "server": ("127.0.0.1", 80)}
+        messages = [{"type": "http.request", "body": body, "more_body": False}]
+
+        async def receive():
+            return messages.pop() if messages else {"type": "http.disconnect"}
+
+        async def send(message):
+            pass
+
+        await app(scope, receive, send)
+
+    async def timed(path: str) -> float:
+        for _ in range(50):
+            await call(path)
+        samples = []
+        for _ in range(repeats):
+            started = time.perf_counter()
+            await call(path)
+            samples.append(time.perf_counter() - started)
+        return float(np.median(samples) * 1e6)
+
+    async def both() -> tuple[float, float]:
+        return await timed("/fastapi"), await timed("/plain")
+
+    return asyncio.run(both())
+
+
+def executor_round_trip_us(repeats: int) -> tuple[float, float, float]:
+    """From a coroutine to a worker thread and back, for a model that does nothing."""
+    import asyncio
+
+    from server.executor import Executor
+
+    class Nothing:
+        name, version = "nothing", 1
+
+        def run(self, feeds):
+            return {"y": feeds["x"]}
+
+    feeds, model = {"x": np.zeros((1, 3), np.float32)}, Nothing()
+
+    async def timed(call) -> float:
+        for _ in range(50):
+            await call()
+        samples = []
+        for _ in range(repeats):
+            started = time.perf_counter()
+            await call()
+            samples.append(time.perf_counter() - started)
+        return float(np.median(samples) * 1e6)
+
+    async def measure(executor: Executor, inline: Executor) -> tuple[float, float, float]:
+        def wrapped():
+            future = asyncio.wrap_future(executor.submit(model, feeds, deadline=time.monotonic() + 1))
+            return asyncio.wait_for(future, 1.0)
+
+        return (await timed(wrapped),
+                await timed(lambda: executor.run(model, feeds, deadline=time.monotonic() + 1)),
+                await timed(lambda: inline.run(model, feeds, deadline=time.monotonic() + 1)))
+
+    executor, inline = Executor().start(), Executor(inline_when_idle=True).start()
+    try:
+        return asyncio.run(measure(executor, inline))
+    finally:
+        executor.close(5)
+        inline.close(5)
+
+
 # --- the comparison -----------------------------------------------------------------------------
 
 
@@ -134,6 +232,12 @@ def compare(ks: tuple[int, ...] = (8, 64), repeats: int = 1000) -> list[dict]:
     from server.forecast import ForecastResult, Timing, clearance, ranking
     from server.grpc_api import convert
 
+    from server.config import Settings
+    from server.forecast import ForecastService
+
+    service = ForecastService(Settings.from_env({}))
+    service.load_models()
+    entry = service.resolve()
     rows = []
     rng = np.random.default_rng(0)
     for k in ks:
@@ -160,6 +264,17 @@ def compare(ks: tuple[int, ...] = (8, 64), repeats: int = 1000) -> list[dict]:
         rows.append({"step": "JSON human_future (orjson / fixed-point numpy, not adopted)", "k": k,
                      "before_us": median_us(lambda: orjson.dumps(future, option=option), repeats),
                      "after_us": median_us(lambda: fixed_point_json(future), repeats)})
+        document = orjson.loads(payloads.forecast_body(k))
+        rows.append({"step": "parse /v1/forecast document into arrays", "k": k, "before_us": None,
+                     "after_us": median_us(lambda: service.parse(document, model=entry), repeats)})
+    fastapi_us, plain_us = route_call_us(repeats)
+    rows.append({"step": "HTTP route: FastAPI route / plain Starlette route (ASGI call)", "k": None,
+                 "before_us": fastapi_us, "after_us": plain_us})
+    wrapped_us, lean_us, inline_us = executor_round_trip_us(repeats)
+    rows.append({"step": "executor round trip: wrap_future + wait_for / Executor.run", "k": None,
+                 "before_us": wrapped_us, "after_us": lean_us})
+    rows.append({"step": "executor round trip: Executor.run / inline when idle", "k": None,
+                 "before_us": lean_us, "after_us": inline_us})
     return rows
 
 

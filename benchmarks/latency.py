@@ -153,6 +153,7 @@ def run(args: argparse.Namespace) -> dict:
     results["raw_throughput"] = [raw_ort.throughput(MODEL, 8, callers, max(1.0, args.duration / 2))
                                  for callers in (1, 2)]
     results["raw_paced"] = raw_ort.latency(MODEL, 8, max(15, int(args.duration * 10)), gap_s=1 / 15)
+    results["raw_batched"] = [raw_ort.batched(MODEL, 8, b, max(20, args.raw_repeats // 4)) for b in (1, 4, 16)]
 
     # 3. Ways there
     if not args.skip_sweep:

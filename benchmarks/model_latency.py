@@ -24,14 +24,21 @@ import onnxruntime as ort
 REPO = Path(__file__).resolve().parents[1]
 
 
-def timed(fn, repeats: int, warmup: int = 5) -> dict:
-    for _ in range(warmup):
-        fn()
+def timed(fn, repeats: int, warmup: int = 5, budget_s: float = 4.0) -> dict:
+    """Percentiles of ``repeats`` calls, or of as many as fit in ``budget_s`` (at least 3)."""
+    t = time.perf_counter()
+    fn()
+    if time.perf_counter() - t < 0.1:  # a slow call is warm after one run
+        for _ in range(warmup - 1):
+            fn()
     samples = []
+    end = time.perf_counter() + budget_s
     for _ in range(repeats):
         t = time.perf_counter()
         fn()
         samples.append(time.perf_counter() - t)
+        if len(samples) >= 3 and t > end:
+            break
     samples.sort()
     return {"p50_ms": statistics.median(samples) * 1e3,
             "p90_ms": samples[int(0.9 * (len(samples) - 1))] * 1e3,

@@ -78,3 +78,19 @@ def throughput(model: Path, k: int, callers: int, duration_s: float = 2.0, intra
         thread.join()
     elapsed = time.perf_counter() - began
     return {"k": k, "callers": callers, "intra_threads": intra_threads, "throughput_rps": sum(counts) / elapsed}
+
+
+def batched(model: Path, k: int, batch: int, repeats: int = 200, intra_threads: int = 1) -> dict:
+    """One call carrying ``batch`` scenes (what micro-batching makes of ``batch`` queued requests)."""
+    sess = session(model, intra_threads)
+    one = _feeds(sess, k)
+    feeds = {name: np.concatenate([value] * batch) for name, value in one.items()}
+    for _ in range(10):
+        sess.run(None, feeds)
+    samples = []
+    for _ in range(repeats):
+        started = time.perf_counter()
+        sess.run(None, feeds)
+        samples.append(time.perf_counter() - started)
+    p50 = float(np.median(samples) * 1e3)
+    return {"k": k, "batch": batch, "p50_ms": p50, "per_request_ms": p50 / batch}

@@ -268,6 +268,11 @@ def markdown(results: dict, png_name: str) -> str:
     lines.append("Throughput, K = 8: " + ", ".join(
         f"{r['callers']} caller{'s' if r['callers'] > 1 else ''} {r['throughput_rps']:.0f}/s"
         for r in results["raw_throughput"]) + ".")
+    if results.get("raw_batched"):
+        lines.append("")
+        lines.append("Several scenes in one call (what micro-batching does with queued requests), K = 8: " + ", ".join(
+            f"batch {r['batch']} {r['p50_ms']:.3f} ms ({r['per_request_ms']:.3f} ms per request)"
+            for r in results["raw_batched"]) + ".")
     lines += what_we_tried(results)
     return "\n".join(lines) + "\n"
 
@@ -314,7 +319,7 @@ def what_we_tried(results: dict) -> list[str]:
         ]
         for r in results["codecs"]:
             before = "-" if r["before_us"] is None else f"{r['before_us']:.1f}"
-            lines.append(f"| {r['step']} | {r['k']} | {before} | {r['after_us']:.1f} |")
+            lines.append(f"| {r['step']} | {r['k'] or '-'} | {before} | {r['after_us']:.1f} |")
     notes = Path(__file__).with_name("latency_notes.md")
     if notes.exists():
         lines += ["", notes.read_text().strip()]
