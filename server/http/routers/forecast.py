@@ -34,7 +34,7 @@ async def forecast(request: Request) -> Response:
 
 
 # The endpoint takes nothing but the raw request, so it is served by a plain Starlette route: FastAPI's
-# per-request parameter and dependency handling would add ~30 us to every call. The plain route comes
+# per-request parameter and dependency handling would add ~50 us to every call. The plain route comes
 # first and answers every request; the FastAPI route after it is never reached and only documents the
 # endpoint in /docs and the OpenAPI schema.
 router.routes.append(Route("/v1/forecast", forecast, methods=["POST"], include_in_schema=False))

@@ -12,6 +12,7 @@ from importlib import metadata
 
 from fastapi import APIRouter, Request
 from fastapi.responses import Response
+from starlette.routing import Route
 
 from server.errors import ModelNotFound, NotReady
 from server.http.errors import ERROR_RESPONSES
@@ -179,6 +180,17 @@ async def _infer(request: Request, name: str, version: str | None) -> Response:
     content, headers, media_type = encode_response(model, outputs, call, parameters)
     return Response(content=content, headers=headers, media_type=media_type)
 
+
+async def _infer_route(request: Request) -> Response:
+    return await _infer(request, request.path_params["name"], request.path_params.get("version"))
+
+
+# As for /v1/forecast: plain Starlette routes serve inference (FastAPI's per-request parameter
+# handling would add ~50 us a call); the FastAPI routes below are never reached and document the paths.
+router.routes.append(Route("/v2/models/{name}/infer", _infer_route, methods=["POST"], include_in_schema=False))
+router.routes.append(
+    Route("/v2/models/{name}/versions/{version}/infer", _infer_route, methods=["POST"], include_in_schema=False)
+)
 
 INFER_DOC = {
     "requestBody": {
