@@ -316,3 +316,34 @@ def test_async_deadline_while_queued_answers_on_time_and_drops_the_job(batching)
     assert time.perf_counter() - started < 1.0  # the held worker would take 5 s
     blocker.release.set()
     assert batching.drain(2) and model.calls == []
+
+
+def test_concurrent_requests_to_a_server_get_their_own_answers():
+    """Over HTTP, concurrent requests (batched or not, as they happen to queue) answer as sequential ones."""
+    import concurrent.futures as cf
+
+    import httpx
+
+    from benchmarks import payloads
+    from tests.conftest import run_server
+
+    bodies = [payloads.forecast_document(k=4, seed=seed) for seed in range(12)]
+    with run_server(env={"INTERACT_BATCH_MAX_ROWS": "16"}) as server:
+        with httpx.Client(base_url=server.url, timeout=30) as client:
+            sequential = [client.post("/v1/forecast", json=body).json() for body in bodies]
+
+            def post(body):
+                with httpx.Client(base_url=server.url, timeout=30) as own:
+                    return own.post("/v1/forecast", json=body).json()
+
+            for _ in range(3):
+                with cf.ThreadPoolExecutor(len(bodies)) as pool:
+                    together = list(pool.map(post, bodies))
+                for alone, shared in zip(sequential, together):
+                    assert [f["id"] for f in shared["forecasts"]] == [f["id"] for f in alone["forecasts"]]
+                    for a, b in zip(alone["forecasts"], shared["forecasts"]):
+                        np.testing.assert_allclose(b["human_future"], a["human_future"], rtol=0, atol=1e-5)
+                        assert b["min_clearance_m"] == pytest.approx(a["min_clearance_m"], abs=1e-5)
+                    assert shared["ranking"] == alone["ranking"]
+            metrics = client.get("/metrics").text
+    assert 'interact_batch_size_count{model="interact",version="1"}' in metrics
