@@ -80,7 +80,8 @@ def run(factor: float = 3.0, duration_s: float = 10.0, k: int = 64, workers: int
     over = summary(samples)
     recovery = summary(recovery_samples)
     first = recovery_samples[0] if recovery_samples else None
-    unexpected = {key: n for key, n in over["by_status"].items() if key not in ("200", "503 overloaded")}
+    expected = ("200", "503 overloaded", "0 ClientSaturated")  # the last: the generator's own limit, no request
+    unexpected = {key: n for key, n in over["by_status"].items() if key not in expected}
     return {
         "settings": {"k": k, "workers": workers, "max_queue": max_queue, "factor": factor, "duration_s": duration_s},
         "light": light,
@@ -88,6 +89,7 @@ def run(factor: float = 3.0, duration_s: float = 10.0, k: int = 64, workers: int
         "offered_per_s": round(rate, 1),
         "overload": over,
         "overload_wall_s": round(offered_s, 2),
+        "not_sent_client_saturated": over["by_status"].get("0 ClientSaturated", 0),
         "unexpected_answers": unexpected,
         "refused_counted_by_server": refused_server,
         "rss_kb": {"before": before["rss_kb"], "max_during": max(memory) if memory else None, "after": after["rss_kb"]},

@@ -297,6 +297,11 @@ class HttpError(Exception):
     """The connection broke before a whole response arrived."""
 
 
+class ClientSaturated(Exception):
+    """The load generator itself ran out of connections (the server was too slow to free them):
+    no request was sent, so this is not an answer of the server's."""
+
+
 @dataclass
 class Response:
     status: int
@@ -363,7 +368,7 @@ class HttpPool:
         conn = self.idle.pop() if self.idle else None
         if conn is None:
             if self.open >= self.limit:
-                raise HttpError("client connection limit reached")
+                raise ClientSaturated(f"all {self.limit} client connections busy")
             self.open += 1
             try:
                 conn = await RawHttp.open(self.port)
@@ -424,7 +429,7 @@ async def closed_loop(port: int, request: bytes, concurrency: int, duration_s: f
             try:
                 response = await pool.send(request)
                 samples.append(Sample(sent, sent, time.perf_counter(), response.status, error_code(response)))
-            except (HttpError, OSError) as error:
+            except (HttpError, OSError, ClientSaturated) as error:
                 samples.append(Sample(sent, sent, time.perf_counter(), 0, type(error).__name__))
 
     await asyncio.gather(*(client() for _ in range(concurrency)))
@@ -445,7 +450,7 @@ async def open_loop(port: int, request: bytes, rate_hz: float, duration_s: float
         try:
             response = await pool.send(request)
             samples.append(Sample(scheduled, sent, time.perf_counter(), response.status, error_code(response)))
-        except (HttpError, OSError) as error:
+        except (HttpError, OSError, ClientSaturated) as error:
             samples.append(Sample(scheduled, sent, time.perf_counter(), 0, type(error).__name__))
 
     for i in range(count):
