@@ -52,7 +52,8 @@ def stage_plan(variant: str, budget: dict) -> list[StageConfig]:
     common.update(milestones=[max(1, int(ep * 0.75))], gamma=0.3)
     scratch, tune = budget.get("lr", 3e-4), budget.get("lr_finetune", 2e-4)
     stages = [
-        StageConfig(name="pretrain", data="pretrain", partner="human", epochs=ep, lr=scratch, **common),
+        StageConfig(name="pretrain", data="pretrain", partner="human", epochs=ep, lr=scratch,
+                    **{**common, "max_windows": budget.get("pretrain_max_windows", common["max_windows"])}),
         StageConfig(name="hh", data="hh", partner="human", init="pretrain", epochs=ep, lr=tune, **common),
         StageConfig(name="hr", data="hr", partner="robot", init="hh", epochs=ep, lr=tune, **common),
         StageConfig(name="hr_only", data="hr", partner="robot", epochs=ep, lr=scratch, **common),
