@@ -6,9 +6,11 @@ its body is read or parsed:
 - the executor is full (``workers + max_queue`` jobs in flight): it would refuse the job anyway,
   but only after the request had been read, decoded and validated, which under heavy overload is
   most of the event loop's time;
-- ``max_inflight`` inference requests are already in progress in the process (being read, queued,
-  computed or answered, HTTP and gRPC together): past it the event loop itself is the bottleneck
-  (parsing and answering), and admitting more would only lengthen every request's wait.
+- ``max_inflight`` inference requests are already in progress in the process (received, and being
+  parsed, queued, computed or answered; HTTP and gRPC together): past it the event loop itself is
+  the bottleneck (parsing and answering), and admitting more would only lengthen every request's
+  wait. An HTTP request is counted from the moment its body has arrived, so a client that sends
+  slowly holds no slot.
 
 Either way the answer is the executor's own refusal (HTTP 503 ``overloaded`` + Retry-After, gRPC
 RESOURCE_EXHAUSTED + ``retry-after-ms``), counted in ``interact_requests_total{code="overloaded"}``.

@@ -127,12 +127,21 @@ class Settings:
     max_inflight: int | None = field(
         default=None,
         metadata={
-            "help": "inference requests in progress (being read, queued, computed or answered) over HTTP and "
-            "gRPC together; more are refused at once (none: 2 x (workers + max_queue))"
+            "help": "inference requests in progress (received, and being parsed, queued, computed or answered) "
+            "over HTTP and gRPC together; more are refused at once (none: 2 x (workers + max_queue))"
         },
     )
     grpc_max_concurrent_rpcs: int | None = field(
         default=None, metadata={"help": "gRPC calls handled at once; more are refused (none: no limit)"}
+    )
+    http_max_header_bytes: int = field(
+        default=64 * 1024, metadata={"help": "largest HTTP request line plus headers; more get 431"}
+    )
+    http_header_timeout_s: float = field(
+        default=10.0, metadata={"help": "time a client has to send a request's head; then 408 and closed"}
+    )
+    http_body_timeout_s: float = field(
+        default=30.0, metadata={"help": "time a client has to send an inference request's body; then 400"}
     )
     http_max_concurrency: int | None = field(
         default=None, metadata={"help": "HTTP connections plus requests at once; more get 503 (none: no limit)"}
@@ -185,6 +194,8 @@ class Settings:
             raise ValueError(f"model_control must be none, explicit or poll, got {self.model_control!r}")
         if not self.model_poll_s > 0:
             raise ValueError("model_poll_s must be > 0")
+        if self.http_max_header_bytes < 1024 or not self.http_header_timeout_s > 0 or not self.http_body_timeout_s > 0:
+            raise ValueError("http_max_header_bytes must be >= 1024, http_header_timeout_s and http_body_timeout_s > 0")
         if (self.tls_cert_file is None) != (self.tls_key_file is None):
             raise ValueError("tls_cert_file and tls_key_file go together: give both or neither")
         if self.tls_client_ca is not None and self.tls_cert_file is None:

@@ -45,6 +45,17 @@ class _HttpServer(uvicorn.Server):
         super().handle_exit(sig, frame)
 
 
+def _http_protocol(settings: Settings) -> dict:
+    """uvicorn options for the HTTP/1.1 protocol, with limits on the request head (server.http.protocol)."""
+    try:
+        import httptools  # noqa: F401  (what uvicorn[standard] uses)
+    except ImportError:  # the pure-Python parser has a size limit of its own (and no head timeout)
+        return {"http": "h11", "h11_max_incomplete_event_size": settings.http_max_header_bytes}
+    from server.http.protocol import guarded_protocol
+
+    return {"http": guarded_protocol(settings.http_max_header_bytes, settings.http_header_timeout_s)}
+
+
 async def serve(settings: Settings, *, tls=None, tokens: TokenSet | None = None) -> None:
     """Run every server on this loop until a stop signal, then shut them all down together."""
     tls = tls_files.load(settings) if tls is None else tls
@@ -79,6 +90,7 @@ async def serve(settings: Settings, *, tls=None, tokens: TokenSet | None = None)
             access_log=False,  # server.http.middleware writes the request lines
             timeout_graceful_shutdown=settings.shutdown_grace_s,
             limit_concurrency=settings.http_max_concurrency,
+            **_http_protocol(settings),
             lifespan="off",
             log_config=None,
             **(tls.uvicorn_options() if tls is not None else {}),

@@ -1,0 +1,154 @@
+"""Limits, each configured and each answered properly: body size, candidates, streams, gRPC message
+size, request head size and time, body time, requests in progress."""
+
+from __future__ import annotations
+
+import asyncio
+import gzip
+import socket
+import threading
+import time
+
+import grpc
+import httpx
+import orjson
+import pytest
+
+from benchmarks.reliability_harness import forecast_body, forecast_document, http_request
+from server.grpc_api.gen.interact.v1 import forecast_pb2 as pb
+from server.grpc_api.gen.interact.v1 import forecast_pb2_grpc as pb_grpc
+from tests.conftest import run_server
+
+ENV = {
+    "INTERACT_MAX_BODY_BYTES": str(256 * 1024),
+    "INTERACT_MAX_CANDIDATES": "16",
+    "INTERACT_MAX_STREAMS": "2",
+    "INTERACT_HTTP_MAX_HEADER_BYTES": "8192",
+    "INTERACT_HTTP_HEADER_TIMEOUT_S": "0.5",
+    "INTERACT_HTTP_BODY_TIMEOUT_S": "0.5",
+    "INTERACT_MAX_INFLIGHT": "2",
+}
+
+
+@pytest.fixture(scope="module")
+def server():
+    with run_server(env=ENV) as srv:
+        yield srv
+
+
+def raw(server, data: bytes, wait: float = 5.0) -> bytes:
+    with socket.create_connection(("127.0.0.1", server.port), timeout=wait) as sock:
+        sock.sendall(data)
+        chunks = []
+        try:
+            while chunk := sock.recv(65536):
+                chunks.append(chunk)
+        except (ConnectionResetError, socket.timeout):
+            pass
+        return b"".join(chunks)
+
+
+def test_body_size(server):
+    big = b"[" + b"0.0," * 100_000 + b"0.0]"
+    response = httpx.post(server.url + "/v1/forecast", content=big, headers={"content-type": "application/json"})
+    assert response.status_code == 413 and response.json()["code"] == "payload_too_large"
+
+    def chunks():
+        for _ in range(100):
+            yield b"0" * 4096
+
+    chunked = httpx.post(server.url + "/v1/forecast", content=chunks(), headers={"content-type": "application/json"})
+    assert chunked.status_code == 413
+    bomb = gzip.compress(b" " * (20 * 1024 * 1024))  # 20 kB that inflate to 20 MB
+    response = httpx.post(server.url + "/v1/forecast", content=bomb,
+                          headers={"content-type": "application/json", "content-encoding": "gzip"})
+    assert response.status_code == 413 and len(bomb) < 256 * 1024
+
+
+def test_candidate_count(server):
+    response = httpx.post(server.url + "/v1/forecast", json=forecast_document(17), timeout=10)
+    assert response.status_code == 422 and "at most 16" in response.json()["reason"]
+    assert httpx.post(server.url + "/v1/forecast", json=forecast_document(16), timeout=10).status_code == 200
+
+
+def test_stream_count(server):
+    with grpc.insecure_channel(f"127.0.0.1:{server.grpc_port}") as channel:
+        stub = pb_grpc.ForecastServiceStub(channel)
+        release = threading.Event()
+
+        def endless():
+            yield pb.StreamRequest(settings=pb.StreamSettings())
+            release.wait(10)
+
+        open_streams = [stub.StreamForecast(endless(), timeout=10) for _ in range(2)]
+        time.sleep(0.5)
+        with pytest.raises(grpc.RpcError) as error:
+            list(stub.StreamForecast(iter([pb.StreamRequest()]), timeout=10))
+        assert error.value.code() == grpc.StatusCode.RESOURCE_EXHAUSTED
+        release.set()
+        for call in open_streams:
+            call.cancel()
+
+
+def test_request_head_size(server):
+    answer = raw(server, b"GET /v2/health/live HTTP/1.1\r\nHost: x\r\nX-Big: " + b"a" * 20_000 + b"\r\n\r\n")
+    assert answer.startswith(b"HTTP/1.1 431")
+    answer = raw(server, b"GET /v2/health/live?" + b"q" * 20_000 + b" HTTP/1.1\r\nHost: x\r\n\r\n")
+    assert answer.startswith(b"HTTP/1.1 431")
+    many = b"".join(b"X-%d: y\r\n" % i for i in range(5000))
+    assert raw(server, b"GET /v2/health/live HTTP/1.1\r\nHost: x\r\n" + many + b"\r\n").startswith(b"HTTP/1.1 431")
+    assert raw(server, b"GET /v2/health/live HTTP/1.1\r\nHost: x\r\nConnection: close\r\n\r\n").startswith(
+        b"HTTP/1.1 200")
+
+
+def test_request_head_time(server):
+    started = time.monotonic()
+    answer = raw(server, b"GET /v2/health/live HTTP/1.1\r\nHost: x\r\n", wait=10)  # never finishes the head
+    assert answer.startswith(b"HTTP/1.1 408") and time.monotonic() - started < 5
+    with socket.create_connection(("127.0.0.1", server.port), timeout=10) as sock:  # sends nothing at all
+        assert sock.recv(100).startswith(b"HTTP/1.1 408")
+
+
+def test_body_time_and_slow_senders_hold_no_slot(server):
+    async def scenario():
+        slow = []
+        for _ in range(6):  # more stalled senders than max_inflight=2
+            reader, writer = await asyncio.open_connection("127.0.0.1", server.port)
+            head = http_request("POST", "/v1/forecast", b"").replace(b"Content-Length: 0", b"Content-Length: 5000")
+            writer.write(head + b'{"human_history": [')
+            slow.append((reader, writer))
+        await asyncio.sleep(0.1)
+        async with httpx.AsyncClient(base_url=server.url, timeout=10) as client:
+            ok = await client.post("/v1/forecast", content=forecast_body(2), headers={"content-type": "application/json"})
+        answers = [await asyncio.wait_for(reader.read(4096), 5) for reader, _ in slow]
+        for _, writer in slow:
+            writer.close()
+        return ok, answers
+
+    ok, answers = asyncio.run(scenario())
+    assert ok.status_code == 200, ok.text  # the stalled ones held no in-progress slot
+    for answer in answers:
+        assert answer.startswith(b"HTTP/1.1 400") and b"did not arrive within 0.5 s" in answer, answer[:300]
+
+
+def test_requests_in_progress_bound(server):
+    async def burst():
+        async with httpx.AsyncClient(base_url=server.url, timeout=30,
+                                     limits=httpx.Limits(max_connections=24)) as client:
+            body = orjson.dumps(forecast_document(16))
+            return await asyncio.gather(*(client.post("/v1/forecast", content=body,
+                                                      headers={"content-type": "application/json"})
+                                          for _ in range(24)))
+
+    responses = asyncio.run(burst())
+    statuses = [r.status_code for r in responses]
+    assert set(statuses) <= {200, 503} and 503 in statuses and 200 in statuses, statuses
+    assert all(r.json()["code"] == "overloaded" for r in responses if r.status_code == 503)
+
+
+def test_grpc_message_size_follows_the_body_limit(server):
+    with grpc.insecure_channel(f"127.0.0.1:{server.grpc_port}") as channel:
+        big = pb.ForecastRequest(candidates=[pb.Candidate(id="x" * 1000)] * 300)
+        with pytest.raises(grpc.RpcError) as error:
+            pb_grpc.ForecastServiceStub(channel).Forecast(big, timeout=10)
+        assert error.value.code() == grpc.StatusCode.RESOURCE_EXHAUSTED
