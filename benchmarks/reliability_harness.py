@@ -356,16 +356,31 @@ class RawHttp:
 
 
 class HttpPool:
-    """Keep-alive connections to one server, reused; a broken one is dropped and replaced."""
+    """Keep-alive connections to one server, reused; a broken one is dropped and replaced.
+
+    Like any HTTP client's pool, it does not reuse a connection that has been idle long enough for
+    the server to close it (uvicorn's keep-alive is 5 s): that would be a race of the client's."""
+
+    MAX_IDLE_S = 2.0
 
     def __init__(self, port: int, limit: int = 256):
         self.port = port
         self.limit = limit
-        self.idle: list[RawHttp] = []
+        self.idle: list[tuple[RawHttp, float]] = []
         self.open = 0
 
+    def _reusable(self) -> RawHttp | None:
+        now = time.monotonic()
+        while self.idle:
+            conn, since = self.idle.pop()
+            if now - since < self.MAX_IDLE_S and not conn.closed and not conn.reader.at_eof():
+                return conn
+            conn.close()
+            self.open -= 1
+        return None
+
     async def send(self, request: bytes) -> Response:
-        conn = self.idle.pop() if self.idle else None
+        conn = self._reusable()
         if conn is None:
             if self.open >= self.limit:
                 raise ClientSaturated(f"all {self.limit} client connections busy")
@@ -384,11 +399,11 @@ class HttpPool:
         if conn.closed:
             self.open -= 1
         else:
-            self.idle.append(conn)
+            self.idle.append((conn, time.monotonic()))
         return response
 
     def close(self) -> None:
-        for conn in self.idle:
+        for conn, _ in self.idle:
             conn.close()
         self.idle.clear()
 

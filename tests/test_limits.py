@@ -120,7 +120,11 @@ def test_body_time_and_slow_senders_hold_no_slot(server):
         await asyncio.sleep(0.1)
         async with httpx.AsyncClient(base_url=server.url, timeout=10) as client:
             ok = await client.post("/v1/forecast", content=forecast_body(2), headers={"content-type": "application/json"})
-        answers = [await asyncio.wait_for(reader.read(4096), 5) for reader, _ in slow]
+        answers = []
+        for reader, _ in slow:
+            head = await asyncio.wait_for(reader.readuntil(b"\r\n\r\n"), 5)
+            length = int(head.lower().split(b"content-length: ")[1].split(b"\r\n")[0])
+            answers.append(head + await asyncio.wait_for(reader.readexactly(length), 5))
         for _, writer in slow:
             writer.close()
         return ok, answers
