@@ -4,6 +4,7 @@ proper status (never UNKNOWN or INTERNAL), keeps no state from it, and goes on s
 
 from __future__ import annotations
 
+import os
 import threading
 import time
 
@@ -33,7 +34,8 @@ METHODS = (
 # What a malformed or wrong request may get; UNKNOWN and INTERNAL would be the server's fault.
 FINE = {grpc.StatusCode.OK, grpc.StatusCode.INVALID_ARGUMENT, grpc.StatusCode.NOT_FOUND,
         grpc.StatusCode.UNAVAILABLE, grpc.StatusCode.RESOURCE_EXHAUSTED, grpc.StatusCode.DEADLINE_EXCEEDED}
-FUZZ = settings(max_examples=120, deadline=None, suppress_health_check=[HealthCheck.too_slow,
+SCALE = int(os.environ.get("FUZZ_SCALE", "1"))  # FUZZ_SCALE=20 for the campaign size
+FUZZ = settings(max_examples=120 * SCALE, deadline=None, suppress_health_check=[HealthCheck.too_slow,
                                                                        HealthCheck.function_scoped_fixture])
 
 
@@ -97,6 +99,18 @@ def test_truncated_bytes_are_invalid_argument_and_counted(server, channel):
     assert raw_call(channel, "/interact.v1.ForecastService/Forecast", valid[:-3]) == grpc.StatusCode.INVALID_ARGUMENT
     after = metric_sum(scrape(server.url), "interact_requests_total", code="malformed_body", protocol="grpc")
     assert after == before + 1
+
+
+def test_client_text_in_a_field_path_is_escaped_in_metadata(channel):
+    request = kpb.ModelInferRequest(
+        model_name="interact",
+        inputs=[kpb.ModelInferRequest.InferInputTensor(name="human\nhistory\u00fc", datatype="FP32", shape=[1])],
+        raw_input_contents=[np.zeros(1, np.float32).tobytes()],
+    )
+    with pytest.raises(grpc.RpcError) as error:
+        channel.unary_unary("/inference.GRPCInferenceService/ModelInfer")(request.SerializeToString(), timeout=10)
+    assert error.value.code() == grpc.StatusCode.INVALID_ARGUMENT, error.value.details()
+    assert dict(error.value.trailing_metadata())["interact-field"] == "inputs.human\\nhistory\\xfc"
 
 
 def test_oversized_messages_are_refused(channel):

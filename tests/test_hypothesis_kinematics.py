@@ -5,6 +5,7 @@ Random shapes, NaN and infinities, huge values, empty lists, wrong types.
 
 from __future__ import annotations
 
+import os
 import numpy as np
 import pytest
 
@@ -16,7 +17,8 @@ from hypothesis import strategies as st  # noqa: E402
 from server.errors import InvalidInput  # noqa: E402
 from server.kinematics import FrankaKinematics, base_transform  # noqa: E402
 
-PROFILE = settings(max_examples=200, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+SCALE = int(os.environ.get("FUZZ_SCALE", "1"))  # FUZZ_SCALE=20 for the campaign size
+PROFILE = settings(max_examples=200 * SCALE, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 
 floats = st.floats(allow_nan=True, allow_infinity=True) | st.sampled_from([0.0, 1e-300, 1e300, -1e300, 2.5, -2.5])
 numbers = floats | st.integers(min_value=-(2**70), max_value=2**70)

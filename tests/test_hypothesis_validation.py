@@ -8,6 +8,7 @@ parse changes no state.
 
 from __future__ import annotations
 
+import os
 import math
 
 import numpy as np
@@ -24,7 +25,8 @@ from server.errors import InvalidInput, ModelNotFound, NotReady  # noqa: E402
 from server.forecast import ForecastService  # noqa: E402
 
 BOUND = 100.0
-PROFILE = settings(max_examples=150, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+SCALE = int(os.environ.get("FUZZ_SCALE", "1"))  # FUZZ_SCALE=20 for the campaign size
+PROFILE = settings(max_examples=150 * SCALE, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 
 numbers = st.one_of(
     st.floats(allow_nan=True, allow_infinity=True),
@@ -163,7 +165,7 @@ def _set(document, path, value):
     node[path[-1]] = value
 
 
-@settings(max_examples=300, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@settings(max_examples=300 * SCALE, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(path=st.sampled_from(PATHS), value=json_like | st.dictionaries(st.text(max_size=8), json_like, max_size=3))
 def test_parse_refuses_cleanly_whatever_is_changed(service, path, value):
     document = _good_document()
@@ -179,7 +181,7 @@ def test_parse_refuses_cleanly_whatever_is_changed(service, path, value):
     assert (len(service.store.versions()), service.executor.in_flight) == before
 
 
-@settings(max_examples=100, deadline=None)
+@settings(max_examples=100 * SCALE, deadline=None)
 @given(document=json_like | st.dictionaries(st.text(max_size=12), json_like, max_size=6))
 def test_parse_of_anything(service, document):
     try:

@@ -8,7 +8,10 @@ when tracing is on, and guards two things grpc would otherwise answer badly:
 - a request that is not a valid protobuf message is INVALID_ARGUMENT ("request is not a valid
   ForecastRequest message"), not UNKNOWN with the parser's exception text;
 - an exception a servicer let escape is INTERNAL "internal error", logged with the request id,
-  not UNKNOWN with the exception's text.
+  not UNKNOWN with the exception's text;
+- metadata a servicer sends back is made valid: a value that came from the client (the path of a
+  bad field, say, naming an input ``"a\nb"``) is escaped to printable ASCII, where grpc would
+  otherwise fail the whole answer with INTERNAL "Invalid metadata".
 
 ``AuthInterceptor`` refuses calls without an accepted ``authorization: Bearer <token>`` metadata
 entry with UNAUTHENTICATED before the request is even parsed; services named in
@@ -81,6 +84,38 @@ def _kind(handler: grpc.RpcMethodHandler) -> tuple[str, Callable, Callable]:
     return "unary_unary", handler.unary_unary, grpc.unary_unary_rpc_method_handler
 
 
+def _printable(value):
+    """A metadata value grpc accepts: printable ASCII for text keys (bytes pass, for ``-bin`` keys)."""
+    if isinstance(value, str) and not (value.isascii() and value.isprintable()):
+        return value.encode("unicode_escape").decode("ascii")
+    return value
+
+
+def _valid_metadata(metadata):
+    return tuple((key, _printable(value)) for key, value in metadata or ())
+
+
+class _SafeContext:
+    """The servicer's view of the call's context, with every metadata value it sends made valid."""
+
+    __slots__ = ("_context",)
+
+    def __init__(self, context):
+        self._context = context
+
+    def __getattr__(self, name):
+        return getattr(self._context, name)
+
+    async def abort(self, code, details="", trailing_metadata=()):
+        await self._context.abort(code, details, _valid_metadata(trailing_metadata))
+
+    def set_trailing_metadata(self, metadata) -> None:
+        self._context.set_trailing_metadata(_valid_metadata(metadata))
+
+    async def send_initial_metadata(self, metadata) -> None:
+        await self._context.send_initial_metadata(_valid_metadata(metadata))
+
+
 def _metadata(details: grpc.HandlerCallDetails, key: str):
     for item in details.invocation_metadata or ():
         if item.key == key:
@@ -124,7 +159,7 @@ class RequestInterceptor(grpc.aio.ServerInterceptor):
                         await reject(context)
                     if kind == "stream_unary":
                         request = _checked_stream(request, context, reject)
-                    return await behavior(request, context)
+                    return await behavior(request, _SafeContext(context))
                 except BaseException as error:
                     await _internal_unless_handled(error, context, info)
                     raise
@@ -140,7 +175,7 @@ class RequestInterceptor(grpc.aio.ServerInterceptor):
                         await reject(context)
                     if kind == "stream_stream":
                         request = _checked_stream(request, context, reject)
-                    result = behavior(request, context)
+                    result = behavior(request, _SafeContext(context))
                     if inspect.isasyncgen(result):
                         async for response in result:
                             yield response
@@ -203,7 +238,10 @@ async def _internal_unless_handled(error: BaseException, context, info: RequestI
         return  # an abort already set the status; cancellation and exit pass through
     log.error("unexpected error in %s", info.method, exc_info=error)
     info.code = "internal"
-    await context.abort(grpc.StatusCode.INTERNAL, "internal error")
+    try:
+        await context.abort(grpc.StatusCode.INTERNAL, "internal error")
+    except grpc.aio.UsageError:  # a status was already on its way (an abort that failed to send)
+        raise grpc.aio.AbortError() from None
 
 
 async def _checked_stream(requests, context, reject):
