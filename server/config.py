@@ -141,7 +141,7 @@ class Settings:
         default=10.0, metadata={"help": "time a client has to send a request's head; then 408 and closed"}
     )
     http_body_timeout_s: float = field(
-        default=30.0, metadata={"help": "time a client has to send an inference request's body; then 400"}
+        default=30.0, metadata={"help": "time a client has to send a request's body after its head; then 408"}
     )
     http_max_concurrency: int | None = field(
         default=None, metadata={"help": "HTTP connections plus requests at once; more get 503 (none: no limit)"}

@@ -53,7 +53,11 @@ def _http_protocol(settings: Settings) -> dict:
         return {"http": "h11", "h11_max_incomplete_event_size": settings.http_max_header_bytes}
     from server.http.protocol import guarded_protocol
 
-    return {"http": guarded_protocol(settings.http_max_header_bytes, settings.http_header_timeout_s)}
+    return {
+        "http": guarded_protocol(
+            settings.http_max_header_bytes, settings.http_header_timeout_s, settings.http_body_timeout_s
+        )
+    }
 
 
 async def serve(settings: Settings, *, tls=None, tokens: TokenSet | None = None) -> None:

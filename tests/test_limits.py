@@ -132,7 +132,7 @@ def test_body_time_and_slow_senders_hold_no_slot(server):
     ok, answers = asyncio.run(scenario())
     assert ok.status_code == 200, ok.text  # the stalled ones held no in-progress slot
     for answer in answers:
-        assert answer.startswith(b"HTTP/1.1 400") and b"did not arrive within 0.5 s" in answer, answer[:300]
+        assert answer.startswith(b"HTTP/1.1 408") and b"body did not arrive in time" in answer, answer[:300]
 
 
 def test_requests_in_progress_bound(server):

@@ -66,9 +66,7 @@ def create_app(
     settings = service.settings if service is not None else None
     if service is not None:
         admission = Admission.for_service(service) if admission is None else admission
-        app.add_middleware(
-            AdmissionMiddleware, service=service, admission=admission, body_timeout_s=service.settings.http_body_timeout_s
-        )
+        app.add_middleware(AdmissionMiddleware, service=service, admission=admission)
     if tokens is None and settings is not None:
         tokens = TokenSet.from_settings(settings)
     if tokens is not None and tokens.enabled:

@@ -4,11 +4,14 @@
   gigabytes of headers into memory. Past ``max_head_bytes`` (URL plus headers) the request gets
   ``431 Request Header Fields Too Large`` and the connection is closed.
 - Time: uvicorn's keep-alive timeout only runs between requests, and any byte cancels it, so a
-  client that opens connections and trickles (or never sends) a request holds them forever. The
-  head of each request must be complete within ``head_timeout_s`` of the connection opening or of
-  the previous answer, else ``408 Request Timeout`` and the connection is closed.
+  client that opens connections and trickles (or never sends) a request holds them forever. A
+  request's head must be complete within ``head_timeout_s`` of the connection opening or of its
+  first byte, and its body within ``body_timeout_s`` of the head; else ``408 Request Timeout`` and
+  the connection is closed (a route still waiting for the body sees the client gone).
 
-Bodies are limited elsewhere (``max_body_bytes``, read by the routes).
+The timers cost nothing on the usual path: they are armed only when a read leaves a head or a body
+unfinished (and once per connection, for one that sends nothing at all). Body sizes are limited
+elsewhere (``max_body_bytes``, read by the routes).
 """
 
 from __future__ import annotations
@@ -34,48 +37,64 @@ class _HeadTooLarge(Exception):
 class GuardedHttpToolsProtocol(HttpToolsProtocol):
     max_head_bytes = 64 * 1024
     head_timeout_s = 10.0
+    body_timeout_s = 30.0
 
     def connection_made(self, transport) -> None:
         super().connection_made(transport)
         self._head_bytes = 0
         self._answered_early = False
-        self._head_timer = None
-        self._arm_head_timer()
+        self._in_head = False  # a request's head has begun and is not complete
+        self._in_body = False  # its head is complete, its body is not
+        self._timer = None
+        self._arm(self.head_timeout_s, b"the request head did not arrive in time")  # a silent client
 
     def connection_lost(self, exc) -> None:
-        self._cancel_head_timer()
+        self._cancel()
         super().connection_lost(exc)
 
-    # --- the time limit ------------------------------------------------------------------------
+    # --- the time limits -----------------------------------------------------------------------
 
-    def _arm_head_timer(self) -> None:
-        self._cancel_head_timer()
-        self._head_timer = self.loop.call_later(self.head_timeout_s, self._head_timed_out)
+    def data_received(self, data: bytes) -> None:
+        super().data_received(data)
+        if self._timer is None and not self.transport.is_closing():
+            if self._in_head:
+                self._arm(self.head_timeout_s, b"the request head did not arrive in time")
+            elif self._in_body:
+                self._arm(self.body_timeout_s, b"the request body did not arrive in time")
 
-    def _cancel_head_timer(self) -> None:
-        if self._head_timer is not None:
-            self._head_timer.cancel()
-            self._head_timer = None
+    def _arm(self, seconds: float, message: bytes) -> None:
+        self._cancel()
+        self._timer = self.loop.call_later(seconds, self._timed_out, message)
 
-    def _head_timed_out(self) -> None:
-        self._head_timer = None
-        if self.transport.is_closing() or (self.cycle is not None and not self.cycle.response_complete):
-            return  # a request is being handled: the app and the body reader have their own limits
-        self._refuse(b"408 Request Timeout", b"the request head did not arrive in time")
+    def _cancel(self) -> None:
+        if self._timer is not None:
+            self._timer.cancel()
+            self._timer = None
+
+    def _timed_out(self, message: bytes) -> None:
+        self._timer = None
+        if self._in_head or self._in_body or self.cycle is None:
+            self._refuse(b"408 Request Timeout", message)
+            if self.cycle is not None and not self.cycle.response_complete:
+                self.cycle.disconnected = True  # the route waiting for the body stops waiting
+                self.cycle.message_event.set()
 
     def on_headers_complete(self) -> None:
-        self._cancel_head_timer()
+        self._in_head, self._in_body = False, True
+        self._cancel()
         super().on_headers_complete()
 
-    def on_response_complete(self) -> None:
-        super().on_response_complete()
-        if not self.transport.is_closing():
-            self._arm_head_timer()  # the next request's head must come in time too
+    def on_message_complete(self) -> None:
+        self._in_body = False
+        self._cancel()
+        super().on_message_complete()
 
     # --- the size limit ------------------------------------------------------------------------
 
     def on_message_begin(self) -> None:
         self._head_bytes = 0
+        self._in_head = True
+        self._cancel()  # the silent-client timer: this one has spoken
         super().on_message_begin()
 
     def _count(self, n: int) -> None:
@@ -107,10 +126,10 @@ class GuardedHttpToolsProtocol(HttpToolsProtocol):
         self.transport.close()
 
 
-def guarded_protocol(max_head_bytes: int, head_timeout_s: float) -> type[GuardedHttpToolsProtocol]:
+def guarded_protocol(max_head_bytes: int, head_timeout_s: float, body_timeout_s: float) -> type[GuardedHttpToolsProtocol]:
     """The protocol class for ``uvicorn.Config(http=...)`` with these limits."""
     return type(
         "GuardedHttpToolsProtocol",
         (GuardedHttpToolsProtocol,),
-        {"max_head_bytes": max_head_bytes, "head_timeout_s": head_timeout_s},
+        {"max_head_bytes": max_head_bytes, "head_timeout_s": head_timeout_s, "body_timeout_s": body_timeout_s},
     )
