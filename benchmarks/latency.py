@@ -160,14 +160,17 @@ def run(args: argparse.Namespace) -> dict:
         log("ways there: int8, codecs, server settings")
         results["int8"] = quantized.compare(MODEL, [8, 64], repeats=args.raw_repeats)
         results["codecs"] = codecs.compare((8, 64), repeats=max(100, args.raw_repeats))
-        sweep = []
-        for name, env in SWEEP:
-            with servers.start_service(env) as server:
-                rows = [bench.load(server, "http-v1", 8, c, args.sweep_duration) for c in (1, 16)]
-                rows.append(bench.load(server, "grpc", 8, 16, args.sweep_duration))
-                metrics = server.get("/metrics").decode()
-            sweep.append({"name": name, "env": env, "runs": rows, "mean_batch": report.mean_batch(metrics)})
-        results["sweep"] = sweep
+        # Every setting once per round, rounds one after the other, so that a burst of load from
+        # elsewhere on the machine hits one round of every setting rather than every round of one.
+        sweep = {name: {"name": name, "env": env, "rounds": []} for name, env in SWEEP}
+        for _ in range(args.sweep_rounds):
+            for name, env in SWEEP:
+                with servers.start_service(env) as server:
+                    rows = [bench.load(server, "http-v1", 8, c, args.sweep_duration) for c in (1, 16)]
+                    rows.append(bench.load(server, "grpc", 8, 16, args.sweep_duration))
+                    metrics = server.get("/metrics").decode()
+                sweep[name]["rounds"].append({"runs": rows, "mean_batch": report.mean_batch(metrics)})
+        results["sweep"] = list(sweep.values())
 
     # 4. + 5. Service level and streams, with the shipped defaults
     with servers.start_service() as server:
@@ -202,6 +205,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--duration", type=float, default=4.0, help="measured seconds per service point")
     parser.add_argument("--warmup", type=float, default=1.0, help="seconds of load before measuring")
     parser.add_argument("--sweep-duration", type=float, default=3.0, help="measured seconds per sweep point")
+    parser.add_argument("--sweep-rounds", type=int, default=2, help="times each setting is measured")
     parser.add_argument("--peer-duration", type=float, default=5.0, help="measured seconds per peer point")
     parser.add_argument("--concurrency", type=lambda s: [int(x) for x in s.split(",")], default=[1, 4, 16, 64])
     parser.add_argument("--ks", type=lambda s: [int(x) for x in s.split(",")], default=[1, 8, 64, 256])
@@ -214,6 +218,7 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     if args.quick:
         args.duration, args.warmup, args.sweep_duration, args.peer_duration = 0.5, 0.2, 0.3, 0.5
+        args.sweep_rounds = 1
         args.concurrency, args.ks, args.streams = [1, 4], [1, 8], [2]
         args.model_repeats, args.raw_repeats = 5, 20
     started = time.monotonic()

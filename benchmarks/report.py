@@ -280,24 +280,32 @@ def markdown(results: dict, png_name: str) -> str:
 def what_we_tried(results: dict) -> list[str]:
     lines = ["", "## What we tried", ""]
     if results.get("sweep"):
+        rounds = len(results["sweep"][0]["rounds"])
         lines += [
-            "Server settings, each on a fresh server (K = 8; mean batch: requests per ONNX Runtime call over "
-            "the three runs):",
+            f"Server settings, each on a fresh server, K = 8, measured in {rounds} round(s) (every setting once per "
+            "round). Each cell: the mean over the rounds, and the range. Mean batch: requests per ONNX Runtime call.",
             "",
             "| setting | HTTP c=1 p50 | HTTP c=1 p99 | HTTP c=16 per s | HTTP c=16 p99 | gRPC c=16 per s | mean batch | "
             "server CPU per request, HTTP c=16 (us) |",
             "|---|---|---|---|---|---|---|---|",
         ]
         for s in results["sweep"]:
-            h1 = _find(s["runs"], target="http-v1", concurrency=1)
-            h16 = _find(s["runs"], target="http-v1", concurrency=16)
-            g16 = _find(s["runs"], target="grpc", concurrency=16)
+            def cell(target, c, key, fmt=_ms):
+                values = [r.get(key) for round_ in s["rounds"] for r in round_["runs"]
+                          if r["target"] == target and r["concurrency"] == c and r.get(key) is not None]
+                if not values:
+                    return "-"
+                mean = sum(values) / len(values)
+                return fmt(mean) if len(values) == 1 else f"{fmt(mean)} ({fmt(min(values))}-{fmt(max(values))})"
+
+            batches = [r["mean_batch"] for r in s["rounds"] if r["mean_batch"] is not None]
             env = ", ".join(f"`{k}={v}`" for k, v in s["env"].items()) or "shipped defaults"
             lines.append(
-                f"| {s['name']} ({env}) | {_ms(h1.get('p50_ms'))} | {_ms(h1.get('p99_ms'))} | "
-                f"{_rps(h16['throughput_rps'])} | {_ms(h16.get('p99_ms'))} | {_rps(g16['throughput_rps'])} | "
-                f"{'-' if s['mean_batch'] is None else format(s['mean_batch'], '.2f')} | "
-                f"{_rps(h16.get('server_cpu_us_per_request'))} |"
+                f"| {s['name']} ({env}) | {cell('http-v1', 1, 'p50_ms')} | {cell('http-v1', 1, 'p99_ms')} | "
+                f"{cell('http-v1', 16, 'throughput_rps', _rps)} | {cell('http-v1', 16, 'p99_ms')} | "
+                f"{cell('grpc', 16, 'throughput_rps', _rps)} | "
+                f"{format(sum(batches) / len(batches), '.2f') if batches else '-'} | "
+                f"{cell('http-v1', 16, 'server_cpu_us_per_request', _rps)} |"
             )
     if results.get("int8"):
         lines += [

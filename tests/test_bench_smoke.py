@@ -95,8 +95,11 @@ def test_report_writes_tables_targets_and_plot(tmp_path):
                      "p50_ms": 2.0, "p90_ms": 3.0, "p99_ms": 4.0, "client_late_ticks": 0}],
         "wrk": [{"concurrency": 1, "p50_ms": 1.5, "p99_ms": 2.0, "throughput_rps": 700.0}],
         "peer": [run("http-v1", 8, c, 10.0 * c, 80, "peer") for c in (1, 16)],
-        "sweep": [{"name": "defaults", "env": {}, "mean_batch": 1.5,
-                   "runs": [run("http-v1", 8, 1, 1.2, 700), run("http-v1", 8, 16, 9.0, 1500), run("grpc", 8, 16, 9.0, 1200)]}],
+        "sweep": [{"name": "defaults", "env": {}, "rounds": [
+            {"mean_batch": 1.5, "runs": [run("http-v1", 8, 1, 1.2, 700), run("http-v1", 8, 16, 9.0, 1500),
+                                         run("grpc", 8, 16, 9.0, 1200)]},
+            {"mean_batch": 1.7, "runs": [run("http-v1", 8, 1, 1.3, 650), run("http-v1", 8, 16, 9.5, 1400),
+                                         run("grpc", 8, 16, 9.5, 1100)]}]}],
         "int8": [{"k": 8, "fp32_p50_ms": 0.3, "int8_p50_ms": 0.31, "int8_over_fp32": 1.03}],
         "codecs": [{"step": "clearance", "k": 8, "before_us": 50.0, "after_us": 40.0}],
     }
@@ -104,6 +107,7 @@ def test_report_writes_tables_targets_and_plot(tmp_path):
     report.write(results, out)
     text = out.read_text()
     assert "## Targets" in text and "## Streams" in text and "## What we tried" in text
+    assert "| 1450 (1400-1500) |" in text  # a sweep cell: the mean over the rounds and their range
     assert out.with_suffix(".png").stat().st_size > 10_000
     saved = json.loads(out.with_suffix(".json").read_text())
     met = {t["target"]: t["met"] for t in saved["targets"]}
