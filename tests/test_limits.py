@@ -14,7 +14,7 @@ import httpx
 import orjson
 import pytest
 
-from benchmarks.reliability_harness import forecast_body, forecast_document, http_request
+from benchmarks.reliability_harness import forecast_body, forecast_document, http_request, proc_stats
 from server.grpc_api.gen.interact.v1 import forecast_pb2 as pb
 from server.grpc_api.gen.interact.v1 import forecast_pb2_grpc as pb_grpc
 from tests.conftest import run_server
@@ -99,6 +99,24 @@ def test_request_head_size(server):
     assert raw(server, b"GET /v2/health/live HTTP/1.1\r\nHost: x\r\n" + many + b"\r\n").startswith(b"HTTP/1.1 431")
     assert raw(server, b"GET /v2/health/live HTTP/1.1\r\nHost: x\r\nConnection: close\r\n\r\n").startswith(
         b"HTTP/1.1 200")
+
+
+def test_a_huge_head_is_not_buffered(server):
+    before = proc_stats(server.process.pid)["rss_kb"]
+    with socket.create_connection(("127.0.0.1", server.port), timeout=10) as sock:
+        answer = b""
+        try:
+            sock.sendall(b"GET /v2/health/live HTTP/1.1\r\nHost: x\r\nX-Big: ")
+            for _ in range(400):  # 20 MB of one header value, 50 kB at a time
+                sock.sendall(b"a" * 50_000)
+        except (BrokenPipeError, ConnectionResetError):
+            pass
+        try:
+            answer = sock.recv(100)
+        except ConnectionResetError:
+            pass
+    assert answer == b"" or answer.startswith(b"HTTP/1.1 431")
+    assert proc_stats(server.process.pid)["rss_kb"] < before + 4096  # not 20 MB more
 
 
 def test_request_head_time(server):

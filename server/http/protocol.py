@@ -41,7 +41,7 @@ class GuardedHttpToolsProtocol(HttpToolsProtocol):
 
     def connection_made(self, transport) -> None:
         super().connection_made(transport)
-        self._head_bytes = 0
+        self._head_bytes = self._raw_head_bytes = 0
         self._answered_early = False
         self._in_head = False  # a request's head has begun and is not complete
         self._in_body = False  # its head is complete, its body is not
@@ -55,6 +55,14 @@ class GuardedHttpToolsProtocol(HttpToolsProtocol):
     # --- the time limits -----------------------------------------------------------------------
 
     def data_received(self, data: bytes) -> None:
+        if self._in_head:
+            # httptools hands over a header only once it is whole, so a head that keeps coming is
+            # counted here, up to where it ends if it ends in this read.
+            end = data.find(b"\r\n\r\n")
+            self._raw_head_bytes += len(data) if end < 0 else end + 4
+            if self._raw_head_bytes > self.max_head_bytes:
+                self._head_too_large()
+                return
         super().data_received(data)
         if self._timer is None and not self.transport.is_closing():
             if self._in_head:
@@ -92,17 +100,22 @@ class GuardedHttpToolsProtocol(HttpToolsProtocol):
     # --- the size limit ------------------------------------------------------------------------
 
     def on_message_begin(self) -> None:
-        self._head_bytes = 0
+        self._head_bytes = self._raw_head_bytes = 0
         self._in_head = True
         self._cancel()  # the silent-client timer: this one has spoken
         super().on_message_begin()
 
     def _count(self, n: int) -> None:
+        """URL and header bytes as the parser hands them over (two counts, each at most the head's
+        size: this one, and the raw bytes of a head that spans reads, in ``data_received``)."""
         self._head_bytes += n
         if self._head_bytes > self.max_head_bytes:
-            self._refuse(b"431 Request Header Fields Too Large",
-                         f"the request line and headers are over {self.max_head_bytes} bytes".encode())
+            self._head_too_large()
             raise _HeadTooLarge()  # stops the parser; data_received then ends the connection
+
+    def _head_too_large(self) -> None:
+        self._refuse(b"431 Request Header Fields Too Large",
+                     f"the request line and headers are over {self.max_head_bytes} bytes".encode())
 
     def on_url(self, url: bytes) -> None:
         self._count(len(url))
