@@ -4,10 +4,12 @@ real server on loopback.
     python benchmarks/fuzz_http.py --examples 100          # per operation and mode: thousands of cases
 
 For every operation of ``/openapi.json``, schemathesis generates requests that fit the schema
-(positive) and requests that break it (negative); each answer is checked: no 5xx, a status the
-schema documents, the documented content type and headers, a body that matches the documented
-schema of that status, and (negative mode) a 4xx for a request the schema forbids. Prints a JSON
-summary: cases per operation, statuses seen, failures by check with an example (as curl).
+(positive) and requests that break it (negative); each answer is checked: no server error (a 5xx
+other than the documented 503, overloaded or not ready, and 504, the request's own deadline
+passed), a status the schema documents, the documented content type and headers, a body that
+matches the documented schema of that status, and (negative mode) a 4xx for a request the schema
+forbids. Prints a JSON summary: cases per operation, statuses seen, failures by check with an
+example (as curl).
 """
 
 from __future__ import annotations
@@ -52,12 +54,15 @@ def _aim_at_known_models(case) -> None:
             body["version"] = 1
 
 
+# 503 (overloaded, not ready) and 504 (the request's own deadline passed: nothing was computed)
+# are answers the API documents, not faults; any other 5xx is the server's fault.
+DOCUMENTED_5XX = (503, 504)
+
+
 def _checks(mode):
-    from schemathesis.checks import not_a_server_error
     from schemathesis.specs.openapi import checks as oc
 
     checks = [
-        not_a_server_error,
         oc.status_code_conformance,
         oc.content_type_conformance,
         oc.response_headers_conformance,
@@ -113,18 +118,21 @@ def fuzz(base_url: str, examples: int, modes=("positive", "negative"), seed: int
                 statuses[response.status_code] += 1
                 totals["cases"] += 1
                 totals[f"{mode_name}_cases"] += 1
+
+                def fail(title: str, message: str) -> None:
+                    key = f"{label} [{mode_name}] {title}"
+                    totals["failures"] += 1
+                    if len(failures[key]) < 2:
+                        failures[key].append({"status": response.status_code, "message": message[:600],
+                                              "curl": case.as_curl_command()[:1500]})
+
+                if response.status_code >= 500 and response.status_code not in DOCUMENTED_5XX:
+                    fail("Server error", response.text)
                 try:
                     case.validate_response(response, checks=checks, headers=headers)
                 except (Exception, BaseExceptionGroup) as error:  # a FailureGroup: keep it, go on
                     for failure in getattr(error, "exceptions", [error]):
-                        key = f"{label} [{mode_name}] {getattr(failure, 'title', type(failure).__name__)}"
-                        totals["failures"] += 1
-                        if len(failures[key]) < 2:
-                            failures[key].append({
-                                "status": response.status_code,
-                                "message": str(getattr(failure, "message", failure))[:600],
-                                "curl": case.as_curl_command()[:1500],
-                            })
+                        fail(getattr(failure, "title", type(failure).__name__), str(getattr(failure, "message", failure)))
 
             try:
                 one()

@@ -1,6 +1,6 @@
 """Overload campaign: offered load at a multiple of capacity, for a bounded time, then back to normal.
 
-    python benchmarks/overload.py --factor 3 --duration 10 --k 64
+    python benchmarks/overload.py --factor 3 --duration 10 --k 64 [--protocol grpc]
 
 1. Light load (one client) gives the normal latency; a closed loop of ``workers + max_queue``
    clients gives the capacity (answers per second with the queue full).
@@ -24,9 +24,12 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from benchmarks.reliability_harness import (  # noqa: E402
+    GrpcLoad,
     closed_loop,
     event_loop_runner,
     forecast_body,
+    grpc_forecast_request,
+    histogram_quantile,
     http_request,
     metric_sum,
     open_loop,
@@ -46,15 +49,25 @@ async def _sample_memory(pid: int, every_s: float, out: list[int], stop: asyncio
             pass
 
 
-def run(factor: float = 3.0, duration_s: float = 10.0, k: int = 64, workers: int = 1, max_queue: int = 8,
-        light_s: float = 2.0, capacity_s: float = 3.0, env: dict | None = None) -> dict:
-    settings = {"INTERACT_WORKERS": str(workers), "INTERACT_MAX_QUEUE": str(max_queue), **(env or {})}
+def _loops(protocol: str, server, k: int):
+    """(closed loop, open loop) for one protocol, as functions of (concurrency|rate, seconds)."""
+    if protocol == "grpc":
+        load = GrpcLoad(server.grpc_target, grpc_forecast_request(k))
+        return load.closed_loop, load.open_loop
     request = http_request("POST", "/v1/forecast", forecast_body(k))
+    port = server.http_port
+    return (lambda concurrency, seconds: closed_loop(port, request, concurrency, seconds),
+            lambda rate, seconds: open_loop(port, request, rate, seconds))
+
+
+def run(factor: float = 3.0, duration_s: float = 10.0, k: int = 64, workers: int = 1, max_queue: int = 8,
+        light_s: float = 2.0, capacity_s: float = 3.0, env: dict | None = None, protocol: str = "http") -> dict:
+    settings = {"INTERACT_WORKERS": str(workers), "INTERACT_MAX_QUEUE": str(max_queue), **(env or {})}
     with start_server(settings) as server, event_loop_runner() as runner:
-        port = server.http_port
-        runner.run(closed_loop(port, request, 2, 1.0))  # warm the connections and the caches
-        light = summary(runner.run(closed_loop(port, request, 1, light_s)))
-        at_capacity = summary(runner.run(closed_loop(port, request, workers + max_queue, capacity_s)))
+        closed, opened = _loops(protocol, server, k)
+        runner.run(closed(2, 1.0))  # warm the connections and the caches
+        light = summary(runner.run(closed(1, light_s)))
+        at_capacity = summary(runner.run(closed(workers + max_queue, capacity_s)))
         capacity = at_capacity["ok_per_s"]
         rate = factor * capacity
         before = proc_stats(server.pid)
@@ -65,7 +78,7 @@ def run(factor: float = 3.0, duration_s: float = 10.0, k: int = 64, workers: int
             stop = asyncio.Event()
             sampler = asyncio.create_task(_sample_memory(server.pid, 0.25, memory, stop))
             try:
-                return await open_loop(port, request, rate, duration_s)
+                return await opened(rate, duration_s)
             finally:
                 stop.set()
                 await sampler
@@ -73,9 +86,12 @@ def run(factor: float = 3.0, duration_s: float = 10.0, k: int = 64, workers: int
         started = time.perf_counter()
         samples = runner.run(overload())
         offered_s = time.perf_counter() - started
-        recovery_samples = runner.run(closed_loop(port, request, 1, light_s))
+        recovery_samples = runner.run(closed(1, light_s))
         after = proc_stats(server.pid)
-        refused_server = metric_sum(scrape(server.url), "interact_requests_total", code="overloaded") - refused_before
+        metrics = scrape(server.url)
+        refused_server = metric_sum(metrics, "interact_requests_total", code="overloaded") - refused_before
+        refusal_server_ms = {f"p{q:g}": histogram_quantile(metrics, "interact_refusal_duration_seconds", q / 100,
+                                                           protocol=protocol) for q in (50, 99)}
         code = server.stop()
     over = summary(samples)
     recovery = summary(recovery_samples)
@@ -83,7 +99,8 @@ def run(factor: float = 3.0, duration_s: float = 10.0, k: int = 64, workers: int
     expected = ("200", "503 overloaded", "0 ClientSaturated")  # the last: the generator's own limit, no request
     unexpected = {key: n for key, n in over["by_status"].items() if key not in expected}
     return {
-        "settings": {"k": k, "workers": workers, "max_queue": max_queue, "factor": factor, "duration_s": duration_s},
+        "settings": {"protocol": protocol, "k": k, "workers": workers, "max_queue": max_queue, "factor": factor,
+                     "duration_s": duration_s},
         "light": light,
         "capacity": at_capacity,
         "offered_per_s": round(rate, 1),
@@ -92,6 +109,7 @@ def run(factor: float = 3.0, duration_s: float = 10.0, k: int = 64, workers: int
         "not_sent_client_saturated": over["by_status"].get("0 ClientSaturated", 0),
         "unexpected_answers": unexpected,
         "refused_counted_by_server": refused_server,
+        "refusal_server_side_ms": refusal_server_ms,
         "rss_kb": {"before": before["rss_kb"], "max_during": max(memory) if memory else None, "after": after["rss_kb"]},
         "threads": {"before": before["threads"], "after": after["threads"]},
         "fds": {"before": before["fds"], "after": after["fds"]},
@@ -108,8 +126,9 @@ def main(argv=None) -> int:
     parser.add_argument("--k", type=int, default=64, help="candidates per request")
     parser.add_argument("--workers", type=int, default=1)
     parser.add_argument("--max-queue", type=int, default=8)
+    parser.add_argument("--protocol", choices=("http", "grpc"), default="http")
     args = parser.parse_args(argv)
-    result = run(args.factor, args.duration, args.k, args.workers, args.max_queue)
+    result = run(args.factor, args.duration, args.k, args.workers, args.max_queue, protocol=args.protocol)
     print(json.dumps(result, indent=2))
     return 0 if not result["unexpected_answers"] else 1
 

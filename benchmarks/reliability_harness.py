@@ -228,6 +228,27 @@ def metric_sum(metrics: Mapping[str, float], name: str, **labels: str) -> float:
     return total
 
 
+def histogram_quantile(metrics: Mapping[str, float], name: str, q: float, **labels: str) -> float | None:
+    """A quantile (ms) of a Prometheus histogram, as PromQL's histogram_quantile estimates it."""
+    buckets = []
+    for series, value in metrics.items():
+        base, _, rest = series.partition("{")
+        if base == name + "_bucket" and all(f'{k}="{v}"' in rest for k, v in labels.items()):
+            bound = rest.split('le="', 1)[1].split('"', 1)[0]
+            buckets.append((float("inf") if bound == "+Inf" else float(bound), value))
+    buckets.sort()
+    if not buckets or buckets[-1][1] == 0:
+        return None
+    rank, lower, below = q * buckets[-1][1], 0.0, 0.0
+    for bound, count in buckets:
+        if count >= rank:
+            if bound == float("inf"):
+                return round(lower * 1e3, 3)
+            return round((lower + (bound - lower) * (rank - below) / max(count - below, 1e-12)) * 1e3, 3)
+        lower, below = bound, count
+    return None
+
+
 def percentiles(values: Sequence[float], qs: Sequence[float] = (50, 90, 99, 99.9)) -> dict[str, float]:
     """Percentiles in milliseconds of values in seconds (empty: {})."""
     if not len(values):
@@ -480,6 +501,70 @@ async def open_loop(port: int, request: bytes, rate_hz: float, duration_s: float
         await asyncio.wait(tasks, timeout=30)
     pool.close()
     return samples
+
+
+class GrpcLoad:
+    """The gRPC counterpart of the HTTP loops: unary Forecast calls over a few channels. A sample's
+    status is 200 for OK and 503 (code ``overloaded``) for RESOURCE_EXHAUSTED, as over HTTP."""
+
+    def __init__(self, target: str, request, channels: int = 4):
+        self.target = target
+        self.request = request
+        self.channels_n = channels
+
+    async def _call(self, stub, scheduled: float, samples: list) -> None:
+        import grpc
+
+        sent = time.perf_counter()
+        try:
+            await stub.Forecast(self.request, timeout=30)
+            samples.append(Sample(scheduled, sent, time.perf_counter(), 200))
+        except grpc.aio.AioRpcError as error:
+            if error.code() is grpc.StatusCode.RESOURCE_EXHAUSTED:
+                samples.append(Sample(scheduled, sent, time.perf_counter(), 503, "overloaded"))
+            else:
+                samples.append(Sample(scheduled, sent, time.perf_counter(), 0, error.code().name))
+
+    async def _stubs(self):
+        import grpc
+
+        from server.grpc_api.gen.interact.v1 import forecast_pb2_grpc as pb_grpc
+
+        channels = [grpc.aio.insecure_channel(self.target) for _ in range(self.channels_n)]
+        return channels, [pb_grpc.ForecastServiceStub(c) for c in channels]
+
+    async def closed_loop(self, concurrency: int, duration_s: float) -> list[Sample]:
+        channels, stubs = await self._stubs()
+        samples: list[Sample] = []
+        end = time.perf_counter() + duration_s
+
+        async def client(i: int):
+            while time.perf_counter() < end:
+                await self._call(stubs[i % len(stubs)], time.perf_counter(), samples)
+
+        await asyncio.gather(*(client(i) for i in range(concurrency)))
+        for channel in channels:
+            await channel.close()
+        return samples
+
+    async def open_loop(self, rate_hz: float, duration_s: float) -> list[Sample]:
+        channels, stubs = await self._stubs()
+        samples: list[Sample] = []
+        tasks = set()
+        start = time.perf_counter()
+        for i in range(int(rate_hz * duration_s)):
+            scheduled = start + i / rate_hz
+            delay = scheduled - time.perf_counter()
+            if delay > 0:
+                await asyncio.sleep(delay)
+            task = asyncio.create_task(self._call(stubs[i % len(stubs)], scheduled, samples))
+            tasks.add(task)
+            task.add_done_callback(tasks.discard)
+        if tasks:
+            await asyncio.wait(tasks, timeout=30)
+        for channel in channels:
+            await channel.close()
+        return samples
 
 
 def event_loop_runner():

@@ -12,7 +12,9 @@ multiplies them all):
 
 Every answer must be a success (streams: forecasts, after the first second's "insufficient
 history" statuses). Resident memory is sampled every second; its growth is measured from the end
-of the warm-up (the first 10 % of the run, at most 30 s) to the end. Prints a JSON summary.
+of the warm-up to the end. The warm-up is the first quarter of the run, at most 70 s: the
+``/v1/stats`` window keeps the last 60 s of samples by design, so memory rises for a minute before
+it can be flat. Prints a JSON summary, with the memory at every tenth of the run.
 """
 
 from __future__ import annotations
@@ -206,7 +208,7 @@ def run(minutes: float = 5.0, scale: float = 1.0) -> dict:
             metrics, "interact_requests_total", code="ok")
         open_streams = metric_sum(metrics, "interact_grpc_open_streams")
         code = server.stop()
-    warmup_s = min(30.0, 0.1 * duration_s)
+    warmup_s = min(70.0, 0.25 * duration_s)
     after_warmup = [rss for t, rss in soak.memory if t >= warmup_s]
     baseline = after_warmup[0] if after_warmup else soak.memory[0][1]
     final = soak.memory[-1][1]
@@ -222,6 +224,8 @@ def run(minutes: float = 5.0, scale: float = 1.0) -> dict:
         "latency_ms": {kind: percentiles(values, (50, 99)) for kind, values in sorted(soak.latency.items())},
         "rss_kb": {"start": soak.memory[0][1], "after_warmup": baseline, "end": final, "peak": peak},
         "rss_growth_after_warmup": round((final - baseline) / baseline, 4),
+        "warmup_s": warmup_s,
+        "rss_kb_by_tenth": [rss for _, rss in soak.memory[:: max(1, len(soak.memory) // 10)]],
         "open_streams_after": open_streams,
         "exit_code": code,
     }

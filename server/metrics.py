@@ -13,6 +13,8 @@
 - ``interact_model_reloads_total{model,result}``: model repository loads and unloads (``ok``, ``failed``,
   ``unloaded``), by explicit call or by watching the store.
 - ``interact_model_reload_duration_seconds``: how long a load (read, check, warm up) took.
+- ``interact_refusal_duration_seconds{protocol}``: from an inference request's arrival to its early
+  refusal (overload) being sent: what a refusal costs the server.
 
 Requests that fail before a model is known (a malformed body, an unknown model) are counted with
 ``model=""`` so that clients cannot grow the label space with made-up names.
@@ -121,6 +123,13 @@ class Metrics:
         )
         self.reloads = Counter(
             "interact_model_reloads", "Model repository loads and unloads by result", ["model", "result"], registry=r
+        )
+        self.refusal_duration = Histogram(
+            "interact_refusal_duration_seconds",
+            "Time from an inference request's arrival to its early refusal (overload) being sent",
+            ["protocol"],
+            buckets=(0.00005, 0.0001, 0.00025, 0.0005, 0.001, 0.0025, 0.005, 0.01, 0.025, 0.1),
+            registry=r,
         )
         self.reload_duration = Histogram(
             "interact_model_reload_duration_seconds",

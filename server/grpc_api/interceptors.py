@@ -316,9 +316,11 @@ class AdmissionInterceptor(grpc.aio.ServerInterceptor):
             if not admission.enter():
                 error = Overloaded(service.executor.retry_after_s)
                 info = request_context.current()
-                service.record_failure(error, "grpc", info.started if info is not None else time.monotonic())
+                arrived = info.started if info is not None else time.monotonic()
+                service.record_failure(error, "grpc", arrived)
                 if info is not None:
                     info.code = "overloaded"
+                service.metrics.refusal_duration.labels("grpc").observe(time.monotonic() - arrived)
                 await context.abort(*status_of(error))
             try:
                 return await behavior(request, context)

@@ -50,8 +50,10 @@ class AdmissionMiddleware:
                 gate.leave()
 
     async def _refuse(self, error: Overloaded, scope, receive, send) -> None:
-        self.service.record_failure(error, "http", time.monotonic())
         info = request_context.current()
+        arrived = info.started if info is not None else time.monotonic()
+        self.service.record_failure(error, "http", arrived)
         if info is not None:
             info.code = "overloaded"
         await error_response(error)(scope, receive, send)
+        self.service.metrics.refusal_duration.labels("http").observe(time.monotonic() - arrived)
