@@ -23,7 +23,8 @@ WORKERS, MAX_QUEUE = 1, 2
 
 @pytest.fixture(scope="module")
 def server():
-    env = {"INTERACT_WORKERS": str(WORKERS), "INTERACT_MAX_QUEUE": str(MAX_QUEUE)}
+    # one job per ONNX Runtime call: micro-batching would drain a burst faster than it can queue
+    env = {"INTERACT_WORKERS": str(WORKERS), "INTERACT_MAX_QUEUE": str(MAX_QUEUE), "INTERACT_BATCH_MAX_ROWS": "1"}
     with run_server(env=env) as srv:
         yield srv
 
