@@ -128,11 +128,15 @@ class Settings:
         default=None,
         metadata={
             "help": "inference requests in progress (received, and being parsed, queued, computed or answered) "
-            "over HTTP and gRPC together; more are refused at once (none: 2 x (workers + max_queue))"
+            "over HTTP and gRPC together; more are refused at once (none: workers + max_queue)"
         },
     )
     grpc_max_concurrent_rpcs: int | None = field(
-        default=None, metadata={"help": "gRPC calls handled at once; more are refused (none: no limit)"}
+        default=None,
+        metadata={
+            "help": "gRPC calls open at once, streams included; more are refused by gRPC itself, before any "
+            "work (none: max_streams + max_inflight + 16)"
+        },
     )
     http_max_header_bytes: int = field(
         default=64 * 1024, metadata={"help": "largest HTTP request line plus headers; more get 431"}
@@ -204,7 +208,15 @@ class Settings:
 
     @property
     def inflight_limit(self) -> int:
-        return 2 * (self.workers + self.max_queue) if self.max_inflight is None else self.max_inflight
+        # By default as many as the executor holds: when the event loop (parsing, answering) is the
+        # bottleneck rather than inference, more in progress would only lengthen every wait.
+        return self.workers + self.max_queue if self.max_inflight is None else self.max_inflight
+
+    @property
+    def grpc_concurrent_limit(self) -> int:
+        if self.grpc_max_concurrent_rpcs is not None:
+            return self.grpc_max_concurrent_rpcs
+        return self.max_streams + self.inflight_limit + 16  # 16: health checks, metadata, listings
 
     @property
     def grpc_max_receive(self) -> int:

@@ -96,10 +96,19 @@ def test_grpc_request_id_in_metadata_and_log(server):
     with grpc.insecure_channel(f"127.0.0.1:{server.grpc_port}") as channel:
         stub = pb_grpc.ForecastServiceStub(channel)
         _, call = stub.Forecast.with_call(grpc_request(), metadata=(("x-request-id", "grpc-call-7"),), timeout=10)
-        assert dict(call.initial_metadata())["x-request-id"] == "grpc-call-7"
+        assert dict(call.trailing_metadata())["x-request-id"] == "grpc-call-7"  # unary: with the status
         with pytest.raises(grpc.RpcError) as error:
             stub.Forecast(pb.ForecastRequest(), metadata=(("x-request-id", "grpc-bad-8"),), timeout=10)
-        assert dict(error.value.initial_metadata())["x-request-id"] == "grpc-bad-8"
+        trailing = dict(error.value.trailing_metadata())
+        assert trailing["x-request-id"] == "grpc-bad-8" and trailing["interact-field"] == "human_history"
+        with pytest.raises(grpc.RpcError) as error:  # not a protobuf at all
+            channel.unary_unary("/interact.v1.ForecastService/Forecast")(b"\xff\xff", timeout=10,
+                                                                         metadata=(("x-request-id", "grpc-junk-9"),))
+        assert dict(error.value.trailing_metadata())["x-request-id"] == "grpc-junk-9"
+        stream = stub.StreamForecast(iter([pb.StreamRequest()]), metadata=(("x-request-id", "grpc-stream-1"),),
+                                     timeout=10)
+        assert dict(stream.initial_metadata())["x-request-id"] == "grpc-stream-1"  # streams: with the first answer
+        list(stream)
     line = request_line(server, "grpc-call-7")
     assert (line["protocol"], line["status"], line["model"], line["version"]) == ("grpc", "OK", "interact", "1")
     assert line["method"] == "interact.v1.ForecastService/Forecast"

@@ -1,9 +1,11 @@
 """Server interceptors: the gRPC counterparts of the HTTP middlewares, wrapped around every method.
 
 ``RequestInterceptor`` (outermost) gives each call a request id (the client's ``x-request-id``
-metadata when it is a safe token, else fresh), sends it back as initial metadata, logs one line per
-call with ``access_log`` (and every call that failed on the server's side), opens a trace span
-when tracing is on, and guards two things grpc would otherwise answer badly:
+metadata when it is a safe token, else fresh) and sends it back: in the trailing metadata of a
+unary call (with its status, whatever the status; no extra message on the wire), in the initial
+metadata of a streaming one (its first answer). It logs one line per call with ``access_log`` (and
+every call that failed on the server's side), opens a trace span when tracing is on, and guards
+things grpc would otherwise answer badly:
 
 - a request that is not a valid protobuf message is INVALID_ARGUMENT ("request is not a valid
   ForecastRequest message"), not UNKNOWN with the parser's exception text;
@@ -96,21 +98,23 @@ def _valid_metadata(metadata):
 
 
 class _SafeContext:
-    """The servicer's view of the call's context, with every metadata value it sends made valid."""
+    """The servicer's view of the call's context: every metadata value it sends made valid, and the
+    request id kept in the trailing metadata whatever else the servicer puts there."""
 
-    __slots__ = ("_context",)
+    __slots__ = ("_context", "_trailing")
 
-    def __init__(self, context):
+    def __init__(self, context, trailing=()):
         self._context = context
+        self._trailing = tuple(trailing)
 
     def __getattr__(self, name):
         return getattr(self._context, name)
 
     async def abort(self, code, details="", trailing_metadata=()):
-        await self._context.abort(code, details, _valid_metadata(trailing_metadata))
+        await self._context.abort(code, details, _valid_metadata(trailing_metadata) + self._trailing)
 
     def set_trailing_metadata(self, metadata) -> None:
-        self._context.set_trailing_metadata(_valid_metadata(metadata))
+        self._context.set_trailing_metadata(_valid_metadata(metadata) + self._trailing)
 
     async def send_initial_metadata(self, metadata) -> None:
         await self._context.send_initial_metadata(_valid_metadata(metadata))
@@ -153,13 +157,14 @@ class RequestInterceptor(grpc.aio.ServerInterceptor):
         if kind in ("unary_unary", "stream_unary"):
 
             async def wrapped(request, context):
-                info, token, span = await begin(method, details, context)
+                info, token, span = await begin(method, details, context, streaming=False)
                 try:
                     if isinstance(request, _Malformed):
                         await reject(context)
                     if kind == "stream_unary":
                         request = _checked_stream(request, context, reject)
-                    return await behavior(request, _SafeContext(context))
+                    echo = ((request_context.HEADER, info.request_id),)
+                    return await behavior(request, _SafeContext(context, echo))
                 except BaseException as error:
                     await _internal_unless_handled(error, context, info)
                     raise
@@ -169,7 +174,7 @@ class RequestInterceptor(grpc.aio.ServerInterceptor):
         else:
 
             async def wrapped(request, context):
-                info, token, span = await begin(method, details, context)
+                info, token, span = await begin(method, details, context, streaming=True)
                 try:
                     if isinstance(request, _Malformed):
                         await reject(context)
@@ -193,7 +198,7 @@ class RequestInterceptor(grpc.aio.ServerInterceptor):
             response_serializer=handler.response_serializer,
         )
 
-    async def _begin(self, method: str, details, context):
+    async def _begin(self, method: str, details, context, *, streaming: bool):
         request_id = request_context.accept_request_id(_metadata(details, request_context.HEADER))
         info = RequestInfo(request_id, "grpc", method)
         token = request_context.begin(info)
@@ -204,8 +209,12 @@ class RequestInterceptor(grpc.aio.ServerInterceptor):
             span = self.tracer.start(
                 method, carrier, {"rpc.system": "grpc", "rpc.service": service, "rpc.method": name}, info
             )
+        echo = ((request_context.HEADER, request_id),)
+        if not streaming:
+            context.set_trailing_metadata(echo)  # sent with the status; kept by aborts (_SafeContext)
+            return info, token, span
         try:
-            await context.send_initial_metadata(((request_context.HEADER, request_id),))
+            await context.send_initial_metadata(echo)
         except Exception:  # the client is already gone; the call ends as cancelled
             pass
         return info, token, span

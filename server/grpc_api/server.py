@@ -81,7 +81,9 @@ class GrpcServer:
                 ("grpc.so_reuseport", 0),  # a port in use is an error, not a second listener
                 ("grpc.max_receive_message_length", settings.grpc_max_receive),
             ],
-            maximum_concurrent_rpcs=settings.grpc_max_concurrent_rpcs,
+            # Past this many open calls, gRPC refuses new ones (RESOURCE_EXHAUSTED) before any Python
+            # runs for them: under heavy overload the refusals must not cost what a call costs.
+            maximum_concurrent_rpcs=settings.grpc_concurrent_limit,
         )
         forecast_pb2_grpc.add_ForecastServiceServicer_to_server(self.forecast, self._server)
         grpc_predict_v2_pb2_grpc.add_GRPCInferenceServiceServicer_to_server(InferenceServicer(service), self._server)
