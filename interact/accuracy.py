@@ -156,38 +156,58 @@ def markdown(results: dict, raw: dict, seconds: float, command: str) -> str:
             lines.append(f"| {method} | " + " | ".join(fmt(subsets["all"][t], "fde_mm") for t in tasks) + " |")
         lines.append("")
     lines += observations(results)
+    lines += ["", "## Reading this table", "",
+              "At this budget (minutes of CPU per stage) every learned model stays within a few millimetres of "
+              "zero velocity: the forecasts have learned little beyond \"the person stays where they are\", so "
+              "none of the paper's observations can be confirmed or refuted here, although the conditional "
+              "model's differences point the paper's way in H-H. The checks above are conservative (the "
+              "standard errors of two methods on the same windows are combined as if independent); a paired "
+              "test per window, a longer budget (`configs/paper.toml`) and real CoMaD data are what would "
+              "settle them."]
     return "\n".join(lines) + "\n"
 
 
 def observations(results: dict) -> list[str]:
-    """The paper's claims, each checked against this table."""
-    def fde(setting, method, subset="all"):
-        return results[setting]["report"][method][subset]["all tasks"]["fde_mm"]
+    """The paper's claims, each checked against this table.
 
-    def check(claim: str, ok: bool, detail: str) -> str:
-        return f"- {'holds' if ok else 'does NOT hold'}: {claim} ({detail})"
+    A claim holds only where the difference is larger than twice its standard error (the two
+    methods' standard errors combined as if independent: conservative for the same test windows);
+    a smaller difference, either way, is reported as within noise, not as a finding.
+    """
+    def stat(setting, method):
+        s = results[setting]["report"][method]["all"]["all tasks"]
+        return s["fde_mm"], s["fde_mm_se"]
+
+    def check(claim: str, better: tuple, worse: list[tuple]) -> str:
+        (b, b_se), others = better, [stat(*w) for w in worse]
+        margins = [(o - b) / max(2 * (b_se ** 2 + o_se ** 2) ** 0.5, 1e-9) for o, o_se in others]
+        numbers = f"{b:.1f} vs " + " and ".join(f"{o:.1f}" for o, _ in others) + " mm"
+        if all(m > 1 for m in margins):
+            verdict = "holds"
+        elif any(m < -1 for m in margins):
+            verdict = "does NOT hold"
+        else:
+            verdict = "within noise (difference under 2 standard errors)"
+        return f"- {verdict}: {claim} ({numbers})"
 
     hh, hr = "H-H", "H-R"
     out = ["## The paper's observations, checked", ""]
     for setting in (hh, hr):
-        i, m, mh = fde(setting, "InteRACT"), fde(setting, "Marginal"), fde(setting, "Marginal + Hist")
-        out.append(check(f"O1 ({setting}): InteRACT beats Marginal and Marginal + Hist", i < m and i < mh,
-                         f"{i:.1f} vs {m:.1f} and {mh:.1f} mm"))
-    a, i = fde(hr, "InteRACT + Align"), fde(hr, "InteRACT")
-    out.append(check("O2: the alignment loss lowers H-R FDE further", a < i, f"{a:.1f} vs {i:.1f} mm"))
-    n, i = fde(hr, "InteRACT, no H-H pre-training"), fde(hr, "InteRACT")
-    out.append(check("O3: H-H pre-training is critical for the H-R transfer", i < n, f"{i:.1f} vs {n:.1f} mm"))
-    o = fde(hr, "Only FineTuned")
-    others = [fde(hr, k) for k in ("Marginal", "Marginal + Hist", "InteRACT", "InteRACT + Align")]
-    out.append(check("Only FineTuned is the worst learned model in H-R", o > max(others),
-                     f"{o:.1f} vs at most {max(others):.1f} mm"))
-    s, i = fde(hh, "InteRACT, no synthetic pre-training"), fde(hh, "InteRACT")
-    out.append(check("O4: synthetic two-person pre-training helps", i < s, f"{i:.1f} vs {s:.1f} mm"))
+        out.append(check(f"O1 ({setting}): InteRACT beats Marginal and Marginal + Hist", stat(setting, "InteRACT"),
+                         [(setting, "Marginal"), (setting, "Marginal + Hist")]))
+    out.append(check("O2: the alignment loss lowers H-R FDE further", stat(hr, "InteRACT + Align"),
+                     [(hr, "InteRACT")]))
+    out.append(check("O3: H-H pre-training is critical for the H-R transfer", stat(hr, "InteRACT"),
+                     [(hr, "InteRACT, no H-H pre-training")]))
+    out.append(check("Only FineTuned is the worst learned model in H-R",
+                     max((stat(hr, k) for k in ("Marginal", "Marginal + Hist", "InteRACT", "InteRACT + Align")),
+                         key=lambda v: v[0]), [(hr, "Only FineTuned")]))
+    out.append(check("O4: synthetic two-person pre-training helps", stat(hh, "InteRACT"),
+                     [(hh, "InteRACT, no synthetic pre-training")]))
     for setting in (hh, hr):
-        best_learned = fde(setting, "InteRACT + Align" if setting == hr else "InteRACT")
-        cv, zv = fde(setting, "constant velocity"), fde(setting, "zero velocity")
-        out.append(check(f"the conditional model beats both non-learned baselines ({setting})",
-                         best_learned < min(cv, zv), f"{best_learned:.1f} vs {zv:.1f} (zero) and {cv:.1f} (constant)"))
+        best = "InteRACT + Align" if setting == hr else "InteRACT"
+        out.append(check(f"the conditional model beats both non-learned baselines ({setting})", stat(setting, best),
+                         [(setting, "zero velocity"), (setting, "constant velocity")]))
     return out
 
 
