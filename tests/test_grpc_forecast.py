@@ -179,7 +179,7 @@ def test_unknown_model_is_not_found(stub, comad_window):
 
 def test_full_queue_is_resource_exhausted(server, comad_window):
     request = grpc_request(*scene(comad_window, k=256))
-    concurrent = 6 * (WORKERS + MAX_QUEUE)
+    concurrent = 20 * (WORKERS + MAX_QUEUE)
 
     async def burst():
         async with grpc.aio.insecure_channel(f"127.0.0.1:{server.grpc_port}") as ch:

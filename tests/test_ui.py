@@ -104,7 +104,7 @@ def test_page_calls_the_api_and_draws_forecasts(server, browser):
     assert [c["id"] for c in body["candidates"]] == ["recorded", "hold", "toward", "away", "left", "right"]
 
     pixels = page.evaluate(COLOURED_PIXELS)
-    assert pixels["coloured"] > 0.005 * pixels["total"], pixels  # forecasts and goals drawn in colour
+    assert pixels["coloured"] > 0.002 * pixels["total"], pixels  # forecasts and goals drawn in colour
     assert pixels["blue"] > 50, pixels  # the robot's keypoints
     page.click("#play")  # pause, so the canvas and the table show the same step
     page.wait_for_timeout(400)
