@@ -80,6 +80,9 @@ class GrpcServer:
             options=[
                 ("grpc.so_reuseport", 0),  # a port in use is an error, not a second listener
                 ("grpc.max_receive_message_length", settings.grpc_max_receive),
+                # HTTP/2's own bound per connection: calls past it wait in the client, not in the
+                # server's memory (the Python server takes calls one by one from gRPC's queue).
+                ("grpc.max_concurrent_streams", settings.grpc_concurrent_limit),
             ],
             # Past this many open calls, gRPC refuses new ones (RESOURCE_EXHAUSTED) before any Python
             # runs for them: under heavy overload the refusals must not cost what a call costs.
