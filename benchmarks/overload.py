@@ -96,7 +96,9 @@ def run(factor: float = 3.0, duration_s: float = 10.0, k: int = 64, workers: int
     over = summary(samples)
     recovery = summary(recovery_samples)
     first = recovery_samples[0] if recovery_samples else None
-    expected = ("200", "503 overloaded", "0 ClientSaturated")  # the last: the generator's own limit, no request
+    # "503 refused_stream": gRPC's HTTP/2 refused the call; "0 ClientSaturated": the generator's own
+    # connection limit (no request was sent)
+    expected = ("200", "503 overloaded", "503 refused_stream", "0 ClientSaturated")
     unexpected = {key: n for key, n in over["by_status"].items() if key not in expected}
     return {
         "settings": {"protocol": protocol, "k": k, "workers": workers, "max_queue": max_queue, "factor": factor,

@@ -522,6 +522,9 @@ class GrpcLoad:
         except grpc.aio.AioRpcError as error:
             if error.code() is grpc.StatusCode.RESOURCE_EXHAUSTED:
                 samples.append(Sample(scheduled, sent, time.perf_counter(), 503, "overloaded"))
+            elif error.code() is grpc.StatusCode.UNAVAILABLE and "RST_STREAM" in (error.details() or ""):
+                # HTTP/2 refused the stream (past the server's max_concurrent_streams): a refusal too
+                samples.append(Sample(scheduled, sent, time.perf_counter(), 503, "refused_stream"))
             else:
                 samples.append(Sample(scheduled, sent, time.perf_counter(), 0, error.code().name))
 
