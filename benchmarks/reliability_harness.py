@@ -390,6 +390,13 @@ class HttpPool:
         self.idle: list[tuple[RawHttp, float]] = []
         self.open = 0
 
+    async def prewarm(self, n: int) -> None:
+        """Open ``n`` connections now, so that a load run measures requests, not a storm of connects."""
+        opened = await asyncio.gather(*(RawHttp.open(self.port) for _ in range(min(n, self.limit - self.open))))
+        now = time.monotonic()
+        self.idle.extend((conn, now) for conn in opened)
+        self.open += len(opened)
+
     def _reusable(self) -> RawHttp | None:
         now = time.monotonic()
         while self.idle:
@@ -473,9 +480,12 @@ async def closed_loop(port: int, request: bytes, concurrency: int, duration_s: f
     return samples
 
 
-async def open_loop(port: int, request: bytes, rate_hz: float, duration_s: float, max_connections: int = 512) -> list[Sample]:
-    """Requests sent at ``rate_hz`` whatever the answers (as many connections as that takes)."""
+async def open_loop(port: int, request: bytes, rate_hz: float, duration_s: float, max_connections: int = 512,
+                    prewarm: int = 256) -> list[Sample]:
+    """Requests sent at ``rate_hz`` whatever the answers (as many connections as that takes; the
+    first ``prewarm`` are opened before the clock starts, as a fleet of long-lived clients would)."""
     pool = HttpPool(port, limit=max_connections)
+    await pool.prewarm(prewarm)
     samples: list[Sample] = []
     tasks = set()
     start = time.perf_counter()
