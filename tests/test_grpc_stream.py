@@ -116,7 +116,9 @@ def test_stream_of_the_snapshot_matches_unary_forecasts(server, episode):
 
     forecasts = codes[Code.STREAM_STATUS_OK]
     indices = [r.message_index for r in forecasts]
-    assert indices == sorted(set(indices)) and indices[0] == 112 and indices[-1] == len(times) - 1
+    # sent as fast as possible, so the server may skip to newer observations (latest wins), even the
+    # first one due; the newest is always answered
+    assert indices == sorted(set(indices)) and indices[0] >= 112 and indices[-1] == len(times) - 1
     # Every due observation was either forecast or superseded by a newer one (latest wins).
     assert len(forecasts) + sum(r.skipped for r in forecasts) == len(times) - 112
 
