@@ -81,6 +81,7 @@ def fuzz(base_url: str, examples: int, modes=("positive", "negative"), seed: int
     from hypothesis import HealthCheck, Phase, Verbosity, given, settings
     from hypothesis import seed as hypothesis_seed
     from hypothesis.errors import Unsatisfiable
+    from schemathesis.core.failures import FailureGroup  # an exception group, not an Exception
     from schemathesis import GenerationMode
 
     schema = schemathesis.openapi.from_url(base_url + "/openapi.json", headers=headers or {})
@@ -130,7 +131,7 @@ def fuzz(base_url: str, examples: int, modes=("positive", "negative"), seed: int
                     fail("Server error", response.text)
                 try:
                     case.validate_response(response, checks=checks, headers=headers)
-                except (Exception, BaseExceptionGroup) as error:  # a FailureGroup: keep it, go on
+                except (Exception, FailureGroup) as error:  # keep it, go on
                     for failure in getattr(error, "exceptions", [error]):
                         fail(getattr(failure, "title", type(failure).__name__), str(getattr(failure, "message", failure)))
 

@@ -168,6 +168,26 @@ def test_requests_in_progress_bound(server):
     assert all(r.json()["code"] == "overloaded" for r in responses if r.status_code == 503)
 
 
+def test_open_grpc_calls_are_bounded_by_grpc_itself(server):
+    # max_streams 2 + max_inflight 2 + 16: past 20 open calls gRPC refuses before any of our code runs
+    from benchmarks.reliability_harness import grpc_forecast_request
+
+    async def burst():
+        async with grpc.aio.insecure_channel(f"127.0.0.1:{server.grpc_port}") as channel:
+            stub = pb_grpc.ForecastServiceStub(channel)
+            request = grpc_forecast_request(16)
+            return await asyncio.gather(*(stub.Forecast(request, timeout=20) for _ in range(100)),
+                                        return_exceptions=True)
+
+    results = asyncio.run(burst())
+    outcomes = {"OK" if not isinstance(r, grpc.aio.AioRpcError) else r.code().name for r in results}
+    assert outcomes <= {"OK", "RESOURCE_EXHAUSTED", "UNAVAILABLE"}, outcomes
+    assert "OK" in outcomes and outcomes - {"OK"}
+    for r in results:
+        if isinstance(r, grpc.aio.AioRpcError) and r.code() is grpc.StatusCode.UNAVAILABLE:
+            assert "RST_STREAM" in r.details()  # HTTP/2 refused the stream: nothing was started
+
+
 def test_grpc_message_size_follows_the_body_limit(server):
     with grpc.insecure_channel(f"127.0.0.1:{server.grpc_port}") as channel:
         big = pb.ForecastRequest(candidates=[pb.Candidate(id="x" * 1000)] * 300)
