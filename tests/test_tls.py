@@ -9,6 +9,7 @@ from __future__ import annotations
 import datetime as dt
 import ipaddress
 import ssl
+import time
 import subprocess
 import sys
 from dataclasses import dataclass
@@ -109,12 +110,18 @@ def _client_context(pki: Pki, cert: Path | None = None, key: Path | None = None)
     return context
 
 
-def _grpc_health(port: int, credentials: grpc.ChannelCredentials | None) -> int:
+def _grpc_health(port: int, credentials: grpc.ChannelCredentials | None, settle_s: float = 10.0) -> int:
+    """The gRPC health status, waiting up to ``settle_s`` for SERVING (warm-up may still be running)."""
     target = f"127.0.0.1:{port}"
     channel = grpc.secure_channel(target, credentials) if credentials else grpc.insecure_channel(target)
     with channel:
         stub = health_pb2_grpc.HealthStub(channel)
-        return stub.Check(health_pb2.HealthCheckRequest(), timeout=5).status
+        end = time.monotonic() + settle_s
+        while True:
+            status = stub.Check(health_pb2.HealthCheckRequest(), timeout=5).status
+            if status == health_pb2.HealthCheckResponse.SERVING or time.monotonic() > end:
+                return status
+            time.sleep(0.05)
 
 
 def _grpc_refused(port: int, credentials) -> grpc.StatusCode:
