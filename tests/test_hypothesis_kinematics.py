@@ -93,11 +93,9 @@ def test_base_transform(pose):
     assert np.allclose(rotation @ rotation.T, np.eye(3), atol=1e-6)
 
 
-@pytest.mark.xfail(strict=True, raises=OverflowError,
-                   reason="franka._as_float_array does not catch OverflowError (ints past float range); "
-                          "the request validators refuse such values before they reach the kinematics")
 def test_integers_past_float_range_directly(arm):
-    arm.keypoints_from_joints([10**400] * 7)
+    with pytest.raises(InvalidInput, match="float range"):
+        arm.keypoints_from_joints([10**400] * 7)
 
 
 def test_integers_past_float_range_through_the_service_are_refused():

@@ -86,6 +86,8 @@ def _row_field(field: str, row: int | None) -> str:
 def _as_float_array(value, field: str) -> np.ndarray:
     try:
         array = np.asarray(value, dtype=np.float64)
+    except OverflowError:
+        raise InvalidInput(field, "a number is beyond the float range") from None
     except (TypeError, ValueError):
         raise InvalidInput(field, "must be an array of numbers") from None
     return array
