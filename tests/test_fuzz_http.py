@@ -34,7 +34,11 @@ def test_every_answer_matches_the_schema():
     assert summary["server_5xx_in_log"] == 0 and summary["exit_code"] == 0
     forecast = summary["operations"]["POST /v1/forecast"]
     assert forecast.get("200") and forecast.get("422"), forecast  # both accepted and refused bodies reached
-    assert not any(status.startswith("5") for op in summary["operations"].values() for status in op)
+    # 503 and 504 are documented refusals that fuzzed input can earn (a deadline shorter than the
+    # compute, a burst past the queue); any other 5xx would be a server fault
+    faults = {status for op in summary["operations"].values() for status in op
+              if status.startswith("5") and status not in ("503", "504")}
+    assert not faults, summary["operations"]
 
 
 def test_with_authentication_on():
