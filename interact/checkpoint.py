@@ -36,6 +36,7 @@ def load_state(path: Path) -> dict:
 
 def load_checkpoint(path: Path) -> tuple[InteRACT, dict]:
     state = load_state(path)
-    model = InteRACT(ModelConfig(**state["config"]))
+    # checkpoints written before heading normalisation existed were trained without it
+    model = InteRACT(ModelConfig(**{"heading": False, **state["config"]}))
     model.load_state_dict(state["model"])
     return model.eval(), dict(state.get("info", {}))

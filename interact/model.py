@@ -49,6 +49,7 @@ class ModelConfig:
     d_v: int = 64
     dropout: float = 0.2
     attn_dropout: float = 0.1
+    heading: bool = True  # turn each scene to the person's facing before encoding (see InteRACT.frame)
     history: int = C.HISTORY_FRAMES
     horizon: int = C.HORIZON_FRAMES
 
@@ -205,12 +206,40 @@ class InteRACT(nn.Module):
         hands = last[:, list(C.PARTNER_JOINT_INDICES)]  # [B, 2, 3]
         return last.reshape(-1, 1, C.HUMAN_DIM), hands.reshape(-1, 1, C.OTHER_DIM)
 
+    def frame(self, human_history: torch.Tensor) -> torch.Tensor:
+        """The rotation [B, 3, 3] about the vertical that turns the person to face one fixed way.
+
+        Heading comes from the last observed shoulder line (left minus right, in the ground plane).
+        People do the same things facing north or east; without this the model would have to learn
+        every heading from data. With ``heading`` off (the paper's model), the identity.
+        """
+        B = human_history.shape[0]
+        if not self.cfg.heading:
+            return torch.eye(3, dtype=human_history.dtype, device=human_history.device).expand(B, 3, 3)
+        last = human_history[:, -1]  # [B, 9, 3]
+        d = last[:, 1, :2] - last[:, 2, :2]  # [B, 2], LShoulderBack - RShoulderBack
+        n = d.norm(dim=-1)
+        ok = n > 1e-6
+        c = torch.where(ok, d[:, 0] / n.clamp_min(1e-6), torch.ones_like(n))
+        s = torch.where(ok, d[:, 1] / n.clamp_min(1e-6), torch.zeros_like(n))
+        zero, one = torch.zeros_like(c), torch.ones_like(c)
+        # rows: the shoulder line maps to +y (left), so the person faces +x
+        rows = [torch.stack([s, -c, zero], -1), torch.stack([c, s, zero], -1), torch.stack([zero, zero, one], -1)]
+        return torch.stack(rows, 1)  # [B, 3, 3]
+
+    @staticmethod
+    def turn(x: torch.Tensor, R: torch.Tensor) -> torch.Tensor:
+        """Apply R [B, 3, 3] to every point of x [B, ..., 3*n] (xyz triples on the last axis)."""
+        shape = x.shape
+        return (x.reshape(shape[0], -1, 3) @ R.transpose(1, 2)).reshape(shape)
+
     def encode(self, human_history, other_history, partner: str = "robot") -> torch.Tensor:
         """Encode one scene: the memory the decoder reads, [B, (T-1) + T (+ T), D]."""
         cfg = self.cfg
         B, T = human_history.shape[:2]
         h_off, o_off = self.offsets(human_history)
-        h = human_history.reshape(B, T, C.HUMAN_DIM) - h_off  # [B, T, 27]
+        R = self.frame(human_history)  # [B, 3, 3]
+        h = self.turn(human_history.reshape(B, T, C.HUMAN_DIM) - h_off, R)  # [B, T, 27]
         vel = (h[:, 1:] - h[:, :-1]) * C.RATE_HZ  # [B, T-1, 27], m/s: O(1) next to the positions
 
         # local encoder: the person's frame-to-frame motion, DCT along time
@@ -226,7 +255,7 @@ class InteRACT(nn.Module):
         g = g + torch.exp(-h.norm(dim=-1, keepdim=True))
         tokens = [g]
         if cfg.uses_partner_history:
-            o = other_history.reshape(B, T, C.OTHER_DIM) - o_off  # [B, T, 6]
+            o = self.turn(other_history.reshape(B, T, C.OTHER_DIM) - o_off, R)  # [B, T, 6]
             go = self.embed_history(self.dct_hist @ o, partner) + self.pos[:T]  # [B, T, D]
             o_last = o[:, -1:]
             go = go + torch.exp(-(o - o_last).norm(dim=-1, keepdim=True))
@@ -240,9 +269,10 @@ class InteRACT(nn.Module):
         """Decode one forecast per query token: [B, K, F, 9, 3] in world coordinates."""
         B = human_history.shape[0]
         h_off, o_off = self.offsets(human_history)
+        R = self.frame(human_history)  # [B, 3, 3]
         if self.cfg.uses_candidates:
             K = candidates.shape[1]
-            a = candidates.reshape(B, K, C.OTHER_DIM) - o_off  # [B, K, 6]
+            a = self.turn(candidates.reshape(B, K, C.OTHER_DIM) - o_off, R)  # [B, K, 6]
         else:
             a = torch.zeros(B, 1, C.OTHER_DIM, dtype=memory.dtype, device=memory.device)
         q = self.embed_future(a, partner)  # [B, K, D]
@@ -252,6 +282,7 @@ class InteRACT(nn.Module):
         z = self.head_time(z.unsqueeze(-1)).transpose(-1, -2)  # [B, K, F, D]
         coeffs = self.head_out(z)  # [B, K, F, 27], DCT coefficients of per-frame velocities (m/s)
         disp = (self.idct_future @ coeffs) / C.RATE_HZ  # [B, K, F, 27], metres per frame
+        disp = self.turn(disp, R.transpose(1, 2))  # back to the world's heading
         future = torch.cumsum(disp, dim=2) + h_off.unsqueeze(1)  # [B, K, F, 27]
         return future.reshape(B, -1, self.cfg.horizon, C.N_JOINTS, 3)
 

@@ -167,7 +167,7 @@ class TrainStep(torch.nn.Module):
 
         The tele-operator stands elsewhere, so their wrist and hand are first moved into the scene
         by the translation that puts their centroid over the window on the robot keypoints'
-        centroid; then both are offset by the scene origin exactly as the model offsets its inputs.
+        centroid; then both are offset and turned into the scene's frame exactly as the model does its inputs.
         """
         m = self.model
         mask = batch["has_teleop"]
@@ -177,9 +177,11 @@ class TrainStep(torch.nn.Module):
         robot = batch["other"][mask]  # [M, 30, 2, 3]
         teleop = batch["teleop"][mask]
         teleop = teleop - teleop.mean((1, 2), keepdim=True) + robot.mean((1, 2), keepdim=True)
-        _, origin = m.offsets(batch["human"][mask][:, :T])  # [M, 1, 6]
-        s_r = robot.reshape(*robot.shape[:2], C.OTHER_DIM) - origin  # [M, 30, 6]
-        s_h = teleop.reshape(*teleop.shape[:2], C.OTHER_DIM) - origin
+        history = batch["human"][mask][:, :T]
+        _, origin = m.offsets(history)  # [M, 1, 6]
+        R = m.frame(history)  # [M, 3, 3]
+        s_r = m.turn(robot.reshape(*robot.shape[:2], C.OTHER_DIM) - origin, R)  # [M, 30, 6]
+        s_h = m.turn(teleop.reshape(*teleop.shape[:2], C.OTHER_DIM) - origin, R)
         hist = 1 - F.cosine_similarity(m.embed_history(s_r, "robot"), m.embed_history(s_h, "human"), dim=-1)
         fut = 1 - F.cosine_similarity(m.embed_future(s_r, "robot"), m.embed_future(s_h, "human"), dim=-1)
         return hist.mean(), fut.mean()
@@ -204,7 +206,10 @@ def train_stage(model: InteRACT, stage: StageConfig, windows, out_dir: Path, see
     """Train ``model`` in place on ``windows`` for one stage; resumes from the stage's last epoch."""
     rank, size = world()
     out_dir = Path(out_dir)
-    opt = torch.optim.Adam(model.parameters(), lr=stage.lr, weight_decay=stage.weight_decay)
+    # decoupled decay (AdamW): with Adam's L2 form the decay term is rescaled by the adaptive step, and
+    # while the zero-initialised head passes no gradient back it would shrink every weight at the full
+    # learning rate
+    opt = torch.optim.AdamW(model.parameters(), lr=stage.lr, weight_decay=stage.weight_decay)
     sched = torch.optim.lr_scheduler.MultiStepLR(opt, milestones=stage.milestones, gamma=stage.gamma)
     start_epoch = 0
     resume = out_dir / f"{stage.name}.last.pt"

@@ -77,6 +77,35 @@ def test_translation_equivariance():
     assert torch.allclose(y + shift, y_shift, atol=1e-4)
 
 
+def _turn(x, theta):
+    c, s = torch.cos(torch.tensor(theta)), torch.sin(torch.tensor(theta))
+    R = torch.tensor([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+    return x @ R.T
+
+
+@pytest.mark.parametrize("variant", ["interact", "marginal", "marginal_hist"])
+def test_heading_equivariance(variant):
+    """Turning the whole scene about the vertical turns the forecast with it: the person's facing is
+    normalised inside, so no heading has to be learned from data."""
+    m = model(variant=variant)
+    h, r, c = scene()
+    with torch.no_grad():
+        y = m(h, r, c)
+        for theta in (0.4, 2.0, -2.9):
+            y_turned = m(_turn(h, theta), _turn(r, theta), _turn(c, theta))
+            assert torch.allclose(_turn(y, theta), y_turned, atol=1e-4)
+
+
+def test_heading_off_is_the_papers_model():
+    """With ``heading`` off the forecast depends on the world's heading (the published model)."""
+    m = model(heading=False)
+    h, r, c = scene()
+    with torch.no_grad():
+        y = m(h, r, c)
+        y_turned = m(_turn(h, 1.0), _turn(r, 1.0), _turn(c, 1.0))
+    assert not torch.allclose(_turn(y, 1.0), y_turned, atol=1e-3)
+
+
 def test_untrained_model_forecasts_zero_velocity():
     """Outputs are displacements summed from the last observed pose; they start at zero."""
     m = InteRACT(ModelConfig(**SMALL)).eval()

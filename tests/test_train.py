@@ -80,6 +80,22 @@ def test_training_reduces_the_loss(tiny, sources, tmp_path):
     assert last < 0.6 * first, (first, last)
 
 
+def test_weight_decay_does_not_wipe_out_the_network(tiny, sources, tmp_path):
+    """The output head starts at zero, so at first no gradient reaches the encoders; regularisation
+    must then leave them alone (decoupled decay), not shrink them at the learning rate."""
+    from interact.model import InteRACT
+    from interact.train import train_stage
+
+    torch.manual_seed(0)
+    model = InteRACT(tiny.model)
+    before = model.embed_local.weight.detach().norm().item()
+    stage = StageConfig(name="wd", data="hh", partner="human", epochs=1, lr=1e-2, weight_decay=0.1,
+                        batch_size=16, max_windows=16 * 25, milestones=[10])
+    train_stage(model, stage, sources["hh"], tmp_path, seed=0, progress=False)
+    after = model.embed_local.weight.detach().norm().item()
+    assert after > 0.7 * before, (before, after)
+
+
 def test_resume_continues_from_the_last_epoch(tiny, sources, tmp_path):
     stage = StageConfig(name="s", data="hh", partner="human", epochs=1, batch_size=64, max_windows=64)
     run(replace(tiny, stages=[stage]), tmp_path, sources=sources, progress=False)
