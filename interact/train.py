@@ -259,6 +259,19 @@ def train_stage(model: InteRACT, stage: StageConfig, windows, out_dir: Path, see
     return model
 
 
+def _check_same_run(path: Path, cfg: RunConfig) -> None:
+    """Finished stages are reused on a rerun (resume); refuse if they were trained on another model or
+    other data, rather than silently mixing two runs. Stage budgets may change (train longer)."""
+    if not path.exists():
+        return
+    before = json.loads(path.read_text())
+    now = json.loads(json.dumps(cfg.to_dict()))
+    for key in ("model", "data"):
+        if before.get(key) != now[key]:
+            raise ValueError(f"{path.parent} holds a run with another {key!r} config "
+                             f"({before.get(key)} vs {now[key]}); remove it or train into another folder")
+
+
 def _progress(total: int, desc: str, enabled: bool):
     if not enabled:
         return None
@@ -297,6 +310,7 @@ def run(cfg: RunConfig, out_dir: Path, sources=None, progress: bool = True) -> d
         with open(log_path, "a") as f:
             f.write(json.dumps(record) + "\n")
 
+    _check_same_run(out_dir / "config.json", cfg)
     if rank == 0:
         (out_dir / "config.json").write_text(json.dumps(cfg.to_dict(), indent=2))
     finals: dict[str, Path] = {}

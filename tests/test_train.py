@@ -106,6 +106,15 @@ def test_resume_continues_from_the_last_epoch(tiny, sources, tmp_path):
     assert sorted(set(epochs)) == [0, 1] and epochs.count(0) == epochs.count(1)
 
 
+def test_a_rerun_with_another_model_is_refused(tiny, sources, tmp_path):
+    """Reusing finished stages of a run with another architecture would mix two models."""
+    stage = StageConfig(name="s", data="hh", partner="human", epochs=1, batch_size=64, max_windows=64)
+    run(replace(tiny, stages=[stage]), tmp_path, sources=sources, progress=False)
+    wider = replace(tiny, model=replace(tiny.model, d_model=tiny.model.d_model * 2), stages=[stage])
+    with pytest.raises(ValueError, match="another 'model' config"):
+        run(wider, tmp_path, sources=sources, progress=False)
+
+
 def test_alignment_loss_pulls_paired_embeddings_together(tiny, sources):
     torch.manual_seed(0)
     from interact.model import InteRACT
@@ -153,6 +162,7 @@ def test_two_process_data_parallel_agree(tmp_path, tiny):
         "dist.all_gather(gathered, w)\n"
         "if dist.get_rank() == 0:\n"
         "    print('MAXDIFF', float((gathered[0] - gathered[1]).abs().max()), 'NORM', float(w.norm()))\n"
+        "    torch.save(w, sys.argv[2] + '/weights.pt')\n"
         "dist.destroy_process_group()\n"
     )
     env = {**os.environ, "OMP_NUM_THREADS": "1", "PYTHONPATH": str(REPO)}
@@ -170,4 +180,5 @@ def test_two_process_data_parallel_agree(tmp_path, tiny):
 
     torch.manual_seed(tiny.seed)
     init = torch.cat([p.detach().flatten() for p in InteRACT(tiny.model).parameters()])
-    assert abs(float(init.norm()) - norm) > 1e-4
+    final = torch.load(tmp_path / "run" / "weights.pt")
+    assert float((final - init).abs().max()) > 1e-4  # a few Adam steps of about the learning rate
