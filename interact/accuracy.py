@@ -25,7 +25,8 @@ import numpy as np
 
 from interact.checkpoint import load_checkpoint
 from interact.datasets import DataOptions, build_sources
-from interact.evaluate import predict, table
+from interact.evaluate import T, predict, table
+from interact.metrics import constant_velocity, per_window_errors, zero_velocity
 from interact.train import RunConfig, StageConfig, run
 
 # (label, run, stage) of every model in each table, in display order
@@ -109,24 +110,28 @@ def train_all(raw: dict, out: Path, progress: bool = True) -> dict[str, dict[str
     return dict(_train_variant(job) for job in jobs)
 
 
-def evaluate_all(finals, raw: dict) -> dict:
+def evaluate_all(finals, raw: dict) -> tuple[dict, dict]:
+    """The report per setting, and each method's per-window FDE [N] (mm) for paired comparisons."""
     tests = build_sources(raw["data"], {"hh_test", "hr_test"}, seed=raw.get("seed", 0))
-    results = {}
+    results, fde = {}, {}
     for setting, rows, partner in (("H-H", HH_ROWS, "human"), ("H-R", HR_ROWS, "robot")):
         windows = tests["hh_test" if setting == "H-H" else "hr_test"]
+        history, truth = np.asarray(windows.human[:, :T]), np.asarray(windows.human[:, T:])
         preds = {}
         for label, variant, stage in rows:
             model, _ = load_checkpoint(finals[variant][stage])
             preds[label] = predict(model, windows, partner)
         results[setting] = {"report": table(preds, windows), "windows": len(windows.human)}
-    return results
+        every = {"zero velocity": zero_velocity(history), "constant velocity": constant_velocity(history), **preds}
+        fde[setting] = {name: per_window_errors(p, truth)["fde_mm"] for name, p in every.items()}
+    return results, fde
 
 
 def fmt(s: dict, key: str) -> str:
     return f"{s[key]:.1f} ± {s[key + '_se']:.1f}" if np.isfinite(s[key]) else "–"
 
 
-def markdown(results: dict, raw: dict, seconds: float, command: str) -> str:
+def markdown(results: dict, fde: dict, raw: dict, seconds: float, command: str) -> str:
     opts = DataOptions.from_dict(raw["data"])
     lines = [
         "# Accuracy: the paper's observations on the generated data",
@@ -155,39 +160,53 @@ def markdown(results: dict, raw: dict, seconds: float, command: str) -> str:
         for method, subsets in report.items():
             lines.append(f"| {method} | " + " | ".join(fmt(subsets["all"][t], "fde_mm") for t in tasks) + " |")
         lines.append("")
-    lines += observations(results)
-    lines += ["", "## Reading this table", "",
-              "At this budget (minutes of CPU per stage) every learned model stays within a few millimetres of "
-              "zero velocity: the forecasts have learned little beyond \"the person stays where they are\", so "
-              "none of the paper's observations can be confirmed or refuted here, although the conditional "
-              "model's differences point the paper's way in H-H. The checks above are conservative (the "
-              "standard errors of two methods on the same windows are combined as if independent); a paired "
-              "test per window, a longer budget (`configs/paper.toml`) and real CoMaD data are what would "
-              "settle them."]
+    lines += observations(results, fde)
+    lines += ["", "## Reading this table", ""] + reading(results)
     return "\n".join(lines) + "\n"
 
 
-def observations(results: dict) -> list[str]:
+def reading(results: dict) -> list[str]:
+    """What the table says in words: how far the best model is from the non-learned baselines."""
+    out = []
+    for setting, best in (("H-H", "InteRACT"), ("H-R", "InteRACT + Align")):
+        rows = results[setting]["report"]
+        b, z = rows[best]["all"]["all tasks"]["fde_mm"], rows["zero velocity"]["all"]["all tasks"]["fde_mm"]
+        bm, zm = rows[best]["moving"]["all tasks"]["fde_mm"], rows["zero velocity"]["moving"]["all tasks"]["fde_mm"]
+        out.append(f"- {setting}: {best} forecasts {100 * (1 - b / z):.0f}% lower FDE than zero velocity on all "
+                   f"windows ({b:.1f} vs {z:.1f} mm), {100 * (1 - bm / zm):.0f}% on moving ones "
+                   f"({bm:.1f} vs {zm:.1f} mm).")
+    out.append("- The data are generated stand-ins (see the Data line above), not CoMaD: they say whether the "
+               "pipeline reproduces the paper's effects where the effects exist by construction, not what the "
+               "numbers on CoMaD would be. `configs/paper.toml` has the paper's full schedule.")
+    return out
+
+
+def observations(results: dict, fde: dict) -> list[str]:
     """The paper's claims, each checked against this table.
 
-    A claim holds only where the difference is larger than twice its standard error (the two
-    methods' standard errors combined as if independent: conservative for the same test windows);
-    a smaller difference, either way, is reported as within noise, not as a finding.
+    Methods are compared on the same test windows, so the test is paired: a claim holds where the
+    mean per-window FDE difference is larger than twice its standard error, fails where it is that
+    much the other way, and is reported as within noise otherwise.
     """
     def stat(setting, method):
         s = results[setting]["report"][method]["all"]["all tasks"]
-        return s["fde_mm"], s["fde_mm_se"]
+        return setting, method, s["fde_mm"]
 
     def check(claim: str, better: tuple, worse: list[tuple]) -> str:
-        (b, b_se), others = better, [stat(*w) for w in worse]
-        margins = [(o - b) / max(2 * (b_se ** 2 + o_se ** 2) ** 0.5, 1e-9) for o, o_se in others]
-        numbers = f"{b:.1f} vs " + " and ".join(f"{o:.1f}" for o, _ in others) + " mm"
+        setting, method, b = better
+        others = [stat(*w) for w in worse]
+        margins = []
+        for _, other, _ in others:
+            d = fde[setting][other] - fde[setting][method]  # [N], positive: ``better`` is better
+            se = d.std(ddof=1) / np.sqrt(len(d))
+            margins.append(d.mean() / max(2 * se, 1e-9))
+        numbers = f"{b:.1f} vs " + " and ".join(f"{o:.1f}" for _, _, o in others) + " mm"
         if all(m > 1 for m in margins):
             verdict = "holds"
         elif any(m < -1 for m in margins):
             verdict = "does NOT hold"
         else:
-            verdict = "within noise (difference under 2 standard errors)"
+            verdict = "within noise (paired difference under 2 standard errors)"
         return f"- {verdict}: {claim} ({numbers})"
 
     hh, hr = "H-H", "H-R"
@@ -201,7 +220,7 @@ def observations(results: dict) -> list[str]:
                      [(hr, "InteRACT, no H-H pre-training")]))
     out.append(check("Only FineTuned is the worst learned model in H-R",
                      max((stat(hr, k) for k in ("Marginal", "Marginal + Hist", "InteRACT", "InteRACT + Align")),
-                         key=lambda v: v[0]), [(hr, "Only FineTuned")]))
+                         key=lambda v: v[2]), [(hr, "Only FineTuned")]))
     out.append(check("O4: synthetic two-person pre-training helps", stat(hh, "InteRACT"),
                      [(hh, "InteRACT, no synthetic pre-training")]))
     for setting in (hh, hr):
@@ -241,12 +260,12 @@ def main(out: Path, config: Path, quick: bool = False) -> int:
     raw = load_config(config, quick)
     runs = Path(raw.get("runs_dir", "runs/accuracy" + ("-quick" if quick else "")))
     finals = train_all(raw, runs)
-    results = evaluate_all(finals, raw)
+    results, fde = evaluate_all(finals, raw)
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     stem = "accuracy-quick" if quick else "accuracy"
     command = "make accuracy" if not quick else "python -m interact.cli accuracy --quick"
-    (out / f"{stem}.md").write_text(markdown(results, raw, time.perf_counter() - t0, command))
+    (out / f"{stem}.md").write_text(markdown(results, fde, raw, time.perf_counter() - t0, command))
     (out / f"{stem}.json").write_text(json.dumps(results, indent=1) + "\n")
     plot(results, out / f"{stem}.png")
     print(out / f"{stem}.md")
