@@ -8,6 +8,7 @@ Protocol-free and pure numpy: the gRPC layer maps the rejections below onto its 
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 from typing import Generic, TypeVar
 
@@ -22,7 +23,7 @@ TIME_EPS_S = 1e-9
 
 def tolerance(t: float) -> float:
     """How close two times near ``t`` may be and still count as equal: rounding grows with the epoch."""
-    return max(TIME_EPS_S, 8.0 * float(np.spacing(abs(t))))
+    return max(TIME_EPS_S, 8.0 * math.ulp(float(t)))
 
 
 class Rejected(Exception):
@@ -141,7 +142,7 @@ class History:
             raise Rejected(INVALID_ARGUMENT, f"{p}t", "must be a finite number of seconds")
         if human.shape != self.human_shape:
             raise Rejected(INVALID_ARGUMENT, f"{p}human", f"expected shape {list(self.human_shape)}, got {list(human.shape)}")
-        if not np.all(np.isfinite(human)):
+        if not np.isfinite(human).all():
             raise Rejected(INVALID_ARGUMENT, f"{p}human", "must be finite")
         if robot_kind not in self.robot_shapes:
             raise Rejected(INVALID_ARGUMENT, f"{p}robot", f"unknown kind {robot_kind!r}")
@@ -151,7 +152,7 @@ class History:
                 INVALID_ARGUMENT, robot_field,
                 f"expected shape {list(self.robot_shapes[robot_kind])}, got {list(robot.shape)}",
             )
-        if not np.all(np.isfinite(robot)):
+        if not np.isfinite(robot).all():
             raise Rejected(INVALID_ARGUMENT, robot_field, "must be finite")
         last = self.last_t
         if last is None:
@@ -169,12 +170,17 @@ class History:
             )
         return False
 
-    def add(self, t: float, human: np.ndarray, robot: np.ndarray, robot_kind: str, prefix: str = "") -> bool:
-        """Append one observation; return True if a gap made it start a new history."""
+    def add(self, t: float, human: np.ndarray, robot: np.ndarray, robot_kind: str, prefix: str = "",
+            reset: bool | None = None) -> bool:
+        """Append one observation; return True if a gap made it start a new history.
+
+        ``reset``: what `check` just answered for this very observation (skips checking it twice).
+        """
         human = np.asarray(human, dtype=np.float64)
         robot = np.asarray(robot, dtype=np.float64)
         t = float(t)
-        reset = self.check(t, human, robot, robot_kind, prefix)
+        if reset is None:
+            reset = self.check(t, human, robot, robot_kind, prefix)
         if reset or not len(self):
             self.clear()
             self.robot_kind = robot_kind

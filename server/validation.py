@@ -98,6 +98,11 @@ def array(
     values = raw.astype(np.float64, copy=False)
     if not isinstance(value, np.ndarray) and _may_hold_booleans(values) and _holds_boolean(value):
         raise _explain_layout(value, shape, field, names)  # numpy would have read true/false as 1/0
+    if bound is not None and values.size and np.abs(values).max() <= bound:
+        # one reduction answers both checks (NaN compares false); the slow path below only names the
+        # offending entry
+        out = np.ascontiguousarray(values, dtype=dtype)
+        return out if out.shape == shape else out.reshape(shape)
     finite = np.isfinite(values)
     if not finite.all():
         where = tuple(np.argwhere(~finite)[0])

@@ -154,7 +154,7 @@ class StreamSession:
         if candidates is not None:
             self.candidates = candidates
         if observation is not None:
-            self.history.add(*observation)
+            self.history.add(*observation, reset=reset)
             if reset:
                 self._status(Code.STREAM_STATUS_HISTORY_RESET, "observation.t",
                              f"more than {config.max_gap_s:g} s since the previous observation: history restarted",
