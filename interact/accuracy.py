@@ -76,6 +76,7 @@ def load_config(path: Path, quick: bool = False) -> dict:
 
 
 VARIANTS = ("interact", "marginal", "marginal_hist")
+HIDDEN = " (partner's future hidden)"
 
 
 def variant_config(raw: dict, variant: str) -> RunConfig:
@@ -118,12 +119,20 @@ def evaluate_all(finals, raw: dict) -> tuple[dict, dict]:
         windows = tests["hh_test" if setting == "H-H" else "hr_test"]
         history, truth = np.asarray(windows.human[:, :T]), np.asarray(windows.human[:, T:])
         preds = {}
+        hidden = {}
         for label, variant, stage in rows:
             model, _ = load_checkpoint(finals[variant][stage])
             preds[label] = predict(model, windows, partner)
+            if variant == "interact":
+                hidden[label] = predict(model, windows, partner, hide_future=True)
         results[setting] = {"report": table(preds, windows), "windows": len(windows.human)}
         every = {"zero velocity": zero_velocity(history), "constant velocity": constant_velocity(history), **preds}
         fde[setting] = {name: per_window_errors(p, truth)["fde_mm"] for name, p in every.items()}
+        fde[setting].update({f"{name}{HIDDEN}": per_window_errors(p, truth)["fde_mm"] for name, p in hidden.items()})
+        results[setting]["future_hidden"] = {
+            name: {"fde_mm": float(fde[setting][f"{name}{HIDDEN}"].mean()), "fde_mm_true_future": float(fde[setting][name].mean())}
+            for name in hidden
+        }
     return results, fde
 
 
@@ -160,9 +169,26 @@ def markdown(results: dict, fde: dict, raw: dict, seconds: float, command: str) 
         for method, subsets in report.items():
             lines.append(f"| {method} | " + " | ".join(fmt(subsets["all"][t], "fde_mm") for t in tasks) + " |")
         lines.append("")
+    lines += conditioning(results, fde)
     lines += observations(results, fde)
     lines += ["", "## Reading this table", ""] + reading(results)
     return "\n".join(lines) + "\n"
+
+
+def conditioning(results: dict, fde: dict) -> list[str]:
+    """Each conditional model with its query replaced by the partner's last observed pose."""
+    lines = ["## Does the model use the partner's next action?", "",
+             "Each InteRACT model again, its query replaced by the partner's last observed keypoints (the "
+             "partner \"stays\"), so that it knows nothing of the partner's next action. *gain*: FDE with the "
+             "future hidden minus FDE with the true future, paired over the same windows (± its standard error).",
+             "", "| setting | method | FDE, true future | FDE, future hidden | gain |", "|---|---|---|---|---|"]
+    for setting, res in results.items():
+        for name in res.get("future_hidden", {}):
+            d = fde[setting][f"{name}{HIDDEN}"] - fde[setting][name]
+            se = d.std(ddof=1) / np.sqrt(len(d))
+            lines.append(f"| {setting} | {name} | {fde[setting][name].mean():.1f} | "
+                         f"{fde[setting][name + HIDDEN].mean():.1f} | {d.mean():+.1f} ± {se:.1f} |")
+    return lines + [""]
 
 
 def reading(results: dict) -> list[str]:
@@ -175,6 +201,12 @@ def reading(results: dict) -> list[str]:
         out.append(f"- {setting}: {best} forecasts {100 * (1 - b / z):.0f}% lower FDE than zero velocity on all "
                    f"windows ({b:.1f} vs {z:.1f} mm), {100 * (1 - bm / zm):.0f}% on moving ones "
                    f"({bm:.1f} vs {zm:.1f} mm).")
+    for setting, res in results.items():
+        for name, row in res.get("future_hidden", {}).items():
+            gain = row["fde_mm"] - row["fde_mm_true_future"]
+            if gain < 1.0:
+                out.append(f"- {setting}, {name}: hiding the partner's next action changes its FDE by {gain:+.1f} mm: "
+                           "the model does not use the conditioning it was given.")
     out.append("- The data are generated stand-ins (see the Data line above), not CoMaD: they say whether the "
                "pipeline reproduces the paper's effects where the effects exist by construction, not what the "
                "numbers on CoMaD would be. `configs/paper.toml` has the paper's full schedule.")

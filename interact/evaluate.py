@@ -25,14 +25,19 @@ MOVE_M = 0.10
 
 
 @torch.inference_mode()
-def predict(model: InteRACT, windows, partner: str, batch_size: int = 512) -> np.ndarray:
-    """Forecasts [N, F, 9, 3] for every window, conditioned on the partner's true future action."""
+def predict(model: InteRACT, windows, partner: str, batch_size: int = 512, hide_future: bool = False) -> np.ndarray:
+    """Forecasts [N, F, 9, 3] for every window, conditioned on the partner's true future action.
+
+    ``hide_future``: the query is the partner's last observed pose instead (the partner "stays"), which
+    tells how much of a conditional model's accuracy comes from knowing the partner's next action.
+    """
     model.eval()
     out = []
     for start in range(0, len(windows.human), batch_size):
         human = torch.from_numpy(np.asarray(windows.human[start:start + batch_size], np.float32))
         other = torch.from_numpy(np.asarray(windows.other[start:start + batch_size], np.float32))
-        out.append(model(human[:, :T], other[:, :T], other[:, -1:], partner=partner)[:, 0].numpy())
+        query = other[:, T - 1:T] if hide_future else other[:, -1:]
+        out.append(model(human[:, :T], other[:, :T], query, partner=partner)[:, 0].numpy())
     return np.concatenate(out) if out else np.zeros((0, C.HORIZON_FRAMES, C.N_JOINTS, 3), np.float32)
 
 

@@ -272,6 +272,19 @@ def _check_same_run(path: Path, cfg: RunConfig) -> None:
                              f"({before.get(key)} vs {now[key]}); remove it or train into another folder")
 
 
+def _check_same_stage(final: Path, stage: StageConfig) -> None:
+    """A finished stage is reused only if it was trained with this stage's settings."""
+    history = load_state(final)["info"].get("training", {}).get("stages", [])
+    if not history:
+        return
+    done, now = history[-1], asdict(stage)
+    changed = sorted(k for k in now if k in done and done[k] != now[k])
+    if changed:
+        raise ValueError(f"stage {stage.name!r} in {final.parent} was trained with other settings "
+                         f"({', '.join(f'{k}: {done[k]} -> {now[k]}' for k in changed)}); remove {final.name} "
+                         f"to train it again, or train into another folder")
+
+
 def _progress(total: int, desc: str, enabled: bool):
     if not enabled:
         return None
@@ -317,7 +330,8 @@ def run(cfg: RunConfig, out_dir: Path, sources=None, progress: bool = True) -> d
     for stage in cfg.stages:
         final = out_dir / f"{stage.name}.pt"
         finals[stage.name] = final
-        if final.exists():  # resumable at stage granularity too
+        if final.exists():  # resumable at stage granularity too, if the stage is the same one
+            _check_same_stage(final, stage)
             continue
         seed_everything(cfg.seed)
         model = InteRACT(cfg.model)

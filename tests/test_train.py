@@ -115,6 +115,14 @@ def test_a_rerun_with_another_model_is_refused(tiny, sources, tmp_path):
         run(wider, tmp_path, sources=sources, progress=False)
 
 
+def test_a_finished_stage_with_other_settings_is_refused(tiny, sources, tmp_path):
+    stage = StageConfig(name="s", data="hh", partner="human", epochs=1, batch_size=64, max_windows=64)
+    run(replace(tiny, stages=[stage]), tmp_path, sources=sources, progress=False)
+    run(replace(tiny, stages=[stage]), tmp_path, sources=sources, progress=False)  # the same: reused
+    with pytest.raises(ValueError, match=r"lr: 0.0003 -> 0.001"):
+        run(replace(tiny, stages=[replace(stage, lr=1e-3)]), tmp_path, sources=sources, progress=False)
+
+
 def test_alignment_loss_pulls_paired_embeddings_together(tiny, sources):
     torch.manual_seed(0)
     from interact.model import InteRACT
