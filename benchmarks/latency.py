@@ -186,6 +186,11 @@ def run(args: argparse.Namespace) -> dict:
             results["streams"].append(bench.streams(server, max(args.streams), aligned=True))
         results["service_metrics"] = {"mean_batch": report.mean_batch(server.get("/metrics").decode())}
 
+    # 5b. The transport floor: uvicorn and grpc.aio alone, answering prebuilt bytes
+    with servers.start_floor() as floor:
+        log("transport floor")
+        results["floor"] = [bench.load(floor, target, 8, c) for target in ("http-v1", "grpc") for c in (1, 16)]
+
     # 6. The peer
     if not args.skip_peer:
         with servers.start_peer() as peer:

@@ -96,8 +96,10 @@ def targets(results: dict) -> list[dict]:
         add("HTTP /v1/forecast, K=8, c=1: p99 / p50", f"{spread:.2f} ({http1['p99_ms']:.3f} ms)", "< 2", spread < 2)
     if grpc1:
         over = grpc1["p50_ms"] - raw8
+        floor = _find(results.get("floor") or [], target="grpc", concurrency=1)
         add("gRPC Forecast, K=8, c=1: p50 over the raw ORT call", f"{over:.3f} ms "
-            f"({grpc1['p50_ms']:.3f} vs {raw8:.3f})", "<= 0.5 ms", over <= 0.5)
+            f"({grpc1['p50_ms']:.3f} vs {raw8:.3f})", "<= 0.5 ms", over <= 0.5,
+            f"grpc.aio alone, answering prebuilt bytes: p50 {floor['p50_ms']:.3f} ms" if floor else "")
     for target in ("http-v1", "grpc"):
         k1, k64 = _find(service, target=target, k=1, concurrency=1), _find(service, target=target, k=64, concurrency=1)
         if k1 and k64:
@@ -254,6 +256,7 @@ def markdown(results: dict, png_name: str) -> str:
                 + (f" non-2xx {w['errors']}" if w.get("errors") else "")
             )
 
+    lines += floor_section(results)
     lines += [""] + model_latency.markdown(results["model_level"], "## Model level (batch 1, one scene)")
     lines += [
         "",
@@ -275,6 +278,37 @@ def markdown(results: dict, png_name: str) -> str:
             for r in results["raw_batched"]) + ".")
     lines += what_we_tried(results)
     return "\n".join(lines) + "\n"
+
+
+def floor_section(results: dict) -> list[str]:
+    """The transport alone (``benchmarks/floor_service.py``) beside the service, K = 8."""
+    floor = results.get("floor")
+    if not floor:
+        return []
+    raw8 = results["raw"]["8"]["p50_ms"]
+    lines = [
+        "",
+        "## The transport floor: uvicorn and grpc.aio alone",
+        "",
+        "The same load against `benchmarks/floor_service.py`: one process, uvicorn (httptools, uvloop) with a bare "
+        "ASGI app and a grpc.aio `Forecast`, both reading the service's K = 8 request and answering prebuilt bytes "
+        "of a K = 8 answer's size, with no validation, model or executor. *service - floor - raw*: what the "
+        "service's own code adds at c = 1 beyond the transport and the model (the raw ORT call, "
+        f"{raw8:.3f} ms).",
+        "",
+        "| interface | c | floor p50 | floor p99 | floor per s | floor CPU per request (us) | service p50 | "
+        "service - floor - raw (p50) |",
+        "|---|---|---|---|---|---|---|---|",
+    ]
+    for r in floor:
+        s = _find(results["service"], target=r["target"], k=8, concurrency=r["concurrency"])
+        own = s["p50_ms"] - r["p50_ms"] - raw8 if s and r["concurrency"] == 1 else None
+        lines.append(
+            f"| {INTERFACES[r['target']]} | {r['concurrency']} | {_ms(r.get('p50_ms'))} | {_ms(r.get('p99_ms'))} | "
+            f"{_rps(r['throughput_rps'])} | {_rps(r.get('server_cpu_us_per_request'))} | {_ms(s and s.get('p50_ms'))} | "
+            f"{_ms(own) if own is not None else '-'} |"
+        )
+    return lines
 
 
 def what_we_tried(results: dict) -> list[str]:

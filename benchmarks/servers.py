@@ -125,3 +125,11 @@ def start_peer(env: Mapping[str, str] | None = None, timeout: float = 90.0):
     http_port = free_port()
     command = [sys.executable, str(REPO / "benchmarks" / "peer_service.py"), "--host", HOST, "--port", str(http_port)]
     return _process("peer", command, _environment(env), http_port, None, "/health", timeout)
+
+
+def start_floor(env: Mapping[str, str] | None = None, timeout: float = 60.0):
+    """The transport floor (``benchmarks/floor_service.py``): uvicorn and grpc.aio answering prebuilt bytes."""
+    http_port, grpc_port = free_port(), free_port()
+    command = [sys.executable, str(REPO / "benchmarks" / "floor_service.py"), "--host", HOST,
+               "--port", str(http_port), "--grpc-port", str(grpc_port)]
+    return _process("floor", command, _environment(env), http_port, grpc_port, "/health", timeout)

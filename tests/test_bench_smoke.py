@@ -44,6 +44,25 @@ def test_the_peer_answers_the_same_body():
         assert peer.cpu_s() > 0
 
 
+def test_transport_floor_answers_like_the_service(server):
+    """The floor takes the service's requests and answers with bodies the size of the service's."""
+    import urllib.request
+
+    with servers.start_floor() as floor:
+        for target in ("http-v1", "grpc"):
+            address = floor.grpc if target == "grpc" else floor.http
+            result = loadgen.run(target, address, k=8, concurrency=2, duration_s=0.3, warmup_s=0.1)
+            assert result["errors"] == {} and result["requests"] > 0
+        body = payloads.forecast_body(8)
+        def answer(port):
+            request = urllib.request.Request(f"http://127.0.0.1:{port}/v1/forecast", data=body,
+                                             headers={"Content-Type": "application/json"})
+            return json.loads(urllib.request.urlopen(request, timeout=5).read())
+        ours, theirs = answer(server.port), answer(floor.http_port)
+        assert len(theirs["forecasts"]) == len(ours["forecasts"]) == 8
+        assert len(json.dumps(theirs)) == pytest.approx(len(json.dumps(ours)), rel=0.25)
+
+
 def test_raw_reference():
     latency = raw_ort.latency(MODEL, 8, repeats=10, warmup=2)
     assert 0 < latency["p50_ms"] <= latency["p99_ms"]
@@ -102,11 +121,13 @@ def test_report_writes_tables_targets_and_plot(tmp_path):
                                          run("grpc", 8, 16, 9.5, 1100)]}]}],
         "int8": [{"k": 8, "fp32_p50_ms": 0.3, "int8_p50_ms": 0.31, "int8_over_fp32": 1.03}],
         "codecs": [{"step": "clearance", "k": 8, "before_us": 50.0, "after_us": 40.0}],
+        "floor": [run(t, 8, c, 0.2 * c, 5000, "floor") for t in ("http-v1", "grpc") for c in (1, 16)],
     }
     out = tmp_path / "latency.md"
     report.write(results, out)
     text = out.read_text()
     assert "## Targets" in text and "## Streams" in text and "## What we tried" in text
+    assert "| HTTP /v1/forecast | 1 | 0.200 |" in text and "| 0.500 |" in text  # floor row: 1.5 - 0.2 - 0.3 ms over it
     assert "| 1450 (1400-1500) |" in text  # a sweep cell: the mean over the rounds and their range
     assert out.with_suffix(".png").stat().st_size > 10_000
     saved = json.loads(out.with_suffix(".json").read_text())
