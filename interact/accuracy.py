@@ -66,6 +66,13 @@ def stage_plan(variant: str, budget: dict) -> list[StageConfig]:
     return stages
 
 
+def _stage_seconds(checkpoint: Path) -> float:
+    from interact.checkpoint import load_state
+
+    stages = load_state(checkpoint)["info"].get("training", {}).get("stages", [])
+    return float(stages[-1].get("seconds", 0.0)) if stages else 0.0
+
+
 def load_config(path: Path, quick: bool = False) -> dict:
     raw = tomllib.loads(Path(path).read_text())
     if quick:
@@ -140,12 +147,16 @@ def fmt(s: dict, key: str) -> str:
     return f"{s[key]:.1f} ± {s[key + '_se']:.1f}" if np.isfinite(s[key]) else "–"
 
 
-def markdown(results: dict, fde: dict, raw: dict, seconds: float, command: str) -> str:
+def markdown(results: dict, fde: dict, raw: dict, seconds: float, command: str,
+             stage_seconds: dict | None = None) -> str:
+    stage_seconds = stage_seconds or {}
     opts = DataOptions.from_dict(raw["data"])
     lines = [
         "# Accuracy: the paper's observations on the generated data",
         "",
-        f"Command: `{command}` (2-core CPU, {seconds / 60:.0f} min in all).  ",
+        f"Command: `{command}` (2-core CPU; {len(stage_seconds)} stage trainings took "
+        f"{sum(stage_seconds.values()) / 60:.0f} process-minutes, {raw.get('parallel', 1)} at a "
+        f"time; this run of the command {seconds / 60:.0f} min, finished stages are reused).  ",
         f"Data: {opts.describe()}.  ",
         f"Model: {json.dumps(raw.get('model', {}))}; budget per stage: {json.dumps(raw['budget'])}.  ",
         "Errors in mm, mean ± standard error over test windows. FDE: all 9 joints at 1 s; wrist FDE: wrists "
@@ -293,12 +304,14 @@ def main(out: Path, config: Path, quick: bool = False) -> int:
     runs = Path(raw.get("runs_dir", "runs/accuracy" + ("-quick" if quick else "")))
     finals = train_all(raw, runs)
     results, fde = evaluate_all(finals, raw)
+    stage_seconds = {f"{variant}/{stage}": _stage_seconds(path)
+                     for variant, stages in finals.items() for stage, path in stages.items()}
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     stem = "accuracy-quick" if quick else "accuracy"
     command = "make accuracy" if not quick else "python -m interact.cli accuracy --quick"
-    (out / f"{stem}.md").write_text(markdown(results, fde, raw, time.perf_counter() - t0, command))
-    (out / f"{stem}.json").write_text(json.dumps(results, indent=1) + "\n")
+    (out / f"{stem}.md").write_text(markdown(results, fde, raw, time.perf_counter() - t0, command, stage_seconds))
+    (out / f"{stem}.json").write_text(json.dumps({**results, "stage_seconds": stage_seconds}, indent=1) + "\n")
     plot(results, out / f"{stem}.png")
     print(out / f"{stem}.md")
     return 0
