@@ -143,8 +143,10 @@ def test_sigterm_under_load_loses_no_accepted_request():
             assert detail == "not_ready"
         elif status == "UNAVAILABLE":
             assert when > signalled - 0.05, (rid, detail)
-        elif status in ("refused", "closed"):
-            assert when > signalled - 0.05, (rid, status, detail)  # only once the stop had begun
+        elif status in ("refused", "closed", "CANCELLED"):
+            # only once the stop had begun; CANCELLED: a call gRPC had taken but the servicer never
+            # started when the server stopped (never answered, so never lost)
+            assert when > signalled - 0.05, (rid, status, detail)
             logged = requests.get(rid)
             assert logged is None or logged["status"] != 200, (rid, logged)  # never a lost 200
         else:
