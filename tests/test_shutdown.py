@@ -148,7 +148,7 @@ def test_sigterm_under_load_loses_no_accepted_request():
             # started when the server stopped (never answered, so never lost)
             assert when > signalled - 0.05, (rid, status, detail)
             logged = requests.get(rid)
-            assert logged is None or logged["status"] != 200, (rid, logged)  # never a lost 200
+            assert logged is None or logged["status"] not in (200, "OK"), (rid, logged)  # never a lost answer
         else:
             pytest.fail(f"{rid}: {status} {detail}")
     for rid, line in requests.items():
