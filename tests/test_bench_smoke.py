@@ -134,3 +134,13 @@ def test_report_writes_tables_targets_and_plot(tmp_path):
     met = {t["target"]: t["met"] for t in saved["targets"]}
     assert met["32 streams, 120 Hz in / 15 Hz out: p99 and forecasts skipped"] is True
     assert met["HTTP /v1/forecast, K=8, c=1: p50 over the raw ORT call"] is False  # 1.5 ms over 0.3 ms
+
+
+def test_http_stages_rebuild_the_forecast_path():
+    """Every stage of the HTTP breakdown answers the benchmark's request without an error."""
+    from benchmarks import http_stages
+
+    rows = http_stages.measure(duration_s=0.3, warmup_s=0.1, rounds=1)
+    assert [r["stage"] for r in rows] == list(http_stages.STAGES)
+    assert all(r["errors"] == 0 and r["p50_ms"] > 0 for r in rows)
+    assert "| E |" in http_stages.markdown(rows)
