@@ -10,7 +10,7 @@ The calls, for an asyncio server (HTTP, ``grpc.aio``)::
     result = await service.forecast(document, protocol="grpc")          # -> ForecastResult
     model, outputs, timing = await service.infer(name, version, tensors, protocol="grpc")
 
-and for a thread-pool server, ``service.forecast_blocking(...)`` / ``service.infer_blocking(...)``.
+(A thread-pool server would call ``Executor.run_blocking`` the same way; none is shipped.)
 ``document`` is the ``/v1/forecast`` request as a mapping (see ``parse``); values may be nested
 lists or numpy arrays of the documented shapes. Errors are the exceptions of ``server.errors``
 (``InvalidInput`` carries ``field`` and ``reason``); ``error_code(exc)`` names them for metrics and
@@ -584,21 +584,6 @@ class ForecastService:
         self._record_success(result, execution, protocol)
         return result
 
-    def forecast_blocking(self, document: Any, *, protocol: str, received: float | None = None) -> ForecastResult:
-        """``forecast`` for callers on plain threads (never call it on the event loop)."""
-        received = time.monotonic() if received is None else received
-        model = None
-        try:
-            model = self.request_model(document)
-            request = self.parse(document, received=received, model=model)
-            execution = self.executor.run_blocking(model, request.feeds(), deadline=request.deadline)
-            result = self._finish(request, execution, received)
-        except BaseException as error:
-            self._record_failure(error, model, protocol, received)
-            raise
-        self._record_success(result, execution, protocol)
-        return result
-
     def _finish(self, request: ForecastRequest, execution: ExecutionResult, received: float) -> ForecastResult:
         card = request.model.card
         future = execution.outputs["human_future"][0]  # [K, H, J, 3]
@@ -688,31 +673,6 @@ class ForecastService:
             deadline_s = self.settings.default_deadline_s if deadline_s is None else deadline_s
             deadline = None if deadline_s is None else received + deadline_s
             execution = await self.executor.run(model, feeds, deadline=deadline)
-        except BaseException as error:
-            self._record_failure(error, model, protocol, received)
-            raise
-        return model, execution.outputs, self._record_tensor_success(model, feeds, execution, protocol, received)
-
-    def infer_blocking(
-        self,
-        name: str,
-        version: Any,
-        tensors: Mapping[str, np.ndarray],
-        *,
-        protocol: str,
-        outputs: Sequence[str] | None = None,
-        deadline_s: float | None = None,
-        received: float | None = None,
-    ) -> tuple[ModelVersion, dict[str, np.ndarray], Timing]:
-        """``infer`` for callers on plain threads."""
-        received = time.monotonic() if received is None else received
-        model = None
-        try:
-            model = self.resolve(name, version)
-            feeds = self.check_tensors(model, tensors, outputs)
-            deadline_s = self.settings.default_deadline_s if deadline_s is None else deadline_s
-            deadline = None if deadline_s is None else received + deadline_s
-            execution = self.executor.run_blocking(model, feeds, deadline=deadline)
         except BaseException as error:
             self._record_failure(error, model, protocol, received)
             raise
