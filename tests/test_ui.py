@@ -119,6 +119,28 @@ def test_page_calls_the_api_and_draws_forecasts(server, browser):
     page.close()
 
 
+def test_page_asks_for_a_token_and_uses_it(browser):
+    """With authentication on (and the page's own path open), the page says it needs a token, and
+    once one is typed in, its API calls carry it and forecasts are drawn."""
+    env = {"INTERACT_AUTH_TOKENS": "s3cret-token", "INTERACT_AUTH_OPEN_PATHS": "/v2/health/*,/ui*"}
+    with run_server(env=env) as srv:
+        page = browser.new_page(viewport={"width": 1200, "height": 920})
+        seen = []
+        page.on("request", lambda r: seen.append(r.headers.get("authorization")) if r.url.endswith("/v1/forecast") else None)
+        page.goto(srv.url + "/ui/?speed=4")
+        page.wait_for_function("document.getElementById('status').textContent.includes('bearer token')",
+                               timeout=30_000)
+        assert page.evaluate("document.getElementById('scene').dataset.responses") == "0"
+        before = len(seen)  # the calls made without a token, refused
+        assert before >= 1 and not any(seen)
+        page.fill("#token", "s3cret-token")
+        page.dispatch_event("#token", "change")
+        page.wait_for_function("Number(document.getElementById('scene').dataset.responses) >= 3", timeout=30_000)
+        assert len(seen) > before and all(h == "Bearer s3cret-token" for h in seen[before:]), seen
+        assert page.evaluate("document.getElementById('scene').dataset.model") == "interact"
+        page.close()
+
+
 @pytest.mark.skipif(not SNAPSHOT_DATA.is_file(), reason="the CoMaD snapshot is not here")
 def test_uploaded_comad_episode_replays(server, browser):
     page = browser.new_page()

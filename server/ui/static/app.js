@@ -20,6 +20,19 @@ const $ = (id) => document.getElementById(id);
 const canvas = $("scene");
 const ctx = canvas.getContext("2d");
 const params = new URLSearchParams(location.search);
+// A bearer token for servers with authentication on: typed into the page, kept for this tab only
+// (sessionStorage), sent as the Authorization header of every API call, never put in a URL.
+const TOKEN_KEY = "interact-token";
+
+function authorized(options = {}) {
+  const token = sessionStorage.getItem(TOKEN_KEY);
+  if (!token) return options;
+  return { ...options, headers: { ...(options.headers || {}), Authorization: `Bearer ${token}` } };
+}
+
+function unauthorized(url) {
+  return new Error(`${url}: HTTP 401, this server needs a bearer token: enter it in the Token field`);
+}
 
 const state = {
   episode: null, step: HISTORY - 1, playing: params.get("autoplay") !== "0", busy: false,
@@ -108,9 +121,10 @@ async function requestForecast(i, candidates) {
     state.requests += 1;
     counters();
     const started = performance.now();
-    const response = await fetch("/v1/forecast", {
+    const response = await fetch("/v1/forecast", authorized({
       method: "POST", headers: { "Content-Type": "application/json" }, body: JSON.stringify(body),
-    });
+    }));
+    if (response.status === 401) throw unauthorized("/v1/forecast");
     const answer = await response.json().catch(() => ({}));
     if (response.ok) {
       state.responses += 1;
@@ -284,7 +298,8 @@ function status(text, error = false) {
 // --- setup -----------------------------------------------------------------------------------------
 
 async function getJSON(url) {
-  const response = await fetch(url);
+  const response = await fetch(url, authorized());
+  if (response.status === 401) throw unauthorized(url);
   if (!response.ok) throw new Error(`${url}: HTTP ${response.status}`);
   return response.json();
 }
@@ -296,7 +311,7 @@ async function loadModels() {
     for (const m of listing.models) select.add(new Option(m.name, m.name));
     select.value = params.get("model") || listing.default_model || select.options[0]?.value || "";
   } catch (error) {
-    select.add(new Option("(server default)", ""));
+    if (!select.options.length) select.add(new Option("(server default)", ""));
   }
 }
 
@@ -331,9 +346,26 @@ function wire() {
     };
     reader.readAsText(file);
   });
+  $("token").value = sessionStorage.getItem(TOKEN_KEY) || "";
+  $("token").addEventListener("change", (e) => {
+    const token = e.target.value.trim();
+    if (token) sessionStorage.setItem(TOKEN_KEY, token);
+    else sessionStorage.removeItem(TOKEN_KEY);
+    status("token set");
+    state.playing = true;
+    $("play").textContent = "Pause";
+    start();
+  });
   if (params.get("speed")) $("speed").value = params.get("speed");
   $("play").textContent = state.playing ? "Pause" : "Play";
 }
 
+function start() {
+  $("model").replaceChildren();
+  $("episode").replaceChildren();
+  return loadModels().then(loadExamples).then(() => schedule(0))
+    .catch((error) => status(String(error.message || error), true));
+}
+
 wire();
-loadModels().then(loadExamples).catch((error) => status(String(error.message || error), true));
+start();
