@@ -18,8 +18,9 @@ Variants, all from one class:
 - ``marginal_hist``: both histories, a learned constant query.
 ("Only FineTuned" is ``marginal`` trained without pre-training: a training choice, not a model.)
 
-Every normalisation lives inside ``forward``: the scene is offset by the person's last observed pose,
-transformed, and the offset is added back, so callers (and the exported ONNX graph) work in world
+Every normalisation lives inside ``forward``: the scene is offset by the person's last observed pose
+and turned about the vertical to the person's facing (``heading``, a change from the paper's model),
+transformed, and turned and offset back, so callers (and the exported ONNX graph) work in world
 coordinates only.
 """
 
