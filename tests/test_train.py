@@ -171,6 +171,7 @@ def test_two_process_data_parallel_agree(tmp_path, tiny):
         "if dist.get_rank() == 0:\n"
         "    print('MAXDIFF', float((gathered[0] - gathered[1]).abs().max()), 'NORM', float(w.norm()))\n"
         "    torch.save(w, sys.argv[2] + '/weights.pt')\n"
+        "dist.barrier()  # both ranks tear down together (a rank leaving early can abort in gloo)\n"
         "dist.destroy_process_group()\n"
     )
     env = {**os.environ, "OMP_NUM_THREADS": "1", "PYTHONPATH": str(REPO)}
