@@ -61,18 +61,29 @@ def grpc_response(k: int = K) -> pb.ForecastResponse:
     return response
 
 
-def asgi_app(body: bytes):
-    headers = [(b"content-type", b"application/json"), (b"content-length", str(len(body)).encode())]
+async def read_body(receive) -> bytes:
+    """The whole request body, as the service reads it."""
+    body, more = b"", True
+    while more:
+        message = await receive()
+        body += message.get("body", b"")
+        more = message.get("more_body", False)
+    return body
 
+
+async def answer(send, body: bytes) -> None:
+    """A 200 with a JSON body."""
+    headers = [(b"content-type", b"application/json"), (b"content-length", str(len(body)).encode())]
+    await send({"type": "http.response.start", "status": 200, "headers": headers})
+    await send({"type": "http.response.body", "body": body})
+
+
+def asgi_app(body: bytes):
     async def app(scope, receive, send):
         if scope["type"] != "http":
             return
-        more = True
-        while more:  # read the whole request body, as the service does
-            message = await receive()
-            more = message.get("more_body", False)
-        await send({"type": "http.response.start", "status": 200, "headers": headers})
-        await send({"type": "http.response.body", "body": body})
+        await read_body(receive)
+        await answer(send, body)
 
     return app
 

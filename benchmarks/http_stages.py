@@ -40,24 +40,19 @@ def serve(stage: str, port: int) -> None:
     import uvicorn
     import uvloop
 
-    from benchmarks.floor_service import http_body
+    from benchmarks.floor_service import answer, http_body, read_body
     from server.config import Settings
     from server.forecast import ForecastService
     from server.http.wire import dumps, parse_json
 
     service = ForecastService(Settings.from_env())
     prebuilt = http_body()
-    json_header = [(b"content-type", b"application/json")]
 
     async def app(scope, receive, send):
         if scope["type"] != "http":
             return
-        body, more = b"", True
-        while more:
-            message = await receive()
-            body += message.get("body", b"")
-            more = message.get("more_body", False)
-        answer = prebuilt
+        body = await read_body(receive)
+        out = prebuilt
         if scope["path"] == "/v1/forecast" and stage > "A":
             received = time.monotonic()
             document = parse_json(body)
@@ -66,10 +61,8 @@ def serve(stage: str, port: int) -> None:
             if stage > "B":
                 execution = await service.executor.run(model, request.feeds(), deadline=request.deadline)
                 if stage > "C":
-                    answer = dumps(service._finish(request, execution, received).to_document())
-        headers = json_header + [(b"content-length", str(len(answer)).encode())]
-        await send({"type": "http.response.start", "status": 200, "headers": headers})
-        await send({"type": "http.response.body", "body": answer})
+                    out = dumps(service._finish(request, execution, received).to_document())
+        await answer(send, out)
 
     async def main() -> None:
         await service.start()

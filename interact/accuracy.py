@@ -25,8 +25,8 @@ import numpy as np
 
 from interact.checkpoint import load_checkpoint
 from interact.datasets import DataOptions, build_sources
-from interact.evaluate import T, predict, table
-from interact.metrics import constant_velocity, per_window_errors, zero_velocity
+from interact.evaluate import T, errors_by_method, predict, table
+from interact.metrics import per_window_errors
 from interact.train import RunConfig, StageConfig, run
 
 # (label, run, stage) of every model in each table, in display order
@@ -124,17 +124,16 @@ def evaluate_all(finals, raw: dict) -> tuple[dict, dict]:
     results, fde = {}, {}
     for setting, rows, partner in (("H-H", HH_ROWS, "human"), ("H-R", HR_ROWS, "robot")):
         windows = tests["hh_test" if setting == "H-H" else "hr_test"]
-        history, truth = np.asarray(windows.human[:, :T]), np.asarray(windows.human[:, T:])
-        preds = {}
-        hidden = {}
+        preds, hidden = {}, {}
         for label, variant, stage in rows:
             model, _ = load_checkpoint(finals[variant][stage])
             preds[label] = predict(model, windows, partner)
             if variant == "interact":
                 hidden[label] = predict(model, windows, partner, hide_future=True)
-        results[setting] = {"report": table(preds, windows), "windows": len(windows.human)}
-        every = {"zero velocity": zero_velocity(history), "constant velocity": constant_velocity(history), **preds}
-        fde[setting] = {name: per_window_errors(p, truth)["fde_mm"] for name, p in every.items()}
+        errors = errors_by_method(preds, windows)
+        results[setting] = {"report": table(preds, windows, errors), "windows": len(windows.human)}
+        truth = np.asarray(windows.human[:, T:])
+        fde[setting] = {name: e["fde_mm"] for name, e in errors.items()}
         fde[setting].update({f"{name}{HIDDEN}": per_window_errors(p, truth)["fde_mm"] for name, p in hidden.items()})
         results[setting]["future_hidden"] = {
             name: {"fde_mm": float(fde[setting][f"{name}{HIDDEN}"].mean()), "fde_mm_true_future": float(fde[setting][name].mean())}

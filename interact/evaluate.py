@@ -54,22 +54,28 @@ def task_names(windows) -> list[str]:
     return [windows.task_of(i) for i in range(len(windows.human))]
 
 
-def table(predictions: dict[str, np.ndarray], windows) -> dict:
-    """{method: {subset: {task or 'all tasks': summary}}}, predictions keyed by method name."""
+def errors_by_method(predictions: dict[str, np.ndarray], windows) -> dict[str, dict[str, np.ndarray]]:
+    """Per-window errors of the two non-learned baselines and of every prediction, by method name."""
     truth = np.asarray(windows.human[:, T:])
     history = np.asarray(windows.human[:, :T])
     methods = {"zero velocity": zero_velocity(history), "constant velocity": constant_velocity(history),
                **predictions}
+    return {name: per_window_errors(pred, truth) for name, pred in methods.items()}
+
+
+def table(predictions: dict[str, np.ndarray], windows, errors: dict | None = None) -> dict:
+    """{method: {subset: {task or 'all tasks': summary}}}, predictions keyed by method name
+    (``errors``: ``errors_by_method`` of the same, if already computed)."""
+    errors = errors_by_method(predictions, windows) if errors is None else errors
     masks = subsets(windows)
     tasks = np.asarray(task_names(windows))
     report: dict = {}
-    for name, pred in methods.items():
-        errors = per_window_errors(pred, truth)
+    for name, method_errors in errors.items():
         report[name] = {}
         for subset, mask in masks.items():
-            rows = {"all tasks": summarise(errors, mask)}
+            rows = {"all tasks": summarise(method_errors, mask)}
             for task in sorted(set(tasks)):
-                rows[task] = summarise(errors, mask & (tasks == task))
+                rows[task] = summarise(method_errors, mask & (tasks == task))
             report[name][subset] = rows
     return report
 
