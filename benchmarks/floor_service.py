@@ -4,7 +4,9 @@
 
 One process, as the service is: HTTP on uvicorn (httptools, uvloop) with a bare ASGI app that reads
 the whole ``POST /v1/forecast`` body and answers with prebuilt response bytes, and a grpc.aio server
-whose ``Forecast`` returns a prebuilt ``ForecastResponse``. No validation, no model, no executor: the
+whose ``Forecast`` returns a prebuilt ``ForecastResponse`` and whose ``StreamForecast`` answers each
+observation due a forecast (at most the settings' ``max_rate_hz``, on the observations' clock, as the
+service decides) with the same prebuilt forecast. No validation, no model, no executor: the
 responses are built once at start, of the size a K = 8 answer has (random float32 values, so the
 JSON numbers are as long as real ones). The service's latency minus this one is the part that is
 the service's own code; this one is what no code in the service can remove.
@@ -94,6 +96,23 @@ class Floor(pb_grpc.ForecastServiceServicer):
 
     async def Forecast(self, request, context):
         return self.response
+
+    async def StreamForecast(self, request_iterator, context):
+        """One read and at most one write per message, on the handler's own task."""
+        period, last = 0.0, None
+        ok = pb.StreamStatus(code=pb.STREAM_STATUS_OK)
+        index = -1
+        async for request in request_iterator:
+            index += 1
+            if request.HasField("settings") and request.settings.max_rate_hz > 0:
+                period = 1.0 / request.settings.max_rate_hz
+            if not request.HasField("observation"):
+                continue
+            t = request.observation.t
+            if last is not None and t - last < period - 1e-9:
+                continue
+            last = t
+            yield pb.StreamResponse(status=ok, message_index=index, observation_t=t, forecast=self.response)
 
 
 async def serve(host: str, port: int, grpc_port: int) -> None:

@@ -61,6 +61,13 @@ class Settings:
     max_queue: int = field(
         default=32, metadata={"help": "requests that may wait for a worker; more are refused at once"}
     )
+    processes: int = field(
+        default=1,
+        metadata={
+            "help": "server processes sharing the HTTP and gRPC ports, each with its own event loop, executor "
+            "and model sessions (0: one per CPU core); limits such as max_queue and max_streams are per process"
+        },
+    )
     workers: int = field(default=1, metadata={"help": "inference threads (concurrent ORT runs)"})
     ort_intra_threads: int = field(default=1, metadata={"help": "ONNX Runtime intra-op threads per session"})
     ort_inter_threads: int = field(default=1, metadata={"help": "ONNX Runtime inter-op threads per session"})
@@ -180,7 +187,8 @@ class Settings:
         for name in positive:
             if getattr(self, name) < 1:
                 raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
-        for name in ("max_queue", "warmup_runs", "warmup_delay_s", "http_port", "grpc_port", "batch_max_delay_us"):
+        for name in ("max_queue", "warmup_runs", "warmup_delay_s", "http_port", "grpc_port", "batch_max_delay_us",
+                     "processes"):
             if getattr(self, name) < 0:
                 raise ValueError(f"{name} must be >= 0, got {getattr(self, name)}")
         if not self.stream_max_gap_s > 0:
@@ -196,6 +204,11 @@ class Settings:
             raise ValueError(f"log_format must be text or json, got {self.log_format!r}")
         if self.model_control not in ("none", "explicit", "poll"):
             raise ValueError(f"model_control must be none, explicit or poll, got {self.model_control!r}")
+        if self.process_count > 1 and self.model_control == "explicit":
+            raise ValueError(
+                "model_control=explicit with processes > 1: a load or unload call would reach one process only; "
+                "use model_control=poll (every process watches the store) or none"
+            )
         if not self.model_poll_s > 0:
             raise ValueError("model_poll_s must be > 0")
         if self.http_max_header_bytes < 1024 or not self.http_header_timeout_s > 0 or not self.http_body_timeout_s > 0:
@@ -205,6 +218,13 @@ class Settings:
         if self.tls_client_ca is not None and self.tls_cert_file is None:
             raise ValueError("tls_client_ca needs tls_cert_file and tls_key_file (client certificates need TLS)")
         return self
+
+    @property
+    def process_count(self) -> int:
+        """``processes``, with 0 resolved to the CPU cores this process may run on."""
+        if self.processes:
+            return self.processes
+        return len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
 
     @property
     def inflight_limit(self) -> int:

@@ -47,6 +47,10 @@ def _request_fields(record: logging.LogRecord) -> dict:
 class JsonFormatter(logging.Formatter):
     """One JSON object per record; never raises on odd values (they are written as strings)."""
 
+    def __init__(self, process: int | None = None):
+        super().__init__()
+        self.process = process
+
     def format(self, record: logging.LogRecord) -> str:
         document = {
             "ts": _dt.datetime.fromtimestamp(record.created, _dt.timezone.utc).isoformat(timespec="milliseconds"),
@@ -54,6 +58,8 @@ class JsonFormatter(logging.Formatter):
             "logger": record.name,
             "msg": record.getMessage(),
         }
+        if self.process is not None:
+            document["process"] = self.process
         document.update(_request_fields(record))
         if record.exc_info:
             document["exc"] = self.formatException(record.exc_info)
@@ -63,8 +69,9 @@ class JsonFormatter(logging.Formatter):
 
 
 class TextFormatter(logging.Formatter):
-    def __init__(self):
-        super().__init__("%(asctime)s %(levelname)s %(name)s: %(message)s")
+    def __init__(self, process: int | None = None):
+        tag = "" if process is None else f" [process {process}]"
+        super().__init__(f"%(asctime)s %(levelname)s %(name)s{tag}: %(message)s")
 
     def format(self, record: logging.LogRecord) -> str:
         line = super().format(record)
@@ -76,10 +83,12 @@ class TextFormatter(logging.Formatter):
         return f"{head} [{extra}]{sep}{tail}"
 
 
-def setup_logging(level: str = "info", fmt: str = "text") -> None:
-    """Route every logger (the server's, uvicorn's, gRPC's) through one stderr handler."""
+def setup_logging(level: str = "info", fmt: str = "text", process: int | None = None) -> None:
+    """Route every logger (the server's, uvicorn's, gRPC's) through one stderr handler.
+
+    ``process``: the server process's index when there are several (``server.processes``)."""
     handler = logging.StreamHandler(sys.stderr)
-    handler.setFormatter(JsonFormatter() if fmt == "json" else TextFormatter())
+    handler.setFormatter(JsonFormatter(process) if fmt == "json" else TextFormatter(process))
     root = logging.getLogger()
     for old in list(root.handlers):
         root.removeHandler(old)

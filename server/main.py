@@ -1,7 +1,8 @@
 """Entry point: build the runtime once, serve it over HTTP (and gRPC), shut down gracefully.
 
 One process, one event loop, one ``ForecastService`` (model store, executor, metrics) shared by
-every protocol, and one token set, tracer and TLS configuration shared by both servers.
+every protocol, and one token set, tracer and TLS configuration shared by both servers. With
+``processes`` > 1 the started process supervises that many such processes (``server.processes``).
 
 On SIGTERM or SIGINT the service turns unready on the loop's next turn (so a request that the loop
 is in the middle of handling is still accepted), the servers stop accepting, in-flight requests and
@@ -28,9 +29,11 @@ from server.forecast import ForecastService
 from server.grpc_api import start_grpc_server
 from server.http import create_app
 from server.logs import setup_logging
+from server.processes import PUBLISH_S, Worker, supervise
 from server.reload import ModelReloader
 
 log = logging.getLogger("server.main")
+STOP_SIGNALS = (signal.SIGTERM, signal.SIGINT)
 
 
 class _HttpServer(uvicorn.Server):
@@ -60,8 +63,12 @@ def _http_protocol(settings: Settings) -> dict:
     }
 
 
-async def serve(settings: Settings, *, tls=None, tokens: TokenSet | None = None) -> None:
-    """Run every server on this loop until a stop signal, then shut them all down together."""
+async def serve(settings: Settings, *, tls=None, tokens: TokenSet | None = None, worker: Worker | None = None) -> None:
+    """Run every server on this loop until a stop signal, then shut them all down together.
+
+    ``worker``: this is one of several server processes (``server.processes``): HTTP on the socket
+    they share, gRPC on their shared port, metrics published for the others.
+    """
     tls = tls_files.load(settings) if tls is None else tls
     tokens = TokenSet.from_settings(settings) if tokens is None else tokens
     tracer = tracing.setup(settings)
@@ -105,9 +112,23 @@ async def serve(settings: Settings, *, tls=None, tokens: TokenSet | None = None)
     # concurrently with HTTP's own graceful shutdown, once a stop signal arrives.
     stoppers: list[Callable[[], Awaitable[None]]] = []
 
+    warm_before_serving = worker is not None and worker.join_when_ready
+    if warm_before_serving:
+        stopped_early: list[int] = []  # a stop signal while warming: end without ever serving
+        handlers = {sig: signal.signal(sig, lambda sig, _: stopped_early.append(sig)) for sig in STOP_SIGNALS}
+        try:
+            await service.start()
+        finally:
+            for sig, handler in handlers.items():
+                signal.signal(sig, handler)
+        if stopped_early:
+            await service.close(timeout=settings.shutdown_grace_s)
+            log.info("stopped before serving")
+            return
+
     # --- gRPC: same loop, same service (server/grpc_api) ----------------------------------------------
     grpc_server = await start_grpc_server(
-        service, settings, tokens=tokens, tracer=tracer, tls=tls, admission=admission
+        service, settings, tokens=tokens, tracer=tracer, tls=tls, admission=admission, reuse_port=worker is not None
     )
     stoppers.append(lambda: grpc_server.stop(settings.shutdown_grace_s))
     # -------------------------------------------------------------------------------------------------
@@ -117,15 +138,32 @@ async def serve(settings: Settings, *, tls=None, tokens: TokenSet | None = None)
         await asyncio.gather(*(stop() for stop in stoppers))
 
     async def load_then_watch() -> None:
-        await service.start()
+        if not warm_before_serving:
+            await service.start()
         if settings.model_control == "poll":
             await reloader.poll_forever(settings.model_poll_s)
 
+    async def share_metrics() -> None:
+        """One of several processes: publish metrics; stop if the supervisor is gone."""
+        while True:
+            worker.publish(service.metrics.own_exposition())
+            if not worker.supervisor_alive():
+                log.error("the supervisor (pid %d) is gone: stopping", worker.supervisor_pid)
+                http.handle_exit(signal.SIGTERM, None)
+                return
+            await asyncio.sleep(PUBLISH_S)
+
     others = asyncio.create_task(stop_others(), name="stop-servers")
     loading = asyncio.create_task(load_then_watch(), name="load-models")
+    sharing = None
+    if worker is not None:
+        service.metrics.combine = worker.merged
+        sharing = asyncio.create_task(share_metrics(), name="share-metrics")
     try:
-        await http.serve()
+        await http.serve(sockets=None if worker is None else [worker.http_socket()])
     finally:
+        if sharing is not None:
+            sharing.cancel()
         service.begin_shutdown()
         stopping.set()
         await others
@@ -140,10 +178,11 @@ async def serve(settings: Settings, *, tls=None, tokens: TokenSet | None = None)
 def main(argv: Sequence[str] | None = None) -> int:
     """The ``interact-server`` console script."""
     settings = Settings.from_args(argv)
-    setup_logging(settings.log_level, settings.log_format)
+    worker = Worker.from_env()
+    setup_logging(settings.log_level, settings.log_format, None if worker is None else worker.index)
     # uvicorn re-raises the stop signal after its graceful shutdown; these handlers take it so that
     # the rest of the shutdown runs and the process exits 0.
-    for sig in (signal.SIGTERM, signal.SIGINT):
+    for sig in STOP_SIGNALS:
         signal.signal(sig, lambda *_: None)
     try:
         tls = tls_files.load(settings)
@@ -151,11 +190,13 @@ def main(argv: Sequence[str] | None = None) -> int:
     except ValueError as error:  # a file a setting names cannot be used
         log.error("cannot start: %s", error)
         return 2
+    if worker is None and settings.process_count > 1:
+        return supervise(settings, argv)
     try:
         import uvloop  # optional: a faster event loop
     except ImportError:
-        asyncio.run(serve(settings, tls=tls, tokens=tokens))
+        asyncio.run(serve(settings, tls=tls, tokens=tokens, worker=worker))
     else:
         with asyncio.Runner(loop_factory=uvloop.new_event_loop) as runner:
-            runner.run(serve(settings, tls=tls, tokens=tokens))
+            runner.run(serve(settings, tls=tls, tokens=tokens, worker=worker))
     return 0

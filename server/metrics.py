@@ -138,6 +138,8 @@ class Metrics:
             registry=r,
         )
         self._children: dict[tuple, tuple] = {}
+        # Several server processes (server.processes): this one's exposition in, everyone's out.
+        self.combine: Callable[[bytes], bytes] | None = None
 
     def bind(
         self, *, queue_depth: Callable[[], float], in_flight: Callable[[], float], ready: Callable[[], bool]
@@ -201,5 +203,10 @@ class Metrics:
             )
 
     def exposition(self) -> bytes:
-        """The Prometheus text format of every metric."""
+        """The Prometheus text format of every metric (of every server process, when there are several)."""
+        own = self.own_exposition()
+        return own if self.combine is None else self.combine(own)
+
+    def own_exposition(self) -> bytes:
+        """This process's metrics only."""
         return generate_latest(self.registry)

@@ -53,6 +53,7 @@ class GrpcServer:
         tracer=None,
         tls=None,
         admission: Admission | None = None,
+        reuse_port: bool = False,
     ):
         self.service = service
         self.settings = settings
@@ -78,7 +79,9 @@ class GrpcServer:
         self._server = grpc.aio.server(
             interceptors=interceptors,
             options=[
-                ("grpc.so_reuseport", 0),  # a port in use is an error, not a second listener
+                # A port in use is an error, not a second listener; unless several server processes
+                # share it on purpose (server.processes).
+                ("grpc.so_reuseport", 1 if reuse_port else 0),
                 ("grpc.max_receive_message_length", settings.grpc_max_receive),
                 # HTTP/2's own bound per connection: calls past it wait in the client, not in the
                 # server's memory (the Python server takes calls one by one from gRPC's queue).
@@ -147,5 +150,5 @@ class GrpcServer:
 
 async def start_grpc_server(service: ForecastService, settings: Settings, **options) -> GrpcServer:
     """Build and start the gRPC server for ``service`` on ``settings.grpc_host:grpc_port``
-    (``options``: ``tokens``, ``tracer``, ``tls``, as ``GrpcServer`` takes them)."""
+    (``options``: ``tokens``, ``tracer``, ``tls``, ``admission``, ``reuse_port``, as ``GrpcServer`` takes them)."""
     return await GrpcServer(service, settings, **options).start()
