@@ -1,10 +1,11 @@
 """The latency and throughput benchmark: model, service and streams, beside ONNX Runtime alone and a peer.
 
-    python benchmarks/latency.py                      # the full run (make bench), ~8-10 minutes
+    python benchmarks/latency.py                      # the full run (make bench), ~10 minutes
     python benchmarks/latency.py --quick --out /tmp/x.md   # a smoke run, seconds per point
 
 One command, one machine, every figure side by side:
 
+0. The machine: how often it stalls a thread with nothing else running (``machine_stalls.py``).
 1. Model level: torch eager vs ONNX Runtime, shared encoders vs K separate passes, K x threads.
 2. The reference: the raw ONNX Runtime call on the same scene (latency per K; throughput of one and
    of two callers; latency when called at 15 Hz, as a stream calls it).
@@ -13,7 +14,9 @@ One command, one machine, every figure side by side:
 4. Service level, K = 8: HTTP ``/v1/forecast``, KServe JSON and binary, gRPC ``Forecast``, at
    several concurrencies, from a load generator in its own process (``loadgen.py``); K swept at
    concurrency 1; the HTTP figures cross-checked with ``wrk``.
-5. Streams: N ``StreamForecast`` streams at 120 Hz in, 15 Hz out (``stream_load.py``).
+5. Streams: N ``StreamForecast`` streams at 120 Hz in, 15 Hz out (``stream_load.py``); the same
+   unary and stream loads against the transport floor (``floor_service.py``), and against one
+   server process per core beside one process (``INTERACT_PROCESSES``).
 6. The peer (``peer_service.py``: FastAPI + torch eager, a pass per candidate), same load.
 
 Writes ``<out>.md``, ``<out>.json`` and ``<out>.png``. Every server listens on 127.0.0.1 on free
@@ -49,6 +52,7 @@ SWEEP = (
     ("2 workers x 1 ORT thread", {"INTERACT_WORKERS": "2"}),
     ("1 worker x 2 ORT threads", {"INTERACT_ORT_INTRA_THREADS": "2"}),
     ("inline when idle", {"INTERACT_INLINE_WHEN_IDLE": "1"}),
+    ("a server process per core", {"INTERACT_PROCESSES": "0"}),
 )
 
 
@@ -75,14 +79,15 @@ class Bench:
         return json.loads(done.stdout.strip().splitlines()[-1])
 
     def load(self, server: servers.Server, target: str, k: int, concurrency: int,
-             duration_s: float | None = None) -> dict:
+             duration_s: float | None = None, channels: int = 1) -> dict:
         """One closed-loop run, with the server's CPU time per answered request."""
         duration = self.duration_s if duration_s is None else duration_s
         address = server.grpc if target == "grpc" else server.http
         cpu_before = server.cpu_s()
         result = self._child("loadgen.py", ["--target", target, "--address", address, "-k", str(k),
                                             "-c", str(concurrency), "--duration", str(duration),
-                                            "--warmup", str(self.warmup_s)], timeout=duration + 120)
+                                            "--warmup", str(self.warmup_s), "--channels", str(channels)],
+                             timeout=duration + 120)
         cpu = server.cpu_s() - cpu_before
         result["server_cpu_us_per_request"] = cpu / result["answered"] * 1e6 if result["answered"] else None
         result["server"] = server.name
@@ -90,9 +95,9 @@ class Bench:
             f"p99 {result.get('p99_ms', 0):.3f} ms, {result['throughput_rps']:.0f}/s, errors {result['errors']}")
         return result
 
-    def streams(self, server: servers.Server, streams: int, aligned: bool = False) -> dict:
+    def streams(self, server: servers.Server, streams: int, aligned: bool = False, channels: int = 1) -> dict:
         args = ["--address", server.grpc, "--streams", str(streams), "--duration", str(self.duration_s),
-                "--warmup", str(max(1.5, self.warmup_s))]
+                "--warmup", str(max(1.5, self.warmup_s)), "--channels", str(channels)]
         result = self._child("stream_load.py", args + (["--aligned"] if aligned else []),
                              timeout=self.duration_s + 120)
         log(f"streams N={streams}{' aligned' if aligned else ''}: p99 {result.get('p99_ms', 0):.2f} ms, "
@@ -142,6 +147,11 @@ def run(args: argparse.Namespace) -> dict:
     results["model"] = str(MODEL.relative_to(REPO))
     results["model_card_description"] = json.loads((MODEL.parent / "model.json").read_text()).get("description", "")
 
+    # 0. The machine itself, idle: how often it stalls a thread that wants to run
+    log("machine stalls")
+    results["machine_stalls"] = bench._child("machine_stalls.py", ["--seconds", str(1.0 if args.quick else 5.0)],
+                                             timeout=60)
+
     # 1. Model level
     log("model level")
     results["model_level"] = model_latency.measure(MODEL, args.ks, [1, 2], args.model_repeats,
@@ -190,6 +200,21 @@ def run(args: argparse.Namespace) -> dict:
     with servers.start_floor() as floor:
         log("transport floor")
         results["floor"] = [bench.load(floor, target, 8, c) for target in ("http-v1", "grpc") for c in (1, 16)]
+        results["floor_streams"] = [bench.streams(floor, n) for n in args.streams]
+
+    # 5c. One server process per core, beside one process under the same clients (gRPC clients and
+    # streams on a channel each: one connection reaches one process)
+    cores = len(os.sched_getaffinity(0))
+    results["processes"] = {"count": cores, "rows": []}
+    for count in (1, cores):
+        with servers.start_service({"INTERACT_PROCESSES": str(count)}) as server:
+            log(f"{count} server process(es)")
+            rows = [bench.load(server, target, 8, c, channels=c if target == "grpc" else 1)
+                    for target in TARGETS for c in (1, 16)]
+            rows.append(bench.streams(server, max(args.streams), channels=max(args.streams)))
+            for row in rows:
+                row["processes"] = count
+            results["processes"]["rows"] += rows
 
     # 6. The peer
     if not args.skip_peer:

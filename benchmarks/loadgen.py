@@ -10,8 +10,9 @@ little as possible per call, so that the figures are the server's and not the cl
 - HTTP: raw keep-alive connections on a uvloop event loop (``asyncio.Protocol``): the request is
   prebuilt bytes, and a response is complete once ``Content-Length`` bytes of body arrived. About
   15 us of client time per call, against ~1 ms for an ``httpx`` call on this machine.
-- gRPC: ``grpc.aio`` on one channel (one HTTP/2 connection, calls multiplexed), or at concurrency 1
-  the blocking stub, which is the lower-latency client for sequential calls.
+- gRPC: ``grpc.aio`` on one channel (one HTTP/2 connection, calls multiplexed; ``--channels N``:
+  the clients spread over N channels, each its own connection, as N robots would be), or at
+  concurrency 1 the blocking stub, which is the lower-latency client for sequential calls.
 
 Latency is from the request's first byte written to its last byte read. Only calls that start after
 the warm-up and end before the measurement window closes are counted.
@@ -157,15 +158,22 @@ def _run_grpc_blocking(address: str, request, window: Window) -> None:
             window.record(started, time.perf_counter(), error)
 
 
-async def _run_grpc_async(address: str, request, concurrency: int, window: Window) -> None:
+def grpc_channel_options(separate: bool) -> list[tuple[str, int]]:
+    """``separate``: a connection of the channel's own, not one shared with other channels to the
+    same address (grpc shares them by default)."""
+    return [("grpc.use_local_subchannel_pool", 1)] if separate else []
+
+
+async def _run_grpc_async(address: str, request, concurrency: int, window: Window, channels: int = 1) -> None:
     import grpc
 
     from server.grpc_api.gen.interact.v1 import forecast_pb2_grpc as pb_grpc
 
-    async with grpc.aio.insecure_channel(address) as channel:
-        call = pb_grpc.ForecastServiceStub(channel).Forecast
+    opened = [grpc.aio.insecure_channel(address, options=grpc_channel_options(channels > 1)) for _ in range(channels)]
+    try:
+        calls = [pb_grpc.ForecastServiceStub(channel).Forecast for channel in opened]
 
-        async def client() -> None:
+        async def client(call) -> None:
             while not window.over:
                 started = time.perf_counter()
                 try:
@@ -175,7 +183,10 @@ async def _run_grpc_async(address: str, request, concurrency: int, window: Windo
                     error = f"grpc_{failure.code().name.lower()}"
                 window.record(started, time.perf_counter(), error)
 
-        await asyncio.gather(*(client() for _ in range(concurrency)))
+        await asyncio.gather(*(client(calls[i % channels]) for i in range(concurrency)))
+    finally:
+        for channel in opened:
+            await channel.close()
 
 
 # --- entry ----------------------------------------------------------------------------------------
@@ -194,7 +205,8 @@ def http_request_for(target: str, k: int, model: str = "interact") -> bytes:
     raise ValueError(target)
 
 
-def run(target: str, address: str, k: int, concurrency: int, duration_s: float, warmup_s: float) -> dict:
+def run(target: str, address: str, k: int, concurrency: int, duration_s: float, warmup_s: float,
+        channels: int = 1) -> dict:
     """One closed-loop run; the summary dict that ``main`` prints."""
     host, port = address.rsplit(":", 1)
     window = Window(warmup_s, duration_s)
@@ -205,10 +217,13 @@ def run(target: str, address: str, k: int, concurrency: int, duration_s: float, 
             thread.start()
             thread.join()
         else:
-            _event_loop(_run_grpc_async(address, request, concurrency, window))
+            _event_loop(_run_grpc_async(address, request, concurrency, window, channels))
     else:
         _event_loop(_run_http(host, int(port), http_request_for(target, k), concurrency, window))
-    return {"target": target, "k": k, "concurrency": concurrency, **window.summary()}
+    out = {"target": target, "k": k, "concurrency": concurrency, **window.summary()}
+    if target == "grpc" and concurrency > 1:
+        out["channels"] = channels
+    return out
 
 
 def _event_loop(coroutine) -> None:
@@ -229,8 +244,10 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("-c", "--concurrency", type=int, default=1)
     parser.add_argument("--duration", type=float, default=5.0, help="measured seconds")
     parser.add_argument("--warmup", type=float, default=1.0, help="seconds before measuring")
+    parser.add_argument("--channels", type=int, default=1, help="gRPC channels (connections) the clients share")
     args = parser.parse_args(argv)
-    result = run(args.target, args.address, args.candidates, args.concurrency, args.duration, args.warmup)
+    result = run(args.target, args.address, args.candidates, args.concurrency, args.duration, args.warmup,
+                 args.channels)
     print(json.dumps(result))
     return 0
 

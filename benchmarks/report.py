@@ -73,6 +73,21 @@ def _rps(value) -> str:
     return "-" if value is None else f"{value:.0f}"
 
 
+def _processes_rows(results: dict) -> list[dict]:
+    return (results.get("processes") or {}).get("rows", [])
+
+
+def _setup(row: dict) -> str:
+    """What served a row and how the clients reached it."""
+    what = INTERFACES[row["target"]] if row.get("target") else f"{row['streams']} streams"
+    extra = []
+    if row.get("processes", 1) > 1:
+        extra.append(f"{row['processes']} processes")
+    if row.get("channels", 1) > 1:
+        extra.append(f"{row['channels']} channels")
+    return what + (f", {', '.join(extra)}" if extra else "")
+
+
 def ort_alone_rps(results: dict) -> float:
     return max(r["throughput_rps"] for r in results["raw_throughput"])
 
@@ -107,21 +122,30 @@ def targets(results: dict) -> list[dict]:
             add(f"{INTERFACES[target]}: K=64 / K=1 end to end (p50, c=1)",
                 f"{ratio:.2f} ({k64['p50_ms']:.3f} / {k1['p50_ms']:.3f} ms)", "< 2", ratio < 2)
     alone = ort_alone_rps(results)
+    several = [r for r in _processes_rows(results) if r["processes"] > 1]
     c16 = [r for r in service if r["k"] == 8 and r["concurrency"] == 16]
+    c16 += [r for r in several if r.get("target") and r["concurrency"] == 16]
     if c16:
         best = max(c16, key=lambda r: r["throughput_rps"])
         share = best["throughput_rps"] / alone
         add("Throughput at c=16 / ONNX Runtime alone (best interface)",
-            f"{share:.0%} ({INTERFACES[best['target']]}: {best['throughput_rps']:.0f}/s vs {alone:.0f}/s)",
+            f"{share:.0%} ({_setup(best)}: {best['throughput_rps']:.0f}/s vs {alone:.0f}/s)",
             ">= 70%", share >= 0.7,
-            "; ".join(f"{INTERFACES[r['target']]} {r['throughput_rps'] / alone:.0%}" for r in c16))
+            "; ".join(f"{_setup(r)} {r['throughput_rps'] / alone:.0%}" for r in c16))
     streams = [s for s in results.get("streams", []) if s["streams"] == 32 and not s.get("aligned")]
+    streams += [s for s in several if s.get("streams") == 32]
     if streams:
-        s = streams[0]
-        ok = s.get("p99_ms", 1e9) < 10 and s["skipped"] == 0 and s["forecasts"] > 0
+        def stream_ok(s):
+            return s.get("p99_ms", 1e9) < 10 and s["skipped"] == 0 and s["forecasts"] > 0
+
+        s = min(streams, key=lambda s: (not stream_ok(s), s.get("p99_ms", 1e9)))
+        floor = _find(results.get("floor_streams") or [], streams=32)
+        others = [f"{_setup(o)}: p99 {o.get('p99_ms', float('nan')):.1f} ms" for o in streams if o is not s]
+        if floor:
+            others.append(f"grpc.aio alone, answering prebuilt bytes: p99 {floor.get('p99_ms', float('nan')):.1f} ms")
         add("32 streams, 120 Hz in / 15 Hz out: p99 and forecasts skipped",
-            f"p99 {s.get('p99_ms', float('nan')):.2f} ms, skipped {s['skipped']} of {s['forecasts'] + s['skipped']}",
-            "< 10 ms, 0 skipped", ok)
+            f"p99 {s.get('p99_ms', float('nan')):.2f} ms, skipped {s['skipped']} of {s['forecasts'] + s['skipped']} "
+            f"({_setup(s)})", "< 10 ms, 0 skipped", stream_ok(s), "; ".join(others))
     peer = results.get("peer")
     if peer:
         ours = max((r for r in service if r["k"] == 8 and r["target"] == "http-v1"), key=lambda r: r["throughput_rps"])
@@ -256,7 +280,9 @@ def markdown(results: dict, png_name: str) -> str:
                 + (f" non-2xx {w['errors']}" if w.get("errors") else "")
             )
 
+    lines += processes_section(results)
     lines += floor_section(results)
+    lines += stalls_section(results)
     lines += [""] + model_latency.markdown(results["model_level"], "## Model level (batch 1, one scene)")
     lines += [
         "",
@@ -278,6 +304,74 @@ def markdown(results: dict, png_name: str) -> str:
             for r in results["raw_batched"]) + ".")
     lines += what_we_tried(results)
     return "\n".join(lines) + "\n"
+
+
+def processes_section(results: dict) -> list[str]:
+    """One server process per core against one process, under the same clients."""
+    info = results.get("processes")
+    if not info or not info["rows"]:
+        return []
+    alone = ort_alone_rps(results)
+    rows = info["rows"]
+    lines = [
+        "",
+        f"## Several server processes: one per core ({info['count']}) against one",
+        "",
+        "The service started with `INTERACT_PROCESSES` = 1 and = the number of cores, each under the same "
+        "clients; gRPC clients and streams on a channel (connection) each, since one connection reaches one "
+        "process. *vs 1 process*: the figure over the one-process figure of the same row.",
+        "",
+        "| interface | c | processes | p50 | p99 | per s | per s / ORT alone | per s vs 1 process | "
+        "p99 vs 1 process | server CPU per request (us) |",
+        "|---|---|---|---|---|---|---|---|---|---|",
+    ]
+    for r in rows:
+        if not r.get("target"):
+            continue
+        one = _find(rows, target=r["target"], concurrency=r["concurrency"], processes=1)
+        lines.append(
+            f"| {INTERFACES[r['target']]}{', ' + str(r['channels']) + ' channels' if r.get('channels', 1) > 1 else ''} | "
+            f"{r['concurrency']} | {r['processes']} | {_ms(r.get('p50_ms'))} | {_ms(r.get('p99_ms'))} | "
+            f"{_rps(r['throughput_rps'])} | {r['throughput_rps'] / alone:.0%} | "
+            f"{_x(_ratio(r['throughput_rps'], one and one['throughput_rps']))} | "
+            f"{_x(_ratio(r.get('p99_ms'), one and one.get('p99_ms')))} | {_rps(r.get('server_cpu_us_per_request'))} |"
+            + (f" errors {r['errors']}" if r["errors"] else "")
+        )
+    lines += [
+        "",
+        "| streams (120 Hz in, 15 Hz out) | processes | forecasts / due | p50 | p90 | p99 | skipped | client behind (ticks) |",
+        "|---|---|---|---|---|---|---|---|",
+    ]
+    for s in rows:
+        if s.get("target"):
+            continue
+        lines.append(
+            f"| {s['streams']}, {s.get('channels', 1)} channels | {s['processes']} | {s['forecasts']} / "
+            f"{s['expected_forecasts']} | {_ms(s.get('p50_ms'))} | {_ms(s.get('p90_ms'))} | {_ms(s.get('p99_ms'))} | "
+            f"{s['skipped']} ({s['skipped_fraction']:.1%}) | {s['client_late_ticks']} |"
+        )
+    return lines
+
+
+def stalls_section(results: dict) -> list[str]:
+    """What the machine takes from a thread with nothing else running (``machine_stalls.py``)."""
+    stalls = results.get("machine_stalls")
+    if not stalls:
+        return []
+    spin, sleep = stalls["spin"], stalls["sleep"]
+    return [
+        "",
+        "## The machine's own stalls",
+        "",
+        f"Measured first, with no server running (`benchmarks/machine_stalls.py`, {spin['seconds']:g} s each). "
+        f"A thread that never sleeps was off the CPU for more than 1 ms {spin['gaps_over_1ms_per_s']:.1f} times a "
+        f"second, more than 10 ms {spin['gaps_over_10ms_per_s']:.1f} times a second (longest "
+        f"{spin['longest_ms']:.1f} ms; {spin['lost_fraction']:.1%} of its time lost). A thread sleeping "
+        f"{sleep['asked_ms']:g} ms woke late by p50 {sleep['late_p50_ms']:.3f}, p99 {sleep['late_p99_ms']:.3f}, "
+        f"p99.9 {sleep['late_p999_ms']:.1f}, max {sleep['late_max_ms']:.1f} ms ({sleep['late_over_10ms_fraction']:.2%} "
+        "of its sleeps more than 10 ms late). A forecast that spans such a stall waits for it whatever the "
+        "server does: these figures bound every p99 in this report from below.",
+    ]
 
 
 def floor_section(results: dict) -> list[str]:
@@ -308,6 +402,21 @@ def floor_section(results: dict) -> list[str]:
             f"{_rps(r['throughput_rps'])} | {_rps(r.get('server_cpu_us_per_request'))} | {_ms(s and s.get('p50_ms'))} | "
             f"{_ms(own) if own is not None else '-'} |"
         )
+    if results.get("floor_streams"):
+        lines += [
+            "",
+            "Streams against the same floor (`StreamForecast` answering every due observation with a prebuilt "
+            "forecast, no history, no model), one channel, as in the streams section:",
+            "",
+            "| streams | forecasts / due | floor p50 | floor p90 | floor p99 | service p99 |",
+            "|---|---|---|---|---|---|",
+        ]
+        for r in results["floor_streams"]:
+            s = _find(results.get("streams") or [], streams=r["streams"], aligned=False)
+            lines.append(
+                f"| {r['streams']} | {r['forecasts']} / {r['expected_forecasts']} | {_ms(r.get('p50_ms'))} | "
+                f"{_ms(r.get('p90_ms'))} | {_ms(r.get('p99_ms'))} | {_ms(s and s.get('p99_ms'))} |"
+            )
     return lines
 
 

@@ -53,9 +53,9 @@ class Server:
         return f"{HOST}:{self.grpc_port}"
 
     def cpu_s(self) -> float:
-        """CPU seconds (user + system) the process has used so far, all its threads."""
-        fields = Path(f"/proc/{self.process.pid}/stat").read_text().rsplit(")", 1)[1].split()
-        return (int(fields[11]) + int(fields[12])) / CLOCK_TICKS
+        """CPU seconds (user + system) the process and its live child processes (several server
+        processes: its supervised ones) have used so far, all their threads."""
+        return sum(_cpu_s(pid) for pid in _with_children(self.process.pid))
 
     def logs(self) -> str:
         return self.log_path.read_text(errors="replace")
@@ -63,6 +63,22 @@ class Server:
     def get(self, path: str, timeout: float = 2.0) -> bytes:
         with urllib.request.urlopen(f"http://{self.http}{path}", timeout=timeout) as response:
             return response.read()
+
+
+def _cpu_s(pid: int) -> float:
+    try:
+        fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+    except FileNotFoundError:  # it ended meanwhile
+        return 0.0
+    return (int(fields[11]) + int(fields[12])) / CLOCK_TICKS
+
+
+def _with_children(pid: int) -> list[int]:
+    try:
+        children = [int(c) for c in Path(f"/proc/{pid}/task/{pid}/children").read_text().split()]
+    except FileNotFoundError:
+        children = []
+    return [pid] + [p for child in children for p in _with_children(child)]
 
 
 def _wait_ready(server: Server, path: str, timeout: float) -> None:

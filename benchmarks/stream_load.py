@@ -8,7 +8,8 @@ most ``max_rate_hz`` per second) with a forecast. Latency is from the observatio
 the forecast for it being read; ``skipped`` counts due forecasts the server superseded by newer
 state (latest wins) because the previous one was still computing. Streams are spread over one output
 period, as independent sensors would be; ``--aligned`` puts them all in the same phase instead, so
-that every stream's forecast falls due at the same moment (the worst case).
+that every stream's forecast falls due at the same moment (the worst case). The streams share one
+gRPC channel (connection); ``--channels N`` spreads them over N, as N robots would be.
 
 Prints one JSON object: forecasts, their latency percentiles (ms), the skipped fraction, statuses.
 """
@@ -27,7 +28,7 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from benchmarks import payloads  # noqa: E402
-from benchmarks.loadgen import _event_loop  # noqa: E402
+from benchmarks.loadgen import _event_loop, grpc_channel_options  # noqa: E402
 
 
 def _tensor(pb, array: np.ndarray):
@@ -35,7 +36,7 @@ def _tensor(pb, array: np.ndarray):
 
 
 async def _run(address: str, streams: int, rate_hz: float, max_rate_hz: float, k: int,
-               duration_s: float, warmup_s: float, aligned: bool) -> dict:
+               duration_s: float, warmup_s: float, aligned: bool, channels: int = 1) -> dict:
     import grpc
 
     from server.grpc_api.gen.interact.v1 import forecast_pb2 as pb
@@ -61,9 +62,10 @@ async def _run(address: str, streams: int, rate_hz: float, max_rate_hz: float, k
     statuses: dict[str, int] = {}
     counts = {"forecasts": 0, "skipped": 0, "late": 0}
 
-    async with grpc.aio.insecure_channel(address) as channel:
-        stub = pb_grpc.ForecastServiceStub(channel)
-        calls = [stub.StreamForecast() for _ in range(streams)]
+    opened = [grpc.aio.insecure_channel(address, options=grpc_channel_options(channels > 1)) for _ in range(channels)]
+    try:
+        stubs = [pb_grpc.ForecastServiceStub(channel) for channel in opened]
+        calls = [stubs[i % channels].StreamForecast() for i in range(streams)]
         for call in calls:
             await call.write(pb.StreamRequest(settings=settings, candidate_set=candidates))
 
@@ -118,12 +120,15 @@ async def _run(address: str, streams: int, rate_hz: float, max_rate_hz: float, k
         for call in calls:
             await call.done_writing()
         await asyncio.wait_for(asyncio.gather(*readers, return_exceptions=True), 10)
+    finally:
+        for channel in opened:
+            await channel.close()
 
     summary = {
         "streams": streams, "rate_hz": rate_hz, "max_rate_hz": max_rate_hz, "k": k, "duration_s": duration_s,
         "observations_sent": tick, "aligned": aligned, "forecasts": counts["forecasts"], "skipped": counts["skipped"],
         "skipped_fraction": counts["skipped"] / max(1, counts["forecasts"] + counts["skipped"]),
-        "client_late_ticks": counts["late"], "statuses": statuses,
+        "client_late_ticks": counts["late"], "statuses": statuses, "channels": channels,
         "expected_forecasts": int(streams * duration_s * max_rate_hz),
     }
     if latencies:
@@ -136,12 +141,12 @@ async def _run(address: str, streams: int, rate_hz: float, max_rate_hz: float, k
 
 
 def run(address: str, streams: int, rate_hz: float = 120.0, max_rate_hz: float = 15.0, k: int = 8,
-        duration_s: float = 5.0, warmup_s: float = 1.5, aligned: bool = False) -> dict:
+        duration_s: float = 5.0, warmup_s: float = 1.5, aligned: bool = False, channels: int = 1) -> dict:
     """One run; the summary ``main`` prints. ``warmup_s`` covers the model's 1 s of history."""
     result: dict = {}
 
     async def go() -> None:
-        result.update(await _run(address, streams, rate_hz, max_rate_hz, k, duration_s, warmup_s, aligned))
+        result.update(await _run(address, streams, rate_hz, max_rate_hz, k, duration_s, warmup_s, aligned, channels))
 
     _event_loop(go())
     return result
@@ -157,9 +162,11 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--duration", type=float, default=5.0, help="measured seconds")
     parser.add_argument("--warmup", type=float, default=1.5, help="seconds before measuring (>= 1 s of history)")
     parser.add_argument("--aligned", action="store_true", help="every stream in the same phase (worst case)")
+    parser.add_argument("--channels", type=int, default=1,
+                        help="gRPC channels (connections) the streams share; one per stream: separate robots")
     args = parser.parse_args(argv)
     print(json.dumps(run(args.address, args.streams, args.rate, args.max_rate, args.candidates,
-                         args.duration, args.warmup, args.aligned)))
+                         args.duration, args.warmup, args.aligned, args.channels)))
     return 0
 
 

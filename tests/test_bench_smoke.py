@@ -4,6 +4,7 @@ peer, the stream driver, the raw reference, and the report (tables, targets, plo
 from __future__ import annotations
 
 import json
+import time
 
 import pytest
 
@@ -122,6 +123,20 @@ def test_report_writes_tables_targets_and_plot(tmp_path):
         "int8": [{"k": 8, "fp32_p50_ms": 0.3, "int8_p50_ms": 0.31, "int8_over_fp32": 1.03}],
         "codecs": [{"step": "clearance", "k": 8, "before_us": 50.0, "after_us": 40.0}],
         "floor": [run(t, 8, c, 0.2 * c, 5000, "floor") for t in ("http-v1", "grpc") for c in (1, 16)],
+        "floor_streams": [{"streams": 32, "forecasts": 100, "expected_forecasts": 100, "skipped": 0,
+                           "skipped_fraction": 0.0, "p50_ms": 0.5, "p90_ms": 1.0, "p99_ms": 12.5,
+                           "client_late_ticks": 0}],
+        "processes": {"count": 2, "rows": [
+            {**run("http-kserve-binary", 8, 16, 5.0, 900 + 16), "processes": 1},
+            {**run("http-kserve-binary", 8, 16, 5.0, 3600), "processes": 2},
+            {"streams": 32, "channels": 32, "processes": 2, "forecasts": 100, "expected_forecasts": 100,
+             "skipped": 0, "skipped_fraction": 0.0, "p50_ms": 2.0, "p90_ms": 3.0, "p99_ms": 30.0,
+             "client_late_ticks": 5}]},
+        "machine_stalls": {"spin": {"seconds": 5, "gaps_over_1ms_per_s": 4.0, "gaps_over_5ms_per_s": 2.0,
+                                    "gaps_over_10ms_per_s": 1.2, "longest_ms": 31.0, "lost_fraction": 0.03},
+                           "sleep": {"seconds": 5, "sleeps": 2000, "asked_ms": 2.0, "late_p50_ms": 0.1,
+                                     "late_p99_ms": 1.5, "late_p999_ms": 20.0, "late_max_ms": 35.0,
+                                     "late_over_10ms_fraction": 0.002}},
     }
     out = tmp_path / "latency.md"
     report.write(results, out)
@@ -134,6 +149,14 @@ def test_report_writes_tables_targets_and_plot(tmp_path):
     met = {t["target"]: t["met"] for t in saved["targets"]}
     assert met["32 streams, 120 Hz in / 15 Hz out: p99 and forecasts skipped"] is True
     assert met["HTTP /v1/forecast, K=8, c=1: p50 over the raw ORT call"] is False  # 1.5 ms over 0.3 ms
+    # The best c=16 throughput is the two-process row: 3600/s of 5000/s ORT alone is 72%.
+    assert met["Throughput at c=16 / ONNX Runtime alone (best interface)"] is True
+    throughput = next(t for t in saved["targets"] if t["target"].startswith("Throughput at c=16"))
+    assert "HTTP KServe infer, binary, 2 processes: 3600/s" in throughput["measured"]
+    assert "| HTTP KServe infer, binary | 16 | 2 | 5.000 | 7.500 | 3600 | 72% | 3.93x |" in text
+    assert "| 32, 32 channels | 2 | 100 / 100 |" in text
+    assert "grpc.aio alone, answering prebuilt bytes: p99 12.5 ms" in text  # the streams target's floor
+    assert "more than 10 ms 1.2 times a second (longest 31.0 ms" in text
 
 
 def test_http_stages_rebuild_the_forecast_path():
@@ -144,3 +167,24 @@ def test_http_stages_rebuild_the_forecast_path():
     assert [r["stage"] for r in rows] == list(http_stages.STAGES)
     assert all(r["errors"] == 0 and r["p50_ms"] > 0 for r in rows)
     assert "| E |" in http_stages.markdown(rows)
+
+
+def test_several_processes_share_grpc_clients_on_separate_channels_and_count_their_cpu():
+    """With a channel per client, gRPC calls reach both server processes; the CPU figure covers both."""
+    from prometheus_client.parser import text_string_to_metric_families
+
+    with servers.start_service({"INTERACT_PROCESSES": "2", "INTERACT_WARMUP_RUNS": "1"}) as service:
+        supervisor_only = servers._cpu_s(service.process.pid)
+        result = loadgen.run("grpc", service.grpc, k=8, concurrency=16, duration_s=0.5, warmup_s=0.1, channels=16)
+        assert result["errors"] == {} and result["channels"] == 16
+        streams = stream_load.run(service.grpc, streams=4, duration_s=0.5, warmup_s=1.2, channels=4)
+        assert streams["forecasts"] > 0 and streams["channels"] == 4
+        assert service.cpu_s() > supervisor_only + 0.5  # the two server processes did the work
+        time.sleep(1.5)  # the other process's figures are up to a second old
+        text = service.get("/metrics").decode()
+    calls = {}
+    for family in text_string_to_metric_families(text):
+        for sample in family.samples:
+            if sample.name == "interact_requests_total" and sample.labels["protocol"] == "grpc":
+                calls[sample.labels["process"]] = calls.get(sample.labels["process"], 0) + sample.value
+    assert set(calls) == {"0", "1"} and all(v > 0 for v in calls.values()), calls

@@ -1,4 +1,4 @@
-# Two inference workers per pod (INTERACT_WORKERS in configmap-patch.yaml): twice the CPU.
+# Two server processes per pod (INTERACT_PROCESSES in configmap-patch.yaml): twice the CPU.
 apiVersion: apps/v1
 kind: Deployment
 metadata:

@@ -1,5 +1,5 @@
 # An example environment: its own namespace, a registry image at a fixed tag, three replicas, two
-# inference workers per pod on bigger pods.
+# server processes per pod on bigger pods.
 #   kubectl kustomize deploy/k8s/overlays/example
 #   kubectl apply -k deploy/k8s/overlays/example
 apiVersion: kustomize.config.k8s.io/v1beta1
