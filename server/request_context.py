@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import contextvars
 import os
+import random
 import re
 import time
 from dataclasses import dataclass, field
@@ -20,9 +21,15 @@ HEADER = "x-request-id"
 _CLIENT_ID = re.compile(r"^[A-Za-z0-9._:@/+=-]{1,128}$")
 
 
+# Ids must be unique, not secret: a generator seeded once per process from the OS. ``os.urandom``
+# per request is a system call that lets go of the GIL, and the event loop's thread then waits for
+# the inference thread to hand it back (measured: 5% of the loop's samples under load).
+_ids = random.Random(os.urandom(32))
+
+
 def new_request_id() -> str:
     """32 random hex digits (the size of a W3C trace id)."""
-    return os.urandom(16).hex()
+    return f"{_ids.getrandbits(128):032x}"
 
 
 def accept_request_id(value: str | bytes | None) -> str:

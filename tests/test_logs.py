@@ -18,7 +18,7 @@ from server.grpc_api.gen.interact.v1 import forecast_pb2 as pb
 from server.grpc_api.gen.interact.v1 import forecast_pb2_grpc as pb_grpc
 from server.logs import JsonFormatter, TextFormatter
 from server.request_context import RequestInfo, accept_request_id
-from tests.conftest import run_server
+from tests.conftest import REPO, run_server
 
 REQUEST_FIELDS = {"ts", "level", "logger", "msg", "request_id", "protocol", "status", "duration_ms"}
 
@@ -159,3 +159,16 @@ def test_accept_request_id():
     assert accept_request_id(b"bytes-ok") == "bytes-ok"
     for bad in (None, "", "a b", "x" * 129, b"\xff\xfe", "new\nline"):
         assert re.fullmatch(r"[0-9a-f]{32}", accept_request_id(bad)), bad
+
+
+def test_fresh_request_ids_are_unique_within_and_across_processes():
+    import subprocess
+
+    from server.request_context import new_request_id
+
+    ids = {new_request_id() for _ in range(20000)}
+    assert len(ids) == 20000 and all(len(i) == 32 and int(i, 16) >= 0 and i == i.lower() for i in ids)
+    code = "from server.request_context import new_request_id; print(new_request_id())"
+    others = {subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True,
+                             cwd=REPO).stdout.strip() for _ in range(3)}
+    assert len(others) == 3 and not others & ids  # each process seeds its own generator
