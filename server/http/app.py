@@ -6,7 +6,8 @@ service's lifecycle (``server.main`` starts and stops it, so HTTP and gRPC share
 Pure ASGI middlewares wrap the routes, outermost first: ``RequestMiddleware`` (request id, request
 log line, trace span), ``AuthMiddleware`` when tokens are configured (401 before anything is read),
 ``AdmissionMiddleware`` (503 before the body is read when the executor is full), and innermost
-``ForecastFastPath``, which answers ``POST /v1/forecast`` itself (the hot path skips the router).
+``InferenceFastPath``, which answers ``POST /v1/forecast`` and the KServe infer calls itself (the hot
+path skips the router).
 """
 
 from __future__ import annotations
@@ -21,6 +22,7 @@ from server.forecast import ForecastService
 from server.http import errors
 from server.http.middleware import RequestMiddleware
 from server.http.middleware_admission import AdmissionMiddleware
+from server.http.fast_path import InferenceFastPath
 from server.http.middleware_auth import AuthMiddleware
 from server.http.routers import forecast, kserve, metrics, models, repository, stats
 from server.http.schemas import (
@@ -66,7 +68,7 @@ def create_app(
     errors.install(app)
     settings = service.settings if service is not None else None
     if service is not None:
-        app.add_middleware(forecast.ForecastFastPath)  # innermost: every middleware below wraps it
+        app.add_middleware(InferenceFastPath)  # innermost: every middleware below wraps it
         admission = Admission.for_service(service) if admission is None else admission
         app.add_middleware(AdmissionMiddleware, service=service, admission=admission)
     if tokens is None and settings is not None:

@@ -10,7 +10,7 @@ from starlette.routing import Route
 
 from server.http.errors import ERROR_RESPONSES
 from server.http.schemas import EXAMPLE_FORECAST_REQUEST, ForecastResponse
-from server.http.wire import error_response, json_response, parse_json, read_body
+from server.http.wire import json_response, parse_json, read_body
 
 router = APIRouter(tags=["forecast"])
 
@@ -31,27 +31,6 @@ async def forecast(request: Request) -> Response:
         raise
     result = await service.forecast(document, protocol="http", received=received)
     return json_response(result.to_document())
-
-
-class ForecastFastPath:
-    """Serves ``POST /v1/forecast`` straight from the ASGI stack, past FastAPI's router and exception
-    middlewares (about 0.1-0.2 ms a call on this machine, see benchmarks/results/latency.md). It sits
-    inside the request, auth and admission middlewares, so ids, logs, traces, tokens and early
-    refusals are the same as for every route; errors get the same body as the exception handlers give.
-    """
-
-    def __init__(self, app):
-        self.app = app
-
-    async def __call__(self, scope, receive, send):
-        if scope["type"] != "http" or scope["path"] != "/v1/forecast" or scope["method"] != "POST":
-            await self.app(scope, receive, send)
-            return
-        try:
-            response = await forecast(Request(scope, receive))
-        except Exception as error:
-            response = error_response(error)
-        await response(scope, receive, send)
 
 
 # Other methods on the path and the documentation still go through FastAPI: the plain route gives 405s

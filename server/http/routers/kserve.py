@@ -158,7 +158,8 @@ async def model_version_config(name: str, version: str, request: Request) -> Res
 # --- inference -----------------------------------------------------------------------------------------
 
 
-async def _infer(request: Request, name: str, version: str | None) -> Response:
+async def infer_tensors(request: Request, name: str, version: str | None) -> Response:
+    """One KServe infer call (also answered by ``server.http.fast_path``, past the router)."""
     received = time.monotonic()
     service = request.app.state.service
     try:
@@ -182,7 +183,7 @@ async def _infer(request: Request, name: str, version: str | None) -> Response:
 
 
 async def _infer_route(request: Request) -> Response:
-    return await _infer(request, request.path_params["name"], request.path_params.get("version"))
+    return await infer_tensors(request, request.path_params["name"], request.path_params.get("version"))
 
 
 # As for /v1/forecast: plain Starlette routes serve inference (FastAPI's per-request parameter
@@ -211,7 +212,7 @@ async def infer(name: str, request: Request) -> Response:
     """KServe v2 inference: JSON tensor data, or binary data after a JSON header whose length is in
     ``Inference-Header-Content-Length``. Inputs are the card's (``human_history``, ``robot_history``,
     ``candidates``), batch-first; ``parameters.timeout`` is a deadline in microseconds."""
-    return await _infer(request, name, None)
+    return await infer_tensors(request, name, None)
 
 
 @router.post(
@@ -222,4 +223,4 @@ async def infer(name: str, request: Request) -> Response:
     openapi_extra=INFER_DOC,
 )
 async def infer_version(name: str, version: str, request: Request) -> Response:
-    return await _infer(request, name, version)
+    return await infer_tensors(request, name, version)
