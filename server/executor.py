@@ -88,14 +88,18 @@ class _Job:
 
 def _signature(feeds: Mapping[str, np.ndarray]) -> tuple[tuple | None, int]:
     """(input names, shapes past the batch axis and dtypes; batch rows), or (None, 1) if not batchable."""
+    signature, rows = [], None
     try:
-        signature = tuple((name, array.shape[1:], array.dtype.str) for name, array in feeds.items())
-        rows = {array.shape[0] for array in feeds.values()}
+        for name, array in feeds.items():
+            shape = array.shape
+            if rows is None:
+                rows = shape[0]
+            elif shape[0] != rows:  # inputs disagree on the batch size: runs alone
+                return None, 1
+            signature.append((name, shape[1:], array.dtype))
     except (AttributeError, IndexError):  # not batch-first arrays: runs alone
         return None, 1
-    if len(rows) != 1:
-        return None, 1
-    return signature, rows.pop()
+    return (tuple(signature), rows) if rows is not None else (None, 1)
 
 
 def _settle(waiter: asyncio.Future, done: concurrent.futures.Future) -> None:
