@@ -194,13 +194,13 @@ async def _run_grpc_async(address: str, request, concurrency: int, window: Windo
 
 def http_request_for(target: str, k: int, model: str = "interact") -> bytes:
     if target == "http-v1":
-        return payloads.http_request("/v1/forecast", payloads.forecast_body(k))
+        return payloads.http_request("POST", "/v1/forecast", payloads.forecast_body(k))
     if target == "http-kserve-json":
-        return payloads.http_request(f"/v2/models/{model}/infer", payloads.kserve_json_body(k))
+        return payloads.http_request("POST", f"/v2/models/{model}/infer", payloads.kserve_json_body(k))
     if target == "http-kserve-binary":
         body, header = payloads.kserve_binary_body(k)
         return payloads.http_request(
-            f"/v2/models/{model}/infer", body, {payloads.HEADER_LENGTH: str(header)}
+            "POST", f"/v2/models/{model}/infer", body, {payloads.HEADER_LENGTH: str(header)}
         )
     raise ValueError(target)
 

@@ -23,14 +23,12 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
+from benchmarks.payloads import forecast_body, grpc_request, http_request  # noqa: E402
 from benchmarks.reliability_harness import (  # noqa: E402
     GrpcLoad,
     closed_loop,
     event_loop_runner,
-    forecast_body,
-    grpc_forecast_request,
     histogram_quantile,
-    http_request,
     metric_sum,
     open_loop,
     proc_stats,
@@ -52,7 +50,7 @@ async def _sample_memory(pid: int, every_s: float, out: list[int], stop: asyncio
 def _loops(protocol: str, server, k: int):
     """(closed loop, open loop) for one protocol, as functions of (concurrency|rate, seconds)."""
     if protocol == "grpc":
-        load = GrpcLoad(server.grpc_target, grpc_forecast_request(k))
+        load = GrpcLoad(server.grpc_target, grpc_request(k))
         return load.closed_loop, load.open_loop
     request = http_request("POST", "/v1/forecast", forecast_body(k))
     port = server.http_port

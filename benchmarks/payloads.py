@@ -31,18 +31,19 @@ def feeds(k: int, seed: int = 0) -> dict[str, np.ndarray]:
     return {name: value[None] for name, value in scene(k, seed).items()}
 
 
-def forecast_document(k: int, seed: int = 0) -> dict:
-    """The ``POST /v1/forecast`` body."""
+def forecast_document(k: int, seed: int = 0, **fields) -> dict:
+    """The ``POST /v1/forecast`` body (``fields``: more top-level fields, e.g. ``deadline_ms``)."""
     s = scene(k, seed)
     return {
         "human_history": s["human_history"].tolist(),
         "robot_history": {"keypoints": s["robot_history"].tolist()},
         "candidates": [{"id": f"c{i}", "keypoints": g.tolist()} for i, g in enumerate(s["candidates"])],
+        **fields,
     }
 
 
-def forecast_body(k: int, seed: int = 0) -> bytes:
-    return orjson.dumps(forecast_document(k, seed))
+def forecast_body(k: int, seed: int = 0, **fields) -> bytes:
+    return orjson.dumps(forecast_document(k, seed, **fields))
 
 
 def kserve_json_body(k: int, seed: int = 0) -> bytes:
@@ -81,9 +82,12 @@ def grpc_request(k: int, seed: int = 0):
     )
 
 
-def http_request(path: str, body: bytes, headers: dict[str, str] | None = None, host: str = "127.0.0.1") -> bytes:
-    """A complete HTTP/1.1 keep-alive POST, as bytes to write to a socket as is."""
-    lines = [f"POST {path} HTTP/1.1", f"Host: {host}", "Content-Type: application/json",
-             f"Content-Length: {len(body)}"]
+def http_request(
+    method: str, path: str, body: bytes = b"", headers: dict[str, str] | None = None, host: str = "127.0.0.1"
+) -> bytes:
+    """A complete HTTP/1.1 keep-alive request, as bytes to write to a socket as is (JSON if it has a body)."""
+    lines = [f"{method} {path} HTTP/1.1", f"Host: {host}", f"Content-Length: {len(body)}"]
+    if body:
+        lines.append("Content-Type: application/json")
     lines += [f"{name}: {value}" for name, value in (headers or {}).items()]
     return ("\r\n".join(lines) + "\r\n\r\n").encode() + body

@@ -254,58 +254,6 @@ def percentiles(values: Sequence[float], qs: Sequence[float] = (50, 90, 99, 99.9
     return out
 
 
-# --- requests -----------------------------------------------------------------------------------------
-
-
-def scene(k: int, seed: int = 0) -> dict[str, np.ndarray]:
-    """A person 1 m in front of the robot, and K candidate goals (float32, world frame, metres)."""
-    rng = np.random.default_rng(seed)
-    human = np.array([1.0, 0.0, 1.2]) + 0.01 * np.cumsum(rng.standard_normal((15, 9, 3)), axis=0)
-    robot = np.array([0.4, 0.0, 1.0]) + 0.01 * np.cumsum(rng.standard_normal((15, 2, 3)), axis=0)
-    goals = robot[-1] + 0.2 * rng.standard_normal((k, 2, 3))
-    return {"human": human.astype(np.float32), "robot": robot.astype(np.float32), "goals": goals.astype(np.float32)}
-
-
-def forecast_document(k: int, seed: int = 0, **fields) -> dict:
-    s = scene(k, seed)
-    return {
-        "human_history": s["human"].tolist(),
-        "robot_history": {"keypoints": s["robot"].tolist()},
-        "candidates": [{"id": f"c{i}", "keypoints": g.tolist()} for i, g in enumerate(s["goals"])],
-        **fields,
-    }
-
-
-def forecast_body(k: int, seed: int = 0, **fields) -> bytes:
-    return orjson.dumps(forecast_document(k, seed, **fields))
-
-
-def http_request(
-    method: str, path: str, body: bytes = b"", headers: Mapping[str, str] | None = None, host: str = "127.0.0.1"
-) -> bytes:
-    """Prebuilt HTTP/1.1 request bytes (keep-alive)."""
-    lines = [f"{method} {path} HTTP/1.1", f"Host: {host}", f"Content-Length: {len(body)}"]
-    if body:
-        lines.append("Content-Type: application/json")
-    lines += [f"{k}: {v}" for k, v in (headers or {}).items()]
-    return ("\r\n".join(lines) + "\r\n\r\n").encode() + body
-
-
-def grpc_forecast_request(k: int, seed: int = 0):
-    from server.grpc_api.gen.interact.v1 import forecast_pb2 as pb
-
-    s = scene(k, seed)
-
-    def tensor(array):
-        return pb.Tensor(shape=array.shape, data=array.ravel().tolist())
-
-    return pb.ForecastRequest(
-        human_history=tensor(s["human"]),
-        robot_history=pb.RobotHistory(keypoints=tensor(s["robot"])),
-        candidates=[pb.Candidate(id=f"c{i}", keypoints=tensor(g)) for i, g in enumerate(s["goals"])],
-    )
-
-
 # --- a cheap HTTP client --------------------------------------------------------------------------------
 
 

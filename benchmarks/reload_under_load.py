@@ -30,15 +30,13 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
+from benchmarks.payloads import forecast_body, grpc_request, http_request  # noqa: E402
 from benchmarks.reliability_harness import (  # noqa: E402
     HttpError,
     HttpPool,
     add_version,
     copy_store,
     event_loop_runner,
-    forecast_body,
-    grpc_forecast_request,
-    http_request,
     percentiles,
     start_server,
 )
@@ -68,7 +66,7 @@ async def _grpc_client(target: str, stop: asyncio.Event, out: dict) -> None:
 
     from server.grpc_api.gen.interact.v1 import forecast_pb2_grpc as pb_grpc
 
-    request = grpc_forecast_request(8)
+    request = grpc_request(8)
     async with grpc.aio.insecure_channel(target) as channel:
         stub = pb_grpc.ForecastServiceStub(channel)
         while not stop.is_set():

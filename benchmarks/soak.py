@@ -28,37 +28,23 @@ from collections import Counter, defaultdict
 from pathlib import Path
 
 import numpy as np
-import orjson
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
+from benchmarks.payloads import forecast_body, grpc_request, http_request, kserve_json_body, scene  # noqa: E402
 from benchmarks.reliability_harness import (  # noqa: E402
     ClientSaturated,
     HttpError,
     HttpPool,
     event_loop_runner,
-    forecast_body,
-    grpc_forecast_request,
-    http_request,
     metric_sum,
     percentiles,
     proc_stats,
-    scene,
     scrape,
     start_server,
 )
 
 STREAMS = 4
-
-
-def _infer_body(k: int) -> bytes:
-    s = scene(k)
-    inputs = [
-        {"name": "human_history", "shape": [1, 15, 9, 3], "datatype": "FP32", "data": s["human"].ravel().tolist()},
-        {"name": "robot_history", "shape": [1, 15, 2, 3], "datatype": "FP32", "data": s["robot"].ravel().tolist()},
-        {"name": "candidates", "shape": [1, k, 2, 3], "datatype": "FP32", "data": s["goals"].ravel().tolist()},
-    ]
-    return orjson.dumps({"inputs": inputs})
 
 
 class Soak:
@@ -131,7 +117,7 @@ class Soak:
 
         s = scene(8, seed=index)
         candidates = pb.CandidateSet(candidates=[pb.Candidate(id=f"c{i}", keypoints=tensor(g))
-                                                 for i, g in enumerate(s["goals"])])
+                                                 for i, g in enumerate(s["candidates"])])
         call = stub.StreamForecast(timeout=self.duration_s + 60)
         sent_at: dict[int, float] = {}
 
@@ -143,7 +129,7 @@ class Soak:
                 await asyncio.sleep(max(0.0, start + t - time.perf_counter()))
                 sent_at[i + 1] = time.perf_counter()  # message 0 was the candidate set
                 await call.write(pb.StreamRequest(observation=pb.Observation(
-                    t=t, human=tensor(s["human"][i % 15]), robot_keypoints=tensor(s["robot"][i % 15]))))
+                    t=t, human=tensor(s["human_history"][i % 15]), robot_keypoints=tensor(s["robot_history"][i % 15]))))
                 i += 1
             await call.done_writing()
 
@@ -185,8 +171,8 @@ class Soak:
                 self._paced(10 * scale, end, self._http("http_forecast_k64", http_request(
                     "POST", "/v1/forecast", forecast_body(64)), pool)),
                 self._paced(5 * scale, end, self._http("http_kserve_infer", http_request(
-                    "POST", "/v2/models/interact/infer", _infer_body(8)), pool)),
-                self._paced(20 * scale, end, self._grpc_unary(stub, grpc_forecast_request(8))),
+                    "POST", "/v2/models/interact/infer", kserve_json_body(8)), pool)),
+                self._paced(20 * scale, end, self._grpc_unary(stub, grpc_request(8))),
                 self._paced(0.5, end, self._http("metrics", http_request("GET", "/metrics"), pool)),
                 self._paced(1.0, end, self._http("ready", http_request("GET", "/v2/health/ready"), pool)),
                 self._memory(end),

@@ -29,11 +29,9 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
+from benchmarks.payloads import forecast_body, grpc_request, http_request  # noqa: E402
 from benchmarks.reliability_harness import (  # noqa: E402
     event_loop_runner,
-    forecast_body,
-    grpc_forecast_request,
-    http_request,
     metric_sum,
     proc_stats,
     scrape,
@@ -73,7 +71,7 @@ class Vanisher:
         self.full = http_request("POST", "/v1/forecast", body)
         head = http_request("POST", "/v1/forecast", b"")
         self.half = head.replace(b"Content-Length: 0", b"Content-Length: 20000") + b'{"human_history": [' + b"0," * 40
-        self.unary = grpc_forecast_request(64)
+        self.unary = grpc_request(64)
         self.stream = _stream_messages()
         self.channel = None
 

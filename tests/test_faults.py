@@ -16,11 +16,11 @@ import httpx
 import pytest
 
 from benchmarks import vanishing_clients
+from benchmarks.payloads import forecast_document
 from benchmarks.reliability_harness import (
     add_version,
     break_card,
     copy_store,
-    forecast_document,
     graph_path,
     metric_sum,
     reseal_card,

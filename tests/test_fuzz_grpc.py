@@ -16,7 +16,8 @@ pytest.importorskip("hypothesis")
 from hypothesis import HealthCheck, given, settings  # noqa: E402
 from hypothesis import strategies as st  # noqa: E402
 
-from benchmarks.reliability_harness import grpc_forecast_request, metric_sum, scrape  # noqa: E402
+from benchmarks.payloads import grpc_request  # noqa: E402
+from benchmarks.reliability_harness import metric_sum, scrape  # noqa: E402
 from server.grpc_api.gen.inference import grpc_predict_v2_pb2 as kpb  # noqa: E402
 from server.grpc_api.gen.interact.v1 import forecast_pb2 as pb  # noqa: E402
 from tests.conftest import run_server  # noqa: E402
@@ -62,7 +63,7 @@ def raw_call(channel, method: str, payload: bytes) -> grpc.StatusCode:
 
 
 VALID = {
-    "/interact.v1.ForecastService/Forecast": grpc_forecast_request(4).SerializeToString(),
+    "/interact.v1.ForecastService/Forecast": grpc_request(4).SerializeToString(),
     "/inference.GRPCInferenceService/ModelInfer": kpb.ModelInferRequest(
         model_name="interact",
         inputs=[kpb.ModelInferRequest.InferInputTensor(name="human_history", datatype="FP32", shape=[1, 15, 9, 3])],

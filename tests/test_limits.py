@@ -14,7 +14,8 @@ import httpx
 import orjson
 import pytest
 
-from benchmarks.reliability_harness import forecast_body, forecast_document, http_request, proc_stats
+from benchmarks.payloads import forecast_body, forecast_document, http_request
+from benchmarks.reliability_harness import proc_stats
 from server.grpc_api.gen.interact.v1 import forecast_pb2 as pb
 from server.grpc_api.gen.interact.v1 import forecast_pb2_grpc as pb_grpc
 from tests.conftest import run_server
@@ -170,12 +171,12 @@ def test_requests_in_progress_bound(server):
 
 def test_open_grpc_calls_are_bounded_by_grpc_itself(server):
     # max_streams 2 + max_inflight 2 + 16: past 20 open calls gRPC refuses before any of our code runs
-    from benchmarks.reliability_harness import grpc_forecast_request
+    from benchmarks.payloads import grpc_request
 
     async def burst():
         async with grpc.aio.insecure_channel(f"127.0.0.1:{server.grpc_port}") as channel:
             stub = pb_grpc.ForecastServiceStub(channel)
-            request = grpc_forecast_request(16)
+            request = grpc_request(16)
             return await asyncio.gather(*(stub.Forecast(request, timeout=20) for _ in range(100)),
                                         return_exceptions=True)
 

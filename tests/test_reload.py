@@ -9,7 +9,8 @@ import time
 import httpx
 
 from benchmarks import reload_under_load
-from benchmarks.reliability_harness import add_version, copy_store, forecast_document, tamper_graph
+from benchmarks.payloads import forecast_document
+from benchmarks.reliability_harness import add_version, copy_store, tamper_graph
 from tests.conftest import run_server
 
 

@@ -14,14 +14,8 @@ import time
 import grpc
 import pytest
 
-from benchmarks.reliability_harness import (
-    HttpError,
-    RawHttp,
-    event_loop_runner,
-    forecast_body,
-    grpc_forecast_request,
-    http_request,
-)
+from benchmarks.payloads import forecast_body, grpc_request, http_request
+from benchmarks.reliability_harness import HttpError, RawHttp, event_loop_runner
 from server.grpc_api.gen.interact.v1 import forecast_pb2_grpc as pb_grpc
 from tests.conftest import run_server
 
@@ -61,7 +55,7 @@ async def _http_client(port: int, index: int, stop: threading.Event, out: list) 
 
 
 async def _grpc_client(target: str, index: int, stop: threading.Event, out: list) -> None:
-    request = grpc_forecast_request(64)
+    request = grpc_request(64)
     async with grpc.aio.insecure_channel(target) as channel:
         stub = pb_grpc.ForecastServiceStub(channel)
         n = 0
