@@ -50,7 +50,7 @@ async def _sample_memory(pid: int, every_s: float, out: list[int], stop: asyncio
 def _loops(protocol: str, server, k: int):
     """(closed loop, open loop) for one protocol, as functions of (concurrency|rate, seconds)."""
     if protocol == "grpc":
-        load = GrpcLoad(server.grpc_target, grpc_request(k))
+        load = GrpcLoad(server.grpc, grpc_request(k))
         return load.closed_loop, load.open_loop
     request = http_request("POST", "/v1/forecast", forecast_body(k))
     port = server.http_port

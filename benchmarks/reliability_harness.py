@@ -4,7 +4,8 @@ The campaigns (``overload.py``, ``soak.py``, ``fuzz_http.py``, ``vanishing_clien
 ``reload_under_load.py``) and their CI-size tests use these so that a figure in RELIABILITY.md and
 the assertion in a test come from the same code:
 
-- ``start_server(env)``: ``python -m server`` on free loopback ports, ready, stopped with SIGTERM.
+- ``start_server(env)``: ``python -m server`` on free loopback ports (``benchmarks.servers``, as the
+  benchmarks start it), ready, stopped with SIGTERM.
 - ``RawHttp``: one keep-alive HTTP/1.1 connection on asyncio with prebuilt request bytes, so that
   the client costs tens of microseconds per call and the figures are the server's.
 - ``proc_stats(pid)``: resident memory, threads and open file descriptors from ``/proc``.
@@ -20,16 +21,13 @@ import contextlib
 import hashlib
 import os
 import shutil
-import signal
-import subprocess
 import sys
-import tempfile
 import time
 import urllib.error
 import urllib.request
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
-from typing import Iterator, Mapping, Sequence
+from typing import Mapping, Sequence
 
 import numpy as np
 import orjson
@@ -38,92 +36,18 @@ REPO = Path(__file__).resolve().parents[1]
 if str(REPO) not in sys.path:
     sys.path.insert(0, str(REPO))
 
-from benchmarks.servers import free_port  # noqa: E402
+from benchmarks import servers  # noqa: E402
 
 
 # --- the server ---------------------------------------------------------------------------------------
 
 
-@dataclass
-class Server:
-    process: subprocess.Popen
-    http_port: int
-    grpc_port: int
-    log_path: Path
-    url: str = field(init=False)
-
-    def __post_init__(self):
-        self.url = f"http://127.0.0.1:{self.http_port}"
-
-    @property
-    def pid(self) -> int:
-        return self.process.pid
-
-    @property
-    def grpc_target(self) -> str:
-        return f"127.0.0.1:{self.grpc_port}"
-
-    def logs(self) -> str:
-        return self.log_path.read_text(errors="replace")
-
-    def get(self, path: str, timeout: float = 5.0) -> tuple[int, bytes]:
-        try:
-            with urllib.request.urlopen(self.url + path, timeout=timeout) as response:
-                return response.status, response.read()
-        except urllib.error.HTTPError as error:
-            return error.code, error.read()
-
-    def wait_ready(self, timeout: float = 60.0, path: str = "/v2/health/ready") -> None:
-        end = time.monotonic() + timeout
-        while time.monotonic() < end:
-            if self.process.poll() is not None:
-                raise RuntimeError(f"server exited with {self.process.returncode}:\n{self.logs()[-4000:]}")
-            try:
-                if self.get(path, timeout=1.0)[0] == 200:
-                    return
-            except OSError:
-                pass
-            time.sleep(0.05)
-        raise RuntimeError(f"server not ready after {timeout} s:\n{self.logs()[-4000:]}")
-
-    def stop(self, timeout: float = 20.0) -> int:
-        if self.process.poll() is None:
-            self.process.send_signal(signal.SIGTERM)
-            try:
-                self.process.wait(timeout)
-            except subprocess.TimeoutExpired:
-                self.process.kill()
-                self.process.wait(5)
-        return self.process.returncode
-
-
-@contextlib.contextmanager
 def start_server(
     env: Mapping[str, str] | None = None, args: Sequence[str] = (), wait: bool = True, timeout: float = 60.0
-) -> Iterator[Server]:
-    """``python -m server`` with a clean ``INTERACT_*`` environment plus ``env``."""
-    environment = {k: v for k, v in os.environ.items() if not k.startswith(("INTERACT_", "OTEL_"))}
-    environment["INTERACT_WARMUP_RUNS"] = "1"
-    environment.update(env or {})
-    environment["PYTHONPATH"] = os.pathsep.join(filter(None, [str(REPO), environment.get("PYTHONPATH")]))
-    http_port, grpc_port = free_port(), free_port()
-    log = tempfile.NamedTemporaryFile(prefix="interact-campaign-", suffix=".log", delete=False)
-    command = [
-        sys.executable, "-m", "server", "--http-host", "127.0.0.1", "--http-port", str(http_port),
-        "--grpc-port", str(grpc_port), *args,
-    ]  # fmt: skip
-    process = subprocess.Popen(command, cwd=REPO, env=environment, stdout=log, stderr=subprocess.STDOUT,
-                               stdin=subprocess.DEVNULL)  # fmt: skip
-    server = Server(process, http_port, grpc_port, Path(log.name))
-    try:
-        if wait:
-            server.wait_ready(timeout)
-        yield server
-    finally:
-        server.stop()
-        log.close()
-        with contextlib.suppress(OSError):
-            os.unlink(log.name)
+):
+    """``python -m server`` as the benchmarks start it (``benchmarks.servers``), with the campaigns'
+    fast start (one warm-up run) unless ``env`` says otherwise."""
+    return servers.start_service({"INTERACT_WARMUP_RUNS": "1", **(env or {})}, timeout, args, wait)
 
 
 # --- model stores with faults -----------------------------------------------------------------------

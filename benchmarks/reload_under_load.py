@@ -96,7 +96,7 @@ def run(rounds: int = 3, http_clients: int = 3, grpc_clients: int = 1, settle_s:
             async def scenario():
                 stop = asyncio.Event()
                 clients = [asyncio.create_task(_http_client(server.http_port, stop, out)) for _ in range(http_clients)]
-                clients += [asyncio.create_task(_grpc_client(server.grpc_target, stop, out)) for _ in range(grpc_clients)]
+                clients += [asyncio.create_task(_grpc_client(server.grpc, stop, out)) for _ in range(grpc_clients)]
                 await asyncio.sleep(settle_s)
                 current = 1
                 for _ in range(rounds):

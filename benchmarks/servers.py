@@ -1,7 +1,7 @@
 """Servers under test as child processes: started on free loopback ports, waited for, stopped.
 
     with start_service(env={"INTERACT_BATCH_MAX_DELAY_US": "200"}) as server:
-        ...  # server.http, server.grpc ("127.0.0.1:PORT"), server.cpu_s()
+        ...  # server.http, server.grpc ("127.0.0.1:PORT"), server.url, server.cpu_s(), server.logs()
 
 Every server gets a clean ``INTERACT_*`` environment plus what the caller asks for, and is stopped
 with SIGTERM (then SIGKILL) when the block ends, whatever happens inside it.
@@ -49,8 +49,16 @@ class Server:
         return f"{HOST}:{self.http_port}"
 
     @property
+    def url(self) -> str:
+        return f"http://{self.http}"
+
+    @property
     def grpc(self) -> str:
         return f"{HOST}:{self.grpc_port}"
+
+    @property
+    def pid(self) -> int:
+        return self.process.pid
 
     def cpu_s(self) -> float:
         """CPU seconds (user + system) the process and its live child processes (several server
@@ -61,8 +69,28 @@ class Server:
         return self.log_path.read_text(errors="replace")
 
     def get(self, path: str, timeout: float = 2.0) -> bytes:
-        with urllib.request.urlopen(f"http://{self.http}{path}", timeout=timeout) as response:
+        """The body of a 200 answer (raises on any other)."""
+        with urllib.request.urlopen(self.url + path, timeout=timeout) as response:
             return response.read()
+
+    def status(self, path: str, timeout: float = 5.0) -> int:
+        """The HTTP status a GET of ``path`` gets."""
+        try:
+            with urllib.request.urlopen(self.url + path, timeout=timeout) as response:
+                return response.status
+        except urllib.error.HTTPError as error:
+            return error.code
+
+    def stop(self, timeout: float = 15.0) -> int:
+        """SIGTERM, then wait (SIGKILL past ``timeout``); the exit code. Idempotent."""
+        if self.process.poll() is None:
+            self.process.send_signal(signal.SIGTERM)
+            try:
+                self.process.wait(timeout)
+            except subprocess.TimeoutExpired:
+                self.process.kill()
+                self.process.wait(5)
+        return self.process.returncode
 
 
 def _cpu_s(pid: int) -> float:
@@ -97,7 +125,7 @@ def _wait_ready(server: Server, path: str, timeout: float) -> None:
 @contextlib.contextmanager
 def _process(
     name: str, command: Sequence[str], env: Mapping[str, str], http_port: int, grpc_port: int | None,
-    ready_path: str, timeout: float,
+    ready_path: str | None, timeout: float,
 ) -> Iterator[Server]:
     log_file = tempfile.NamedTemporaryFile(prefix=f"bench-{name}-", suffix=".log", delete=False)
     process = subprocess.Popen(
@@ -105,35 +133,35 @@ def _process(
     )
     server = Server(name, process, http_port, grpc_port, Path(log_file.name))
     try:
-        _wait_ready(server, ready_path, timeout)
+        if ready_path is not None:
+            _wait_ready(server, ready_path, timeout)
         yield server
     finally:
-        if process.poll() is None:
-            process.send_signal(signal.SIGTERM)
-            try:
-                process.wait(15)
-            except subprocess.TimeoutExpired:
-                process.kill()
-                process.wait(5)
+        server.stop()
         log_file.close()
-        os.unlink(log_file.name)
+        with contextlib.suppress(OSError):
+            os.unlink(log_file.name)
 
 
 def _environment(env: Mapping[str, str] | None) -> dict[str, str]:
-    environment = {k: v for k, v in os.environ.items() if not k.startswith("INTERACT_")}
+    """This environment without any server setting or tracing exporter, plus ``env``."""
+    environment = {k: v for k, v in os.environ.items() if not k.startswith(("INTERACT_", "OTEL_"))}
     environment["PYTHONPATH"] = os.pathsep.join(filter(None, [str(REPO), environment.get("PYTHONPATH")]))
     environment.update(env or {})
     return environment
 
 
-def start_service(env: Mapping[str, str] | None = None, timeout: float = 90.0):
-    """The forecasting service (``python -m server``): HTTP and gRPC in one process."""
+def start_service(env: Mapping[str, str] | None = None, timeout: float = 90.0, args: Sequence[str] = (),
+                  wait: bool = True):
+    """The forecasting service (``python -m server``): HTTP and gRPC in one process (``args``: more flags;
+    ``wait=False``: return as soon as it is started, not once it is ready)."""
     http_port, grpc_port = free_port(), free_port()
     command = [
         sys.executable, "-m", "server", "--http-host", HOST, "--http-port", str(http_port),
-        "--grpc-host", HOST, "--grpc-port", str(grpc_port),
+        "--grpc-host", HOST, "--grpc-port", str(grpc_port), *args,
     ]  # fmt: skip
-    return _process("service", command, _environment(env), http_port, grpc_port, "/v2/health/ready", timeout)
+    ready = "/v2/health/ready" if wait else None
+    return _process("service", command, _environment(env), http_port, grpc_port, ready, timeout)
 
 
 def start_peer(env: Mapping[str, str] | None = None, timeout: float = 90.0):

@@ -163,7 +163,7 @@ class Soak:
         port, scale = self.server.http_port, self.scale
         end = time.perf_counter() + self.duration_s
         pool = HttpPool(port, limit=256)
-        async with grpc.aio.insecure_channel(self.server.grpc_target) as channel:
+        async with grpc.aio.insecure_channel(self.server.grpc) as channel:
             stub = pb_grpc.ForecastServiceStub(channel)
             jobs = [
                 self._paced(40 * scale, end, self._http("http_forecast_k8", http_request(

@@ -164,17 +164,17 @@ def _settled(server, timeout_s: float = 15.0) -> dict:
 def run(clients: int = 1000, concurrency: int = 16) -> dict:
     with start_server({"INTERACT_MAX_QUEUE": "64", "INTERACT_MAX_STREAMS": "256"}) as server, \
             event_loop_runner() as runner:
-        runner.run(_vanish(server.http_port, server.grpc_target, 3 * len(KINDS), 4))  # warm-up: lazy threads
+        runner.run(_vanish(server.http_port, server.grpc, 3 * len(KINDS), 4))  # warm-up: lazy threads
         _settled(server)
         time.sleep(0.5)
         before = proc_stats(server.pid)
         started = time.perf_counter()
-        result = runner.run(_vanish(server.http_port, server.grpc_target, clients, concurrency))
+        result = runner.run(_vanish(server.http_port, server.grpc, clients, concurrency))
         elapsed = time.perf_counter() - started
         gauges = _settled(server)
         time.sleep(0.5)
         after = proc_stats(server.pid)
-        status, _ = server.get("/v2/health/ready")
+        status = server.status("/v2/health/ready")
         import urllib.request
 
         request = urllib.request.Request(server.url + "/v1/forecast", data=forecast_body(4),
