@@ -82,15 +82,19 @@ class Server:
             return error.code
 
     def stop(self, timeout: float = 15.0) -> int:
-        """SIGTERM, then wait (SIGKILL past ``timeout``); the exit code. Idempotent."""
-        if self.process.poll() is None:
-            self.process.send_signal(signal.SIGTERM)
-            try:
-                self.process.wait(timeout)
-            except subprocess.TimeoutExpired:
-                self.process.kill()
-                self.process.wait(5)
-        return self.process.returncode
+        return stop_process(self.process, timeout)
+
+
+def stop_process(process: subprocess.Popen, timeout: float = 15.0) -> int:
+    """SIGTERM, then wait (SIGKILL past ``timeout``); the exit code. Idempotent."""
+    if process.poll() is None:
+        process.send_signal(signal.SIGTERM)
+        try:
+            process.wait(timeout)
+        except subprocess.TimeoutExpired:
+            process.kill()
+            process.wait(5)
+    return process.returncode
 
 
 def _cpu_s(pid: int) -> float:

@@ -14,7 +14,6 @@ from __future__ import annotations
 import contextlib
 import json
 import os
-import signal
 import socket
 import subprocess
 import sys
@@ -27,6 +26,8 @@ from typing import Iterator, Mapping, Sequence
 import httpx
 import numpy as np
 import pytest
+
+from benchmarks.servers import stop_process
 
 # tritonclient's gRPC stubs and ours both define the protobuf package ``inference`` (the KServe v2
 # contract) with different file layouts, and one process's descriptor pool cannot hold both. The
@@ -88,14 +89,7 @@ class ServerProcess:
 
     def stop(self, timeout: float = 15.0) -> int:
         """SIGTERM, then wait; returns the exit code (kills it if it overstays)."""
-        if self.process.poll() is None:
-            self.process.send_signal(signal.SIGTERM)
-            try:
-                self.process.wait(timeout)
-            except subprocess.TimeoutExpired:
-                self.process.kill()
-                self.process.wait(5)
-        return self.process.returncode
+        return stop_process(self.process, timeout)
 
 
 @contextlib.contextmanager
