@@ -16,7 +16,8 @@ One command, one machine, every figure side by side:
    concurrency 1; the HTTP figures cross-checked with ``wrk``.
 5. Streams: N ``StreamForecast`` streams at 120 Hz in, 15 Hz out (``stream_load.py``); the same
    unary and stream loads against the transport floor (``floor_service.py``), and against one
-   server process per core beside one process (``INTERACT_PROCESSES``).
+   server process per core beside one process (``INTERACT_PROCESSES``; the one-process figures are
+   section 4's where the clients are the same).
 6. The peer (``peer_service.py``: FastAPI + torch eager, a pass per candidate), same load.
 
 Writes ``<out>.md``, ``<out>.json`` and ``<out>.png``. Every server listens on 127.0.0.1 on free
@@ -103,6 +104,24 @@ class Bench:
         log(f"streams N={streams}{' aligned' if aligned else ''}: p99 {result.get('p99_ms', 0):.2f} ms, "
             f"forecasts {result['forecasts']}/{result['expected_forecasts']}, skipped {result['skipped']}")
         return result
+
+
+def spread_load(bench: Bench, server: servers.Server, streams: int, processes: int,
+                reuse: list[dict] = ()) -> list[dict]:
+    """K = 8 at c = 1 and 16 on every interface, and ``streams`` streams, with the clients spread as
+    over several server processes: a gRPC channel (connection) per client and per stream, since one
+    connection reaches one process. Runs already in ``reuse`` under the same clients are not repeated."""
+    rows = []
+    for target in TARGETS:
+        for c in (1, 16):
+            channels = c if target == "grpc" else 1
+            row = next((r for r in reuse if r["target"] == target and r["k"] == 8 and r["concurrency"] == c
+                        and r.get("channels", 1) == channels), None)
+            rows.append(dict(row) if row is not None else bench.load(server, target, 8, c, channels=channels))
+    rows.append(bench.streams(server, streams, channels=streams))
+    for row in rows:
+        row["processes"] = processes
+    return rows
 
 
 def wrk(server: servers.Server, k: int, concurrency: int, duration_s: float) -> dict | None:
@@ -195,6 +214,8 @@ def run(args: argparse.Namespace) -> dict:
         if not args.quick:
             results["streams"].append(bench.streams(server, max(args.streams), aligned=True))
         results["service_metrics"] = {"mean_batch": report.mean_batch(server.get("/metrics").decode())}
+        cores = len(os.sched_getaffinity(0))
+        results["processes"] = {"count": cores, "rows": spread_load(bench, server, max(args.streams), 1, service)}
 
     # 5b. The transport floor: uvicorn and grpc.aio alone, answering prebuilt bytes
     with servers.start_floor() as floor:
@@ -202,19 +223,11 @@ def run(args: argparse.Namespace) -> dict:
         results["floor"] = [bench.load(floor, target, 8, c) for target in ("http-v1", "grpc") for c in (1, 16)]
         results["floor_streams"] = [bench.streams(floor, n) for n in args.streams]
 
-    # 5c. One server process per core, beside one process under the same clients (gRPC clients and
-    # streams on a channel each: one connection reaches one process)
-    cores = len(os.sched_getaffinity(0))
-    results["processes"] = {"count": cores, "rows": []}
-    for count in (1, cores):
-        with servers.start_service({"INTERACT_PROCESSES": str(count)}) as server:
-            log(f"{count} server process(es)")
-            rows = [bench.load(server, target, 8, c, channels=c if target == "grpc" else 1)
-                    for target in TARGETS for c in (1, 16)]
-            rows.append(bench.streams(server, max(args.streams), channels=max(args.streams)))
-            for row in rows:
-                row["processes"] = count
-            results["processes"]["rows"] += rows
+    # 5c. One server process per core, beside the one process of section 4 under the same clients
+    if cores > 1:
+        with servers.start_service({"INTERACT_PROCESSES": str(cores)}) as server:
+            log(f"{cores} server processes")
+            results["processes"]["rows"] += spread_load(bench, server, max(args.streams), cores)
 
     # 6. The peer
     if not args.skip_peer:

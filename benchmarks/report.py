@@ -317,9 +317,11 @@ def processes_section(results: dict) -> list[str]:
         "",
         f"## Several server processes: one per core ({info['count']}) against one",
         "",
-        "The service started with `INTERACT_PROCESSES` = 1 and = the number of cores, each under the same "
-        "clients; gRPC clients and streams on a channel (connection) each, since one connection reaches one "
-        "process. *vs 1 process*: the figure over the one-process figure of the same row.",
+        "The service with `INTERACT_PROCESSES` = the number of cores against the one process of the service "
+        "level, under the same clients: gRPC clients and streams on a channel (connection) each, since one "
+        "connection reaches one process (the one-process rows are the service-level runs where the clients "
+        "are the same, and runs on that server where they are not). *vs 1 process*: the figure over the "
+        "one-process figure of the same row.",
         "",
         "| interface | c | processes | p50 | p99 | per s | per s / ORT alone | per s vs 1 process | "
         "p99 vs 1 process | server CPU per request (us) |",

@@ -6,7 +6,6 @@ import time
 
 from fastapi import APIRouter, Request
 from fastapi.responses import Response
-from starlette.routing import Route
 
 from server.http.errors import ERROR_RESPONSES
 from server.http.schemas import EXAMPLE_FORECAST_REQUEST, ForecastResponse
@@ -33,10 +32,8 @@ async def forecast(request: Request) -> Response:
     return json_response(result.to_document())
 
 
-# Other methods on the path and the documentation still go through FastAPI: the plain route gives 405s
-# like any route, and the FastAPI route after it is never reached and only documents the endpoint in
-# /docs and the OpenAPI schema.
-router.routes.append(Route("/v1/forecast", forecast, methods=["POST"], include_in_schema=False))
+# POST is answered by ``server.http.fast_path`` before the router; this FastAPI route documents the
+# endpoint in /docs and the OpenAPI schema and answers other methods (405).
 router.add_api_route(
     "/v1/forecast",
     forecast,

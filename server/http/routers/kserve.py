@@ -12,7 +12,6 @@ from importlib import metadata
 
 from fastapi import APIRouter, Request
 from fastapi.responses import Response
-from starlette.routing import Route
 
 from server.errors import ModelNotFound, NotReady
 from server.http.errors import ERROR_RESPONSES
@@ -182,17 +181,8 @@ async def infer_tensors(request: Request, name: str, version: str | None) -> Res
     return Response(content=content, headers=headers, media_type=media_type)
 
 
-async def _infer_route(request: Request) -> Response:
-    return await infer_tensors(request, request.path_params["name"], request.path_params.get("version"))
-
-
-# As for /v1/forecast: plain Starlette routes serve inference (FastAPI's per-request parameter
-# handling would add ~50 us a call); the FastAPI routes below are never reached and document the paths.
-router.routes.append(Route("/v2/models/{name}/infer", _infer_route, methods=["POST"], include_in_schema=False))
-router.routes.append(
-    Route("/v2/models/{name}/versions/{version}/infer", _infer_route, methods=["POST"], include_in_schema=False)
-)
-
+# The POST calls are answered by ``server.http.fast_path`` before the router; the FastAPI routes below
+# document the paths and answer other methods (405).
 INFER_DOC = {
     "requestBody": {
         "required": True,
