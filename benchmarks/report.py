@@ -372,7 +372,7 @@ def stalls_section(results: dict) -> list[str]:
         f"{sleep['asked_ms']:g} ms woke late by p50 {sleep['late_p50_ms']:.3f}, p99 {sleep['late_p99_ms']:.3f}, "
         f"p99.9 {sleep['late_p999_ms']:.1f}, max {sleep['late_max_ms']:.1f} ms ({sleep['late_over_10ms_fraction']:.2%} "
         "of its sleeps more than 10 ms late). A forecast that spans such a stall waits for it whatever the "
-        "server does: these figures bound every p99 in this report from below.",
+        "server does, so the p99 of any figure whose requests span several wake-ups carries these stalls.",
     ]
 
 
