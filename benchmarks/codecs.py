@@ -15,7 +15,7 @@ Each pair times the earlier way and the current one on the benchmark's scene:
   and answers (one ASGI call in process, no network).
 - the executor round trip from asyncio, for a model that does nothing: ``asyncio.wrap_future`` +
   ``asyncio.wait_for`` vs ``Executor.run`` (``call_soon_threadsafe`` and a deadline timer), and
-  ``Executor.run`` with ``inline_when_idle``.
+  ``Executor.run`` for a caller alone (computed on the loop, after its settle turns).
 - parsing a ``/v1/forecast`` document into arrays (``ForecastService.parse``), after only.
 """
 
@@ -208,21 +208,20 @@ def executor_round_trip_us(repeats: int) -> tuple[float, float, float]:
             samples.append(time.perf_counter() - started)
         return float(np.median(samples) * 1e6)
 
-    async def measure(executor: Executor, inline: Executor) -> tuple[float, float, float]:
+    async def measure(executor: Executor) -> tuple[float, float, float]:
         def wrapped():
             future = asyncio.wrap_future(executor.submit(model, feeds, deadline=time.monotonic() + 1))
             return asyncio.wait_for(future, 1.0)
 
         return (await timed(wrapped),
                 await timed(lambda: executor.run(model, feeds, deadline=time.monotonic() + 1)),
-                await timed(lambda: inline.run(model, feeds, deadline=time.monotonic() + 1)))
+                await timed(lambda: executor.run(model, feeds, deadline=time.monotonic() + 1, alone=lambda: True)))
 
-    executor, inline = Executor().start(), Executor(inline_when_idle=True).start()
+    executor = Executor().start()
     try:
-        return asyncio.run(measure(executor, inline))
+        return asyncio.run(measure(executor))
     finally:
         executor.close(5)
-        inline.close(5)
 
 
 # --- the comparison -----------------------------------------------------------------------------
@@ -273,7 +272,7 @@ def compare(ks: tuple[int, ...] = (8, 64), repeats: int = 1000) -> list[dict]:
     wrapped_us, lean_us, inline_us = executor_round_trip_us(repeats)
     rows.append({"step": "executor round trip: wrap_future + wait_for / Executor.run", "k": None,
                  "before_us": wrapped_us, "after_us": lean_us})
-    rows.append({"step": "executor round trip: Executor.run / inline when idle", "k": None,
+    rows.append({"step": "executor round trip: Executor.run / alone, on the loop", "k": None,
                  "before_us": lean_us, "after_us": inline_us})
     return rows
 

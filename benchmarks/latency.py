@@ -52,7 +52,7 @@ SWEEP = (
     ("batch delay 1000 us", {"INTERACT_BATCH_MAX_DELAY_US": "1000"}),
     ("2 workers x 1 ORT thread", {"INTERACT_WORKERS": "2"}),
     ("1 worker x 2 ORT threads", {"INTERACT_ORT_INTRA_THREADS": "2"}),
-    ("inline when idle", {"INTERACT_INLINE_WHEN_IDLE": "1"}),
+    ("a lone request through the queue too", {"INTERACT_INLINE_WHEN_ALONE": "0"}),
     ("a server process per core", {"INTERACT_PROCESSES": "0"}),
 )
 

@@ -11,7 +11,7 @@ by HTTP and gRPC clients asking for the default model's latest version. Meanwhil
    reload of a serving version);
 3. the previous version's folder is removed and a load unloads it, while requests on it finish.
 
-Every request must succeed; the answers must move from each version to the next. Prints a JSON
+Every request must succeed; each client's answers must move from each version to the next. Prints a JSON
 summary (requests, failures, versions seen in order, load call timings).
 """
 
@@ -43,8 +43,12 @@ from benchmarks.reliability_harness import (  # noqa: E402
 
 
 async def _http_client(port: int, stop: asyncio.Event, out: dict) -> None:
+    """One request at a time; records the versions that answered, in the order this client saw them
+    (answers to different clients' concurrent requests have no order between them)."""
     pool = HttpPool(port, limit=2)
     request = http_request("POST", "/v1/forecast", forecast_body(8))
+    order: list[int] = []
+    out["order"].append(order)
     while not stop.is_set():
         try:
             response = await pool.send(request)
@@ -56,8 +60,8 @@ async def _http_client(port: int, stop: asyncio.Event, out: dict) -> None:
             continue
         version = response.json()["version"]
         out["versions"][version] += 1
-        if not out["order"] or out["order"][-1] != version:
-            out["order"].append(version)
+        if not order or order[-1] != version:
+            order.append(version)
     pool.close()
 
 
@@ -125,7 +129,7 @@ def run(rounds: int = 3, http_clients: int = 3, grpc_clients: int = 1, settle_s:
         "failures": len(out["failures"]),
         "failure_examples": out["failures"][:5],
         "answers_by_version": dict(sorted(out["versions"].items())),
-        "http_version_order": out["order"],
+        "http_version_order": out["order"],  # one list per HTTP client
         "final_version": last,
         "load_calls": [{"step": step, "status": status, "result": [v.get("result") for v in body.get("versions", [])]}
                        for step, status, body, _ in loads],

@@ -12,6 +12,10 @@ its body is read or parsed:
   wait. An HTTP request is counted from the moment its body has arrived, so a client that sends
   slowly holds no slot.
 
+The same count tells the executor when a request is alone in the process (``alone``: the only
+inference request in progress and no forecast stream open), so that it may compute on the event
+loop's thread instead of handing the job to a worker (``server.executor``).
+
 Either way the answer is the executor's own refusal (HTTP 503 ``overloaded`` + Retry-After, gRPC
 RESOURCE_EXHAUSTED + ``retry-after-ms``), counted in ``interact_requests_total{code="overloaded"}``.
 Everything runs on the one event loop, so the counter needs no lock.
@@ -44,6 +48,7 @@ class Admission:
         self.executor = executor
         self.limit = limit
         self.in_progress = 0
+        self.streams = 0  # open StreamForecast calls (their forecasts are not counted in in_progress)
 
     def enter(self) -> bool:
         """Take the request (True; call ``leave`` when it is answered) or refuse it (False)."""
@@ -55,6 +60,6 @@ class Admission:
     def leave(self) -> None:
         self.in_progress -= 1
 
-    @classmethod
-    def for_service(cls, service) -> "Admission":
-        return cls(service.executor, service.settings.inflight_limit)
+    def alone(self) -> bool:
+        """At most one inference request (the caller's own) in progress, and no stream open."""
+        return self.in_progress <= 1 and not self.streams

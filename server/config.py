@@ -78,9 +78,12 @@ class Settings:
         default=0.0,
         metadata={"help": "how long a worker waits for more requests to join its batch, microseconds (0: none)"},
     )
-    inline_when_idle: bool = field(
-        default=False,
-        metadata={"help": "a request finding no other work queued or running computes on the event loop's thread"},
+    inline_when_alone: bool = field(
+        default=True,
+        metadata={
+            "help": "an HTTP request alone in the process (no other request or stream in progress) computes on "
+            "the event loop's thread, skipping the hand-off to an inference thread"
+        },
     )
     max_body_bytes: int = field(default=4 * 1024 * 1024, metadata={"help": "largest request body accepted"})
     max_coordinate_m: float = field(

@@ -4,9 +4,11 @@ Why it looks like this:
 - ORT releases the GIL while it computes, so a few worker threads run sessions while the asyncio
   event loop keeps parsing and answering other requests. A request costs one hop into a worker and
   one hop back (``loop.call_soon_threadsafe``); nothing else sits between the caller and
-  ``session.run``. With ``inline_when_idle`` a request that finds nothing queued or running skips
-  both hops and computes on the event loop's thread (lower latency for a lone caller; under load the
-  loop can no longer parse while the model computes, so it is a setting, chosen by measurement).
+  ``session.run``. A request alone in the server (``alone``: no other request or stream in progress,
+  nothing queued or running) skips both hops and computes on the event loop's thread: a planner
+  calling one forecast at a time gets its answer sooner. It first lets the loop turn a few times,
+  so that requests whose bytes have already arrived are counted; under load nobody is alone, and
+  the loop keeps parsing while a worker computes.
 - The queue is bounded: past ``workers + max_queue`` requests in flight a new one is refused at once
   with ``Overloaded`` (HTTP 503 + Retry-After, gRPC RESOURCE_EXHAUSTED) instead of waiting without
   limit while its forecast goes stale.
@@ -119,6 +121,13 @@ def _expire(waiter: asyncio.Future) -> None:
         waiter.set_exception(DeadlineExceeded("deadline passed before the forecast was ready"))
 
 
+# Turns of the event loop a lone request waits before computing on it: enough for bytes that have
+# already arrived to be read, to start their request's task and to reach the admission count
+# (``server.admission``), on asyncio's loop and on uvloop. Fewer, and concurrent clients end up being
+# served one at a time (each arriving while the last one computes, each then finding itself alone).
+SETTLE_TURNS = 3
+
+
 class Executor:
     """Bounded, deadline-aware execution of model runs on a few worker threads, micro-batched."""
 
@@ -132,11 +141,9 @@ class Executor:
         max_batch: int = 1,
         batch_delay_s: float = 0.0,
         on_batch: Callable[[Runnable, int, int], None] | None = None,
-        inline_when_idle: bool = False,
     ):
         """``max_batch``: most batch rows in one ORT call (1: no batching). ``batch_delay_s``: how long a
-        worker waits for more jobs to join a batch. ``on_batch(model, jobs, rows)`` is told of every call.
-        ``inline_when_idle``: an async caller finding nothing queued or running computes on its own thread."""
+        worker waits for more jobs to join a batch. ``on_batch(model, jobs, rows)`` is told of every call."""
         if workers < 1 or max_queue < 0 or max_batch < 1 or batch_delay_s < 0:
             raise ValueError("workers and max_batch must be >= 1, max_queue and batch_delay_s >= 0")
         self.workers = workers
@@ -145,7 +152,6 @@ class Executor:
         self.max_batch = max_batch
         self.batch_delay_s = batch_delay_s
         self.on_batch = on_batch
-        self.inline_when_idle = inline_when_idle
         self._name = name
         self._pending: deque[_Job] = deque()
         self._lock = threading.Lock()
@@ -232,15 +238,24 @@ class Executor:
         return job.future
 
     async def run(
-        self, model: Runnable, feeds: Mapping[str, np.ndarray], *, deadline: float | None = None
+        self,
+        model: Runnable,
+        feeds: Mapping[str, np.ndarray],
+        *,
+        deadline: float | None = None,
+        alone: Callable[[], bool] | None = None,
     ) -> ExecutionResult:
-        """Run one job without blocking the event loop; with ``inline_when_idle``, on the loop itself
-        when no other job is queued or running. Cancelling the caller drops a queued job; at the
-        deadline the caller stops waiting, and a job not yet started is dropped."""
-        if self.inline_when_idle:
-            result = self._run_inline(model, feeds, deadline)
-            if result is not None:
-                return result
+        """Run one job without blocking the event loop, or on the loop itself when the caller is alone:
+        ``alone()`` says the calling request is the only one in progress, and nothing is queued or
+        running. Cancelling the caller drops a queued job; at the deadline the caller stops waiting,
+        and a job not yet started is dropped."""
+        if alone is not None and not (self._queued or self._running) and alone():
+            for _ in range(SETTLE_TURNS):
+                await asyncio.sleep(0)
+            if alone():
+                result = self._run_inline(model, feeds, deadline)
+                if result is not None:
+                    return result
         job = self.submit(model, feeds, deadline=deadline)
         loop = asyncio.get_running_loop()
         waiter = loop.create_future()
@@ -267,8 +282,7 @@ class Executor:
     ) -> ExecutionResult | None:
         """The job on the caller's thread if nothing else is queued or running, else None.
 
-        A lone request then skips the two thread hops (~0.1-0.2 ms on a busy machine); it counts as
-        running, so the queue bound and ``drain`` see it.
+        It counts as running, so the queue bound, ``drain`` and other callers see it.
         """
         with self._lock:
             if self._closed:

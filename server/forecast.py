@@ -34,6 +34,7 @@ from typing import Any, Mapping, Sequence
 import numpy as np
 
 from server import validation as v
+from server.admission import Admission
 from server.config import Settings
 from server.errors import DeadlineExceeded, InvalidInput, ModelNotFound, NotReady, Overloaded
 from server.executor import ExecutionResult, Executor
@@ -232,8 +233,13 @@ class ForecastService:
             max_batch=settings.batch_max_rows,
             batch_delay_s=settings.batch_max_delay_us / 1e6,
             on_batch=self.metrics.observe_batch,
-            inline_when_idle=settings.inline_when_idle,
         )
+        # One count of inference requests in progress for HTTP and gRPC (``server.admission``).
+        self.admission = Admission(self.executor, settings.inflight_limit)
+        # HTTP requests alone in the process compute on the loop (``Executor.run``). Not gRPC calls:
+        # grpc.aio hands them to the application one at a time, through its poller thread, so a call
+        # cannot see the ones arriving behind it, and calls would be served one by one on the loop.
+        self._alone = self.admission.alone if settings.inline_when_alone else None
         self.stats = stats or LatencyTracker(settings.stats_window_s, settings.stats_window_requests)
         self.started_at = time.time()
         self._loaded = threading.Event()
@@ -344,8 +350,7 @@ class ForecastService:
             raise NotReady("server is shutting down")
         if name is None or name == "":
             name = self.settings.default_model
-        entries = self.store.versions(name)
-        if not self._loaded.is_set() and not any(e.ready for e in entries):
+        if not self._loaded.is_set() and not any(e.ready for e in self.store.versions(name)):
             raise NotReady(f"model {name!r} is still loading")
         entry = self.store.get(name, version, ready_only=False)
         if entry.state in (LoadState.LOADING, LoadState.WARMING):
@@ -576,7 +581,8 @@ class ForecastService:
         try:
             model = self.request_model(document)
             request = self.parse(document, received=received, model=model)
-            execution = await self.executor.run(model, request.feeds(), deadline=request.deadline)
+            alone = self._alone if protocol == "http" else None
+            execution = await self.executor.run(model, request.feeds(), deadline=request.deadline, alone=alone)
             result = self._finish(request, execution, received)
         except BaseException as error:
             self._record_failure(error, model, protocol, received)
@@ -672,7 +678,8 @@ class ForecastService:
             feeds = self.check_tensors(model, tensors, outputs)
             deadline_s = self.settings.default_deadline_s if deadline_s is None else deadline_s
             deadline = None if deadline_s is None else received + deadline_s
-            execution = await self.executor.run(model, feeds, deadline=deadline)
+            alone = self._alone if protocol == "http" else None
+            execution = await self.executor.run(model, feeds, deadline=deadline, alone=alone)
         except BaseException as error:
             self._record_failure(error, model, protocol, received)
             raise

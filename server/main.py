@@ -21,7 +21,6 @@ from typing import Awaitable, Callable, Sequence
 import uvicorn
 
 from server import tls as tls_files
-from server.admission import Admission
 from server import tracing
 from server.auth import TokenSet
 from server.config import Settings
@@ -74,7 +73,6 @@ async def serve(settings: Settings, *, tls=None, tokens: TokenSet | None = None,
     tracer = tracing.setup(settings)
     service = ForecastService(settings)
     reloader = ModelReloader(service)
-    admission = Admission.for_service(service)  # one count of requests in progress for both servers
     loop = asyncio.get_running_loop()
     stopping = asyncio.Event()
 
@@ -94,7 +92,7 @@ async def serve(settings: Settings, *, tls=None, tokens: TokenSet | None = None,
                  settings.auth_open_paths or "no path", settings.auth_open_grpc or "no service")
     http = _HttpServer(
         uvicorn.Config(
-            create_app(service, tokens=tokens, tracer=tracer, reloader=reloader, admission=admission),
+            create_app(service, tokens=tokens, tracer=tracer, reloader=reloader),
             host=settings.http_host,
             port=settings.http_port,
             log_level=settings.log_level.lower(),
@@ -128,7 +126,7 @@ async def serve(settings: Settings, *, tls=None, tokens: TokenSet | None = None,
 
     # --- gRPC: same loop, same service (server/grpc_api) ----------------------------------------------
     grpc_server = await start_grpc_server(
-        service, settings, tokens=tokens, tracer=tracer, tls=tls, admission=admission, reuse_port=worker is not None
+        service, settings, tokens=tokens, tracer=tracer, tls=tls, reuse_port=worker is not None
     )
     stoppers.append(lambda: grpc_server.stop(settings.shutdown_grace_s))
     # -------------------------------------------------------------------------------------------------

@@ -371,6 +371,9 @@ class ModelStore:
         self._providers = list(providers)
         self._versions: dict[tuple[str, int], ModelVersion] = {}
         self._unloaded: dict[tuple[str, int], ModelVersion] = {}
+        # ``versions()`` answers, by model name (None: all), kept until the next change: every request
+        # looks its model up, and sorting on each lookup was a measurable share of the event loop's time.
+        self._listings: dict[str | None, tuple[ModelVersion, ...]] = {}
         self._lock = threading.Lock()
         self._listeners: list[Callable[[ModelVersion], None]] = []
 
@@ -404,6 +407,7 @@ class ModelStore:
                         entry = ModelVersion(name=key[0], version=key[1], path=version_dir)
                         entry._listeners.extend(self._listeners)
                         self._versions[key] = entry
+                        self._listings.clear()
                 found.append(entry)
         for entry in found:
             entry.set_state(entry.state, entry.reason)  # tell listeners about new entries
@@ -503,6 +507,7 @@ class ModelStore:
             old = self._versions.get(entry.key)
             entry._listeners[:] = self._listeners
             self._versions[entry.key] = entry
+            self._listings.clear()
             self._unloaded.pop(entry.key, None)
         entry.set_state(entry.state, entry.reason)
         return old
@@ -514,6 +519,7 @@ class ModelStore:
             old = self._versions.pop((name, version), None)
             if old is None:
                 return None
+            self._listings.clear()
             record = ModelVersion(name=name, version=version, path=old.path, state=LoadState.UNAVAILABLE)
             record._listeners[:] = self._listeners
             self._unloaded[(name, version)] = record
@@ -525,6 +531,7 @@ class ModelStore:
         with self._lock:
             self._versions.pop((name, version), None)
             self._unloaded.pop((name, version), None)
+            self._listings.clear()
 
     def unloaded(self) -> list[ModelVersion]:
         """Versions unloaded and not loaded again, by name then version."""
@@ -536,8 +543,13 @@ class ModelStore:
     def versions(self, name: str | None = None) -> list[ModelVersion]:
         """Every known version (of one model if ``name``), by name then version."""
         with self._lock:
-            entries = sorted(self._versions.values(), key=lambda v: v.key)
-        return [v for v in entries if name is None or v.name == name]
+            listing = self._listings.get(name)
+            if listing is None:
+                entries = sorted(self._versions.values(), key=lambda v: v.key)
+                listing = tuple(v for v in entries if name is None or v.name == name)
+                if listing or name is None:  # names from requests that match nothing are not kept
+                    self._listings[name] = listing
+        return list(listing)
 
     def names(self) -> list[str]:
         return sorted({v.name for v in self.versions()})

@@ -252,13 +252,13 @@ class ThreadRecorder(Recorder):
         return super().run(feeds)
 
 
-def test_inline_when_idle_runs_on_the_callers_thread_only_when_nothing_else_is_in_flight():
-    ex = Executor(workers=1, max_queue=4, max_batch=4, inline_when_idle=True).start()
+def test_a_caller_alone_runs_on_its_own_thread_and_not_when_something_is_in_flight():
+    ex = Executor(workers=1, max_queue=4, max_batch=4).start()
     try:
         model = ThreadRecorder()
 
         async def lone():
-            return threading.get_ident(), await ex.run(model, job(1))
+            return threading.get_ident(), await ex.run(model, job(1), alone=lambda: True)
 
         caller, result = asyncio.run(lone())
         assert model.threads == [caller] and result.outputs["y"][0, 0] == 2 and result.queue_s == 0.0
@@ -267,7 +267,7 @@ def test_inline_when_idle_runs_on_the_callers_thread_only_when_nothing_else_is_i
         blocker = hold_worker(ex)  # now something is running: the next caller goes to the queue
 
         async def behind_a_busy_worker():
-            task = asyncio.ensure_future(ex.run(model, job(2)))
+            task = asyncio.ensure_future(ex.run(model, job(2), alone=lambda: True))
             await asyncio.sleep(0.05)
             assert ex.queue_depth == 1
             blocker.release.set()
@@ -279,15 +279,73 @@ def test_inline_when_idle_runs_on_the_callers_thread_only_when_nothing_else_is_i
         ex.close(5)
 
 
-def test_inline_when_idle_still_honours_deadlines_and_shutdown():
-    ex = Executor(workers=1, max_queue=4, inline_when_idle=True).start()
+def test_a_caller_that_is_not_alone_goes_to_a_worker():
+    ex = Executor(workers=1, max_queue=4).start()
+    try:
+        model = ThreadRecorder()
+
+        async def call():
+            return threading.get_ident(), await ex.run(model, job(1), alone=lambda: False)
+
+        caller, result = asyncio.run(call())
+        assert model.threads[0] != caller and result.queue_s > 0
+
+        held = Recorder(hold=True)
+
+        async def handed_over_at_once():  # no turns of the loop first: those are for a caller alone
+            task = asyncio.ensure_future(ex.run(held, job(2), alone=lambda: False))
+            await asyncio.sleep(0)  # the caller's first step
+            in_flight = ex.in_flight
+            held.release.set()
+            await task
+            return in_flight
+
+        assert asyncio.run(handed_over_at_once()) == 1
+    finally:
+        ex.close(5)
+
+
+def test_callers_that_arrive_together_go_to_the_workers_not_one_by_one_on_the_loop():
+    """The first caller is alone when it starts; the next ones show up while it lets the loop turn:
+    none computes on the loop's thread, where they would have run one after the other."""
+    active = 0
+
+    def alone() -> bool:
+        return active <= 1
+
+    ex = Executor(workers=1, max_queue=16, max_batch=8).start()
+    try:
+        model = ThreadRecorder()
+
+        async def request(value: float):
+            nonlocal active
+            active += 1
+            try:
+                return await ex.run(model, job(value), alone=alone)
+            finally:
+                active -= 1
+
+        async def together():
+            caller = threading.get_ident()
+            results = await asyncio.gather(*(request(v) for v in range(6)))
+            return caller, results
+
+        caller, results = asyncio.run(together())
+        assert [r.outputs["y"][0, 0] for r in results] == [0, 2, 4, 6, 8, 10]
+        assert caller not in model.threads  # (how they batch depends on when the worker wakes)
+    finally:
+        ex.close(5)
+
+
+def test_a_caller_alone_still_honours_deadlines_and_shutdown():
+    ex = Executor(workers=1, max_queue=4).start()
     model = Recorder()
     with pytest.raises(DeadlineExceeded):
-        asyncio.run(ex.run(model, job(1), deadline=time.monotonic() - 0.001))
+        asyncio.run(ex.run(model, job(1), deadline=time.monotonic() - 0.001, alone=lambda: True))
     assert model.calls == [] and ex.in_flight == 0
     ex.close(5)
     with pytest.raises(NotReady):
-        asyncio.run(ex.run(model, job(1)))
+        asyncio.run(ex.run(model, job(1), alone=lambda: True))
 
 
 def test_cancelled_async_caller_drops_its_queued_job(batching):

@@ -105,3 +105,26 @@ def test_listeners_see_every_state(tmp_path):
     store.add_listener(lambda e: seen.append((e.name, e.version, e.state)))
     _load_all(store)
     assert ("m", 1, LoadState.LOADING) in seen and ("m", 1, LoadState.WARMING) in seen
+
+
+def test_listings_follow_every_change(tmp_path):
+    """Lookups are answered from a listing kept between changes: discovery, install, unload and
+    forget each show at once, and names that match nothing are not remembered."""
+    _version(tmp_path, "m", 1)
+    store = ModelStore(tmp_path)
+    store.discover()
+    assert [v.version for v in store.versions("m")] == [1]
+    _version(tmp_path, "m", 2)
+    store.discover()
+    assert [v.version for v in store.versions("m")] == [1, 2]
+    assert [v.key for v in store.versions()] == [("m", 1), ("m", 2)]
+    replacement = store.candidate("m", 2, tmp_path / "m" / "2")
+    store.install(replacement)
+    assert store.versions("m")[-1] is replacement
+    store.unload("m", 1)
+    assert [v.version for v in store.versions("m")] == [2]
+    store.forget("m", 2)
+    assert store.versions("m") == [] and store.versions() == []
+    for i in range(100):
+        assert store.versions(f"nothing-{i}") == []
+    assert len(store._listings) <= 2

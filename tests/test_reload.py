@@ -18,7 +18,7 @@ def test_versions_go_live_and_leave_under_load_without_a_failed_request():
     summary = reload_under_load.run(rounds=2, http_clients=3, grpc_clients=1, settle_s=0.4)
     assert summary["failures"] == 0, summary["failure_examples"]
     assert summary["requests"] > 200
-    assert summary["http_version_order"] == [1, 2, 3]  # each version in turn, never back
+    assert summary["http_version_order"] == [[1, 2, 3]] * 3  # each client: each version in turn, never back
     assert set(summary["answers_by_version"]) == {1, 2, 3}
     assert [c["status"] for c in summary["load_calls"]] == [200] * 6
     assert [c["result"] for c in summary["load_calls"]][:3] == [["unchanged", "ok"], ["unchanged", "ok"],

@@ -91,6 +91,7 @@ class ForecastServicer(pb_grpc.ForecastServiceServicer):
             await context.abort(*status_of(error))
         self.sessions.add(session)
         self.metrics.open_streams.inc()
+        self.service.admission.streams += 1
         reader = asyncio.create_task(session.read(request_iterator), name="stream-reader")
         try:
             async for response in session.responses(reader):
@@ -102,6 +103,7 @@ class ForecastServicer(pb_grpc.ForecastServiceServicer):
             reader.cancel()
             self.sessions.discard(session)
             self.metrics.open_streams.dec()
+            self.service.admission.streams -= 1
 
     def close_streams(self) -> None:
         """Ask every open stream to end (shutdown): clients see UNAVAILABLE and can go elsewhere."""

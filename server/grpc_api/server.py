@@ -21,7 +21,6 @@ from grpc_health.v1 import health_pb2, health_pb2_grpc
 from grpc_health.v1._async import HealthServicer
 from grpc_reflection.v1alpha import reflection
 
-from server.admission import Admission
 from server.auth import TokenSet, open_grpc_services
 from server.config import Settings
 from server.forecast import ForecastService
@@ -52,7 +51,6 @@ class GrpcServer:
         tokens: TokenSet | None = None,
         tracer=None,
         tls=None,
-        admission: Admission | None = None,
         reuse_port: bool = False,
     ):
         self.service = service
@@ -74,8 +72,7 @@ class GrpcServer:
                     on_refusal=service.metrics.auth_failures.labels("grpc").inc,
                 )
             )
-        admission = Admission.for_service(service) if admission is None else admission
-        interceptors.append(AdmissionInterceptor(service, admission))
+        interceptors.append(AdmissionInterceptor(service, service.admission))
         self._server = grpc.aio.server(
             interceptors=interceptors,
             options=[
@@ -150,5 +147,5 @@ class GrpcServer:
 
 async def start_grpc_server(service: ForecastService, settings: Settings, **options) -> GrpcServer:
     """Build and start the gRPC server for ``service`` on ``settings.grpc_host:grpc_port``
-    (``options``: ``tokens``, ``tracer``, ``tls``, ``admission``, ``reuse_port``, as ``GrpcServer`` takes them)."""
+    (``options``: ``tokens``, ``tracer``, ``tls``, ``reuse_port``, as ``GrpcServer`` takes them)."""
     return await GrpcServer(service, settings, **options).start()

@@ -16,7 +16,7 @@ from fastapi import FastAPI
 from fastapi.openapi.utils import get_openapi
 from pydantic.json_schema import models_json_schema
 
-from server.admission import Admission, is_inference_path
+from server.admission import is_inference_path
 from server.auth import OpenPaths, TokenSet
 from server.forecast import ForecastService
 from server.http import errors
@@ -57,11 +57,10 @@ def create_app(
     tokens: TokenSet | None = None,
     tracer=None,
     reloader=None,
-    admission: Admission | None = None,
 ) -> FastAPI:
-    """The app; ``tokens`` (default: from the service's settings), ``tracer`` (``server.tracing``),
-    ``reloader`` (``server.reload``, default: made on first use) and ``admission``
-    (``server.admission``, default: the app's own) are shared with the gRPC side."""
+    """The app; ``tokens`` (default: from the service's settings), ``tracer`` (``server.tracing``) and
+    ``reloader`` (``server.reload``, default: made on first use) are shared with the gRPC side, as is
+    the service's count of requests in progress (``service.admission``)."""
     app = FastAPI(title=TITLE, description=DESCRIPTION, version="1")
     app.state.service = service
     app.state.reloader = reloader
@@ -69,8 +68,7 @@ def create_app(
     settings = service.settings if service is not None else None
     if service is not None:
         app.add_middleware(InferenceFastPath)  # innermost: every middleware below wraps it
-        admission = Admission.for_service(service) if admission is None else admission
-        app.add_middleware(AdmissionMiddleware, service=service, admission=admission)
+        app.add_middleware(AdmissionMiddleware, service=service, admission=service.admission)
     if tokens is None and settings is not None:
         tokens = TokenSet.from_settings(settings)
     if tokens is not None and tokens.enabled:

@@ -1,0 +1,66 @@
+"""A request alone in the server computes on the event loop's thread, with no hand-off to a worker
+(its ``timing_ms.queue`` is 0); with a stream open, or ``INTERACT_INLINE_WHEN_ALONE=0``, it goes
+through the queue. That concurrent requests are not served one by one on the loop is
+``tests/test_batching.py``'s business (and the benchmark's: ``benchmarks/latency.py``)."""
+
+from __future__ import annotations
+
+import asyncio
+import re
+import time
+
+import grpc
+import httpx
+
+from benchmarks import payloads
+from server.grpc_api.gen.interact.v1 import forecast_pb2 as pb
+from server.grpc_api.gen.interact.v1 import forecast_pb2_grpc as pb_grpc
+from tests.conftest import run_server
+
+BODY = payloads.forecast_document(k=4)
+
+
+def queue_ms(client: httpx.Client, calls: int = 5) -> list[float]:
+    answers = [client.post("/v1/forecast", json=BODY) for _ in range(calls)]
+    assert all(a.status_code == 200 for a in answers)
+    return [a.json()["timing_ms"]["queue"] for a in answers]
+
+
+def wait_for_open_streams(client: httpx.Client, count: int, timeout: float = 10.0) -> None:
+    end = time.monotonic() + timeout
+    while time.monotonic() < end:
+        found = re.search(r"^interact_grpc_open_streams (\S+)", client.get("/metrics").text, re.M)
+        if found and float(found.group(1)) == count:
+            return
+        time.sleep(0.02)
+    raise AssertionError(f"the server never had {count} open streams")
+
+
+def test_a_lone_request_skips_the_worker_and_an_open_stream_ends_that():
+    with run_server() as server, httpx.Client(base_url=server.url, timeout=30) as client:
+        assert queue_ms(client) == [0.0] * 5
+
+        async def while_a_stream_is_open() -> list[float]:
+            async with grpc.aio.insecure_channel(f"127.0.0.1:{server.grpc_port}") as channel:
+                hold = asyncio.Event()
+
+                async def nothing_yet():
+                    await hold.wait()
+                    yield pb.StreamRequest()
+
+                call = pb_grpc.ForecastServiceStub(channel).StreamForecast(nothing_yet())
+                try:
+                    await asyncio.to_thread(wait_for_open_streams, client, 1)
+                    return await asyncio.to_thread(queue_ms, client)
+                finally:
+                    call.cancel()
+
+        assert all(q > 0 for q in asyncio.run(while_a_stream_is_open()))
+        wait_for_open_streams(client, 0)
+        assert queue_ms(client) == [0.0] * 5
+
+
+def test_the_setting_off_sends_every_request_through_the_queue():
+    with run_server(env={"INTERACT_INLINE_WHEN_ALONE": "0"}) as server:
+        with httpx.Client(base_url=server.url, timeout=30) as client:
+            assert all(q > 0 for q in queue_ms(client))
