@@ -169,3 +169,46 @@ def test_console_exporter_and_a_clean_exit(tmp_path):
         assert '"name": "GET /v1/models"' in server.logs()
     done = subprocess.run([sys.executable, "-c", "import server.tracing"], cwd=REPO, capture_output=True)
     assert done.returncode == 0
+
+
+GLOBAL_PROVIDER_SCRIPT = """
+import asyncio, httpx
+from opentelemetry import trace
+from opentelemetry.sdk.trace import TracerProvider
+from opentelemetry.sdk.trace.export import SimpleSpanProcessor
+from opentelemetry.sdk.trace.export.in_memory_span_exporter import InMemorySpanExporter
+from server import tracing
+from server.config import Settings
+from server.forecast import ForecastService
+from server.http import create_app
+
+global_spans = InMemorySpanExporter()
+provider = TracerProvider()
+provider.add_span_processor(SimpleSpanProcessor(global_spans))
+trace.set_tracer_provider(provider)
+own_spans = InMemorySpanExporter()
+
+async def main():
+    settings = Settings.from_env({"INTERACT_WARMUP_RUNS": "1"})
+    tracer = tracing.setup(settings, environ={}, exporter=own_spans)
+    service = ForecastService(settings)
+    await service.start()
+    app = create_app(service, tracer=tracer)
+    async with httpx.AsyncClient(transport=httpx.ASGITransport(app=app), base_url="http://test") as client:
+        assert (await client.get("/v2/models/interact")).status_code == 200
+    await service.close(5)
+    tracer.shutdown()
+
+asyncio.run(main())
+print(len(own_spans.get_finished_spans()), len(global_spans.get_finished_spans()))
+"""
+
+
+def test_one_span_per_request_when_the_process_has_a_global_tracer_provider():
+    """FastAPI's own telemetry stays off: with a global provider set (as OpenTelemetry's environment
+    setup does), the service's span is the only one, not doubled by the framework's."""
+    done = subprocess.run([sys.executable, "-c", GLOBAL_PROVIDER_SCRIPT], cwd=REPO, capture_output=True, text=True,
+                          timeout=120)
+    assert done.returncode == 0, done.stderr
+    own, framework = map(int, done.stdout.split()[-2:])
+    assert own == 1 and framework == 0

@@ -12,6 +12,8 @@ path skips the router).
 
 from __future__ import annotations
 
+import inspect
+
 from fastapi import FastAPI
 from fastapi.openapi.utils import get_openapi
 from pydantic.json_schema import models_json_schema
@@ -36,6 +38,7 @@ from server.http.schemas import (
 from server.ui import include_ui
 
 TITLE = "InteRACT forecasting service"
+NO_FRAMEWORK_TELEMETRY = {"tracing": False, "metrics": False, "logs": False, "operation_spans": False}
 DESCRIPTION = """\
 Forecasts a person's upper-body motion one second ahead (9 joints, 15 frames at 15 Hz), conditioned
 on each candidate action of the robot beside them, for a planner to call in its loop.
@@ -61,7 +64,10 @@ def create_app(
     """The app; ``tokens`` (default: from the service's settings), ``tracer`` (``server.tracing``) and
     ``reloader`` (``server.reload``, default: made on first use) are shared with the gRPC side, as is
     the service's count of requests in progress (``service.admission``)."""
-    app = FastAPI(title=TITLE, description=DESCRIPTION, version="1")
+    # FastAPI's own OpenTelemetry spans and metrics stay off: ``server.tracing`` and ``server.metrics``
+    # cover every request, the framework's would double them once a global provider is set, and
+    # looking for one costs every request a few environment lookups.
+    app = FastAPI(title=TITLE, description=DESCRIPTION, version="1", **_without_framework_telemetry())
     app.state.service = service
     app.state.reloader = reloader
     errors.install(app)
@@ -107,6 +113,13 @@ def create_app(
 
     app.openapi = openapi
     return app
+
+
+def _without_framework_telemetry() -> dict:
+    """FastAPI's options that turn its telemetry off, in the FastAPI versions that have it (none before)."""
+    if "telemetry" in inspect.signature(FastAPI.__init__).parameters:
+        return {"telemetry": NO_FRAMEWORK_TELEMETRY}
+    return {}
 
 
 def _response(model, description: str) -> dict:
