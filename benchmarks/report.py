@@ -122,7 +122,9 @@ def targets(results: dict) -> list[dict]:
             add(f"{INTERFACES[target]}: K=64 / K=1 end to end (p50, c=1)",
                 f"{ratio:.2f} ({k64['p50_ms']:.3f} / {k1['p50_ms']:.3f} ms)", "< 2", ratio < 2)
     alone = ort_alone_rps(results)
-    several = [r for r in _processes_rows(results) if r["processes"] > 1]
+    # Runs of the processes section that the service level has not: several processes, or the one
+    # process reached over a connection per client (its other rows are the service-level runs).
+    several = [r for r in _processes_rows(results) if r["processes"] > 1 or r.get("channels", 1) > 1]
     c16 = [r for r in service if r["k"] == 8 and r["concurrency"] == 16]
     c16 += [r for r in several if r.get("target") and r["concurrency"] == 16]
     if c16:

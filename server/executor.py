@@ -104,6 +104,10 @@ def _signature(feeds: Mapping[str, np.ndarray]) -> tuple[tuple | None, int]:
     return (tuple(signature), rows) if rows is not None else (None, 1)
 
 
+def _cost_key(model: Runnable, signature: tuple | None) -> tuple:
+    return (model.name, model.version, signature)
+
+
 def _settle(waiter: asyncio.Future, done: concurrent.futures.Future) -> None:
     """Hand a finished job's outcome to the coroutine waiting for it (on the event loop)."""
     if waiter.done():  # the caller gave up (deadline or cancellation) first
@@ -126,6 +130,11 @@ def _expire(waiter: asyncio.Future) -> None:
 # (``server.admission``), on asyncio's loop and on uvloop. Fewer, and concurrent clients end up being
 # served one at a time (each arriving while the last one computes, each then finding itself alone).
 SETTLE_TURNS = 3
+# Longest model run a lone request may make on the event loop's thread, judged by the last run of a
+# job of the same model version and shapes (none yet: it goes to a worker): the loop is blocked
+# meanwhile, so a slow model or a very large request never stalls the rest of the server.
+INLINE_MAX_S = 0.002
+_COST_ENTRIES = 4096  # bound on the remembered run times (model versions x request shapes)
 
 
 class Executor:
@@ -161,6 +170,7 @@ class Executor:
         self._running = 0  # picked up, not yet finished
         self._closed = False
         self._threads: list[threading.Thread] = []
+        self._lone_cost: dict[tuple, float] = {}  # (model, version, shapes) -> seconds of its last run alone
 
     # --- lifecycle ------------------------------------------------------------------------------------
 
@@ -247,9 +257,9 @@ class Executor:
     ) -> ExecutionResult:
         """Run one job without blocking the event loop, or on the loop itself when the caller is alone:
         ``alone()`` says the calling request is the only one in progress, and nothing is queued or
-        running. Cancelling the caller drops a queued job; at the deadline the caller stops waiting,
-        and a job not yet started is dropped."""
-        if alone is not None and not (self._queued or self._running) and alone():
+        running, and such a job last took at most ``INLINE_MAX_S``. Cancelling the caller drops a queued
+        job; at the deadline the caller stops waiting, and a job not yet started is dropped."""
+        if alone is not None and not (self._queued or self._running) and alone() and self._short(model, feeds):
             for _ in range(SETTLE_TURNS):
                 await asyncio.sleep(0)
             if alone():
@@ -277,6 +287,15 @@ class Executor:
             if timer is not None:
                 timer.cancel()
 
+    def _short(self, model: Runnable, feeds: Mapping[str, np.ndarray]) -> bool:
+        cost = self._lone_cost.get(_cost_key(model, _signature(feeds)[0]))
+        return cost is not None and cost <= INLINE_MAX_S
+
+    def _remember_cost(self, model: Runnable, signature: tuple | None, seconds: float) -> None:
+        if len(self._lone_cost) >= _COST_ENTRIES:
+            self._lone_cost.clear()
+        self._lone_cost[_cost_key(model, signature)] = seconds
+
     def _run_inline(
         self, model: Runnable, feeds: Mapping[str, np.ndarray], deadline: float | None
     ) -> ExecutionResult | None:
@@ -300,7 +319,9 @@ class Executor:
                 log.exception("inference failed on %s version %s", model.name, model.version)
                 raise
             finished = time.monotonic()
-            self._observe(model, 1, _signature(feeds)[1])
+            signature, rows = _signature(feeds)
+            self._remember_cost(model, signature, finished - started)
+            self._observe(model, 1, rows)
             return ExecutionResult(outputs, queue_s=0.0, compute_s=finished - started)
         finally:
             with self._idle:
@@ -405,6 +426,7 @@ class Executor:
             job.future.set_exception(error)
             return
         finished = time.monotonic()
+        self._remember_cost(job.model, job.signature, finished - started)
         self._observe(job.model, 1, job.rows)
         job.future.set_result(ExecutionResult(outputs, queue_s=started - job.submitted, compute_s=finished - started))
 

@@ -260,8 +260,10 @@ def test_a_caller_alone_runs_on_its_own_thread_and_not_when_something_is_in_flig
         async def lone():
             return threading.get_ident(), await ex.run(model, job(1), alone=lambda: True)
 
+        caller, first = asyncio.run(lone())  # how long such a job takes is not known yet: a worker runs it
+        assert len(model.threads) == 1 and model.threads[0] != caller and first.queue_s > 0
         caller, result = asyncio.run(lone())
-        assert model.threads == [caller] and result.outputs["y"][0, 0] == 2 and result.queue_s == 0.0
+        assert model.threads[1] == caller and result.outputs["y"][0, 0] == 2 and result.queue_s == 0.0
         assert ex.in_flight == 0
 
         blocker = hold_worker(ex)  # now something is running: the next caller goes to the queue
@@ -274,7 +276,28 @@ def test_a_caller_alone_runs_on_its_own_thread_and_not_when_something_is_in_flig
             return await task
 
         assert asyncio.run(behind_a_busy_worker()).outputs["y"][0, 0] == 4
-        assert model.threads[1] != caller
+        assert model.threads[2] != caller
+    finally:
+        ex.close(5)
+
+
+class Slow(ThreadRecorder):
+    def run(self, feeds):
+        time.sleep(0.005)
+        return super().run(feeds)
+
+
+def test_a_caller_alone_with_a_slow_model_still_goes_to_a_worker():
+    """Longer than INLINE_MAX_S on the loop would stall every other request: never inline."""
+    ex = Executor(workers=1, max_queue=4).start()
+    try:
+        model = Slow()
+
+        async def lone():
+            return threading.get_ident(), await ex.run(model, job(1), alone=lambda: True)
+
+        callers = [asyncio.run(lone())[0] for _ in range(3)]
+        assert not set(callers) & set(model.threads)
     finally:
         ex.close(5)
 
@@ -306,8 +329,9 @@ def test_a_caller_that_is_not_alone_goes_to_a_worker():
 
 
 def test_callers_that_arrive_together_go_to_the_workers_not_one_by_one_on_the_loop():
-    """The first caller is alone when it starts; the next ones show up while it lets the loop turn:
-    none computes on the loop's thread, where they would have run one after the other."""
+    """The first caller is alone when it starts; the next ones show up while it lets the loop turn,
+    so they go to the worker instead of each computing on the loop's thread, one after the other
+    (the first may still find itself alone again, if the others are done by then)."""
     active = 0
 
     def alone() -> bool:
@@ -327,12 +351,14 @@ def test_callers_that_arrive_together_go_to_the_workers_not_one_by_one_on_the_lo
 
         async def together():
             caller = threading.get_ident()
+            await request(0)  # a first job of this size, so that a lone caller would compute it itself
+            model.threads.clear()
             results = await asyncio.gather(*(request(v) for v in range(6)))
             return caller, results
 
         caller, results = asyncio.run(together())
         assert [r.outputs["y"][0, 0] for r in results] == [0, 2, 4, 6, 8, 10]
-        assert caller not in model.threads  # (how they batch depends on when the worker wakes)
+        assert model.threads.count(caller) <= 1
     finally:
         ex.close(5)
 

@@ -1,5 +1,6 @@
 """A request alone in the server computes on the event loop's thread, with no hand-off to a worker
-(its ``timing_ms.queue`` is 0); with a stream open, or ``INTERACT_INLINE_WHEN_ALONE=0``, it goes
+(its ``timing_ms.queue`` is 0) once the server has seen how long such a request takes; with a
+stream open, or ``INTERACT_INLINE_WHEN_ALONE=0``, it goes
 through the queue. That concurrent requests are not served one by one on the loop is
 ``tests/test_batching.py``'s business (and the benchmark's: ``benchmarks/latency.py``)."""
 
@@ -21,6 +22,9 @@ BODY = payloads.forecast_document(k=4)
 
 
 def queue_ms(client: httpx.Client, calls: int = 5) -> list[float]:
+    """``timing_ms.queue`` of ``calls`` requests in a row (after one that tells the server how long
+    such a request takes: until then, requests of that size go to a worker)."""
+    assert client.post("/v1/forecast", json=BODY).status_code == 200
     answers = [client.post("/v1/forecast", json=BODY) for _ in range(calls)]
     assert all(a.status_code == 200 for a in answers)
     return [a.json()["timing_ms"]["queue"] for a in answers]
