@@ -252,17 +252,23 @@ class ThreadRecorder(Recorder):
         return super().run(feeds)
 
 
+def call_from_a_loop(ex: Executor, model, alone) -> tuple[int, object]:
+    """(the caller's thread, the result) of one ``Executor.run`` awaited on a fresh event loop."""
+
+    async def call():
+        return threading.get_ident(), await ex.run(model, job(1), alone=alone)
+
+    return asyncio.run(call())
+
+
 def test_a_caller_alone_runs_on_its_own_thread_and_not_when_something_is_in_flight():
     ex = Executor(workers=1, max_queue=4, max_batch=4).start()
     try:
         model = ThreadRecorder()
-
-        async def lone():
-            return threading.get_ident(), await ex.run(model, job(1), alone=lambda: True)
-
-        caller, first = asyncio.run(lone())  # how long such a job takes is not known yet: a worker runs it
+        # How long such a job takes is not known yet: a worker runs it.
+        caller, first = call_from_a_loop(ex, model, alone=lambda: True)
         assert len(model.threads) == 1 and model.threads[0] != caller and first.queue_s > 0
-        caller, result = asyncio.run(lone())
+        caller, result = call_from_a_loop(ex, model, alone=lambda: True)
         assert model.threads[1] == caller and result.outputs["y"][0, 0] == 2 and result.queue_s == 0.0
         assert ex.in_flight == 0
 
@@ -292,11 +298,7 @@ def test_a_caller_alone_with_a_slow_model_still_goes_to_a_worker():
     ex = Executor(workers=1, max_queue=4).start()
     try:
         model = Slow()
-
-        async def lone():
-            return threading.get_ident(), await ex.run(model, job(1), alone=lambda: True)
-
-        callers = [asyncio.run(lone())[0] for _ in range(3)]
+        callers = [call_from_a_loop(ex, model, alone=lambda: True)[0] for _ in range(3)]
         assert not set(callers) & set(model.threads)
     finally:
         ex.close(5)
@@ -306,11 +308,7 @@ def test_a_caller_that_is_not_alone_goes_to_a_worker():
     ex = Executor(workers=1, max_queue=4).start()
     try:
         model = ThreadRecorder()
-
-        async def call():
-            return threading.get_ident(), await ex.run(model, job(1), alone=lambda: False)
-
-        caller, result = asyncio.run(call())
+        caller, result = call_from_a_loop(ex, model, alone=lambda: False)
         assert model.threads[0] != caller and result.queue_s > 0
 
         held = Recorder(hold=True)
