@@ -5,10 +5,10 @@ Why it looks like this:
   event loop keeps parsing and answering other requests. A request costs one hop into a worker and
   one hop back (``loop.call_soon_threadsafe``); nothing else sits between the caller and
   ``session.run``. A request alone in the server (``alone``: no other request or stream in progress,
-  nothing queued or running) skips both hops and computes on the event loop's thread: a planner
-  calling one forecast at a time gets its answer sooner. It first lets the loop turn a few times,
-  so that requests whose bytes have already arrived are counted; under load nobody is alone, and
-  the loop keeps parsing while a worker computes.
+  nothing queued or running), whose kind of job last ran in at most ``INLINE_MAX_S``, skips both
+  hops and computes on the event loop's thread: a planner calling one forecast at a time gets its
+  answer sooner. It first lets the loop turn a few times, so that requests whose bytes have already
+  arrived are counted; under load nobody is alone, and the loop keeps parsing while a worker computes.
 - The queue is bounded: past ``workers + max_queue`` requests in flight a new one is refused at once
   with ``Overloaded`` (HTTP 503 + Retry-After, gRPC RESOURCE_EXHAUSTED) instead of waiting without
   limit while its forecast goes stale.
