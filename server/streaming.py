@@ -136,27 +136,27 @@ class History:
 
         ``max_gap_s`` checks against a gap limit about to be set (default: the current one).
         """
+        # Runs for every observation of every stream: field names are only spelled out on an error.
         max_gap_s = self.max_gap_s if max_gap_s is None else max_gap_s
         p = f"{prefix}." if prefix else ""
-        if not np.isfinite(t):
+        if not math.isfinite(t):
             raise Rejected(INVALID_ARGUMENT, f"{p}t", "must be a finite number of seconds")
         if human.shape != self.human_shape:
             raise Rejected(INVALID_ARGUMENT, f"{p}human", f"expected shape {list(self.human_shape)}, got {list(human.shape)}")
         if not np.isfinite(human).all():
             raise Rejected(INVALID_ARGUMENT, f"{p}human", "must be finite")
-        if robot_kind not in self.robot_shapes:
+        shape = self.robot_shapes.get(robot_kind)
+        if shape is None:
             raise Rejected(INVALID_ARGUMENT, f"{p}robot", f"unknown kind {robot_kind!r}")
-        robot_field = f"{p}robot_{robot_kind}"
-        if robot.shape != self.robot_shapes[robot_kind]:
+        if robot.shape != shape:
             raise Rejected(
-                INVALID_ARGUMENT, robot_field,
-                f"expected shape {list(self.robot_shapes[robot_kind])}, got {list(robot.shape)}",
+                INVALID_ARGUMENT, f"{p}robot_{robot_kind}", f"expected shape {list(shape)}, got {list(robot.shape)}"
             )
         if not np.isfinite(robot).all():
-            raise Rejected(INVALID_ARGUMENT, robot_field, "must be finite")
-        last = self.last_t
-        if last is None:
+            raise Rejected(INVALID_ARGUMENT, f"{p}robot_{robot_kind}", "must be finite")
+        if self._end == self._start:
             return False
+        last = float(self._t[self._end - 1])
         if abs(t - last) <= tolerance(t):
             raise Rejected(DUPLICATE_TIMESTAMP, f"{p}t", f"t={t!r} repeats the previous observation's time")
         if t < last:
@@ -165,7 +165,7 @@ class History:
             return True
         if robot_kind != self.robot_kind:
             raise Rejected(
-                INVALID_ARGUMENT, robot_field,
+                INVALID_ARGUMENT, f"{p}robot_{robot_kind}",
                 f"this stream's robot history is {self.robot_kind}; keep sending {self.robot_kind}",
             )
         return False
@@ -209,8 +209,9 @@ class History:
     def _trim(self) -> None:
         """Forget observations before the last one at or before the window's oldest sample time."""
         t = self.times
-        oldest = t[-1] - self.span_s - tolerance(t[-1])
-        self._start += max(0, int(np.searchsorted(t, oldest, side="right")) - 1)
+        newest = float(t[-1])
+        oldest = newest - self.span_s - tolerance(newest)
+        self._start += max(0, int(t.searchsorted(oldest, side="right")) - 1)
 
     def window(self) -> Window:
         """The 15 Hz window ending at the newest observation; `InsufficientHistory` if it is short."""
