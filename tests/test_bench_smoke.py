@@ -159,6 +159,38 @@ def test_report_writes_tables_targets_and_plot(tmp_path):
     assert "more than 10 ms 1.2 times a second (longest 31.0 ms" in text
 
 
+def test_targets_consider_every_layout_the_processes_section_ran():
+    """The one-process server reached over a connection per client counts too (not only several
+    processes): its rows are runs the service level does not have."""
+    def stream_row(p99, **layout):
+        return {"streams": 32, "forecasts": 100, "expected_forecasts": 100, "skipped": 0, "skipped_fraction": 0.0,
+                "p50_ms": 2.0, "p90_ms": 3.0, "p99_ms": p99, "client_late_ticks": 0, **layout}
+
+    def grpc_row(rps, **layout):
+        return {"target": "grpc", "k": 8, "concurrency": 16, "p50_ms": 5.0, "p90_ms": 6.0, "p99_ms": 9.0,
+                "throughput_rps": rps, "errors": {}, **layout}
+
+    results = {
+        "service": [grpc_row(1000.0)],
+        "raw": {"8": {"p50_ms": 0.3}},
+        "raw_throughput": [{"callers": 2, "throughput_rps": 5000.0}],
+        "streams": [stream_row(40.0)],
+        "processes": {"count": 2, "rows": [
+            {**grpc_row(1000.0), "processes": 1},  # the service-level run itself: not listed twice
+            {**grpc_row(3600.0), "processes": 1, "channels": 16},
+            {**grpc_row(3000.0), "processes": 2, "channels": 16},
+            stream_row(8.0, processes=1, channels=32),
+            stream_row(30.0, processes=2, channels=32),
+        ]},
+    }
+    found = {t["target"]: t for t in report.targets(results)}
+    streams = found["32 streams, 120 Hz in / 15 Hz out: p99 and forecasts skipped"]
+    assert streams["met"] and "(32 streams, 32 channels)" in streams["measured"]
+    throughput = found["Throughput at c=16 / ONNX Runtime alone (best interface)"]
+    assert throughput["met"] and "gRPC Forecast, 16 channels: 3600/s" in throughput["measured"]
+    assert throughput["detail"].count("gRPC Forecast 20%") == 1
+
+
 def test_http_stages_rebuild_the_forecast_path():
     """Every stage of the HTTP breakdown answers the benchmark's request without an error."""
     from benchmarks import http_stages
