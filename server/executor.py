@@ -259,13 +259,15 @@ class Executor:
         ``alone()`` says the calling request is the only one in progress, and nothing is queued or
         running, and such a job last took at most ``INLINE_MAX_S``. Cancelling the caller drops a queued
         job; at the deadline the caller stops waiting, and a job not yet started is dropped."""
-        if alone is not None and not (self._queued or self._running) and alone() and self._short(model, feeds):
-            for _ in range(SETTLE_TURNS):
-                await asyncio.sleep(0)
-            if alone():
-                result = self._run_inline(model, feeds, deadline)
-                if result is not None:
-                    return result
+        if alone is not None and not (self._queued or self._running) and alone():
+            signature, rows = _signature(feeds)
+            if self._short(model, signature):
+                for _ in range(SETTLE_TURNS):
+                    await asyncio.sleep(0)
+                if alone():
+                    result = self._run_inline(model, feeds, deadline, signature, rows)
+                    if result is not None:
+                        return result
         job = self.submit(model, feeds, deadline=deadline)
         loop = asyncio.get_running_loop()
         waiter = loop.create_future()
@@ -287,8 +289,8 @@ class Executor:
             if timer is not None:
                 timer.cancel()
 
-    def _short(self, model: Runnable, feeds: Mapping[str, np.ndarray]) -> bool:
-        cost = self._lone_cost.get(_cost_key(model, _signature(feeds)[0]))
+    def _short(self, model: Runnable, signature: tuple | None) -> bool:
+        cost = self._lone_cost.get(_cost_key(model, signature))
         return cost is not None and cost <= INLINE_MAX_S
 
     def _remember_cost(self, model: Runnable, signature: tuple | None, seconds: float) -> None:
@@ -297,7 +299,8 @@ class Executor:
         self._lone_cost[_cost_key(model, signature)] = seconds
 
     def _run_inline(
-        self, model: Runnable, feeds: Mapping[str, np.ndarray], deadline: float | None
+        self, model: Runnable, feeds: Mapping[str, np.ndarray], deadline: float | None, signature: tuple | None,
+        rows: int,
     ) -> ExecutionResult | None:
         """The job on the caller's thread if nothing else is queued or running, else None.
 
@@ -319,7 +322,6 @@ class Executor:
                 log.exception("inference failed on %s version %s", model.name, model.version)
                 raise
             finished = time.monotonic()
-            signature, rows = _signature(feeds)
             self._remember_cost(model, signature, finished - started)
             self._observe(model, 1, rows)
             return ExecutionResult(outputs, queue_s=0.0, compute_s=finished - started)

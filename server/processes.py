@@ -91,7 +91,7 @@ class Worker:
 
     def publish(self, exposition: bytes) -> None:
         """Leave this process's metrics where the others read them (whole files only: write, rename)."""
-        path = self.metrics_dir / f"process-{self.index}.prom"
+        path = metrics_file(self.metrics_dir, self.index)
         partial = path.with_suffix(".partial")
         partial.write_bytes(exposition)
         os.replace(partial, path)
@@ -107,6 +107,11 @@ class Worker:
                 except OSError:  # being replaced right now: it is there again at the next scrape
                     pass
         return merge_expositions(texts)
+
+
+def metrics_file(folder: Path, index: int) -> Path:
+    """Where server process ``index`` publishes its metrics for the others."""
+    return folder / f"process-{index}.prom"
 
 
 def merge_expositions(texts: dict[int, bytes]) -> bytes:
@@ -218,7 +223,7 @@ class Supervisor:
                     log.error("server process %d (pid %d) exited with %s; restarting it", index, child.pid,
                               child.returncode)
                     self.children[index] = None
-                    (self.metrics_dir / f"process-{index}.prom").unlink(missing_ok=True)  # no stale figures
+                    metrics_file(self.metrics_dir, index).unlink(missing_ok=True)  # no stale figures
                     self.restart_at[index] = now + RESTART_DELAY_S
                     self.restarts.append(now)
             while self.restarts and self.restarts[0] < now - RESTART_WINDOW_S:
