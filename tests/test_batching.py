@@ -253,12 +253,17 @@ class ThreadRecorder(Recorder):
 
 
 def call_from_a_loop(ex: Executor, model, alone) -> tuple[int, object]:
-    """(the caller's thread, the result) of one ``Executor.run`` awaited on a fresh event loop."""
+    """(the caller's thread, the result) of one ``Executor.run`` awaited on a fresh event loop.
+
+    Returns once the executor is idle again: a worker sets the caller's result a moment before it
+    counts itself done, and the next call must not find it still running."""
 
     async def call():
         return threading.get_ident(), await ex.run(model, job(1), alone=alone)
 
-    return asyncio.run(call())
+    answer = asyncio.run(call())
+    assert ex.drain(2)
+    return answer
 
 
 def test_a_caller_alone_runs_on_its_own_thread_and_not_when_something_is_in_flight():
