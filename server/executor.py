@@ -73,7 +73,7 @@ class ExecutionResult:
 
 
 class _Job:
-    __slots__ = ("model", "feeds", "deadline", "submitted", "future", "signature", "rows")
+    __slots__ = ("model", "feeds", "deadline", "submitted", "future", "signature", "rows", "outcome")
 
     def __init__(self, model: Runnable, feeds: Mapping[str, np.ndarray], deadline: float | None):
         self.model = model
@@ -82,6 +82,7 @@ class _Job:
         self.submitted = time.monotonic()
         self.future: concurrent.futures.Future = concurrent.futures.Future()
         self.signature, self.rows = _signature(feeds)
+        self.outcome: ExecutionResult | BaseException | None = None  # for the future, once the worker is done
 
     def joins(self, other: "_Job") -> bool:
         """Whether this job can share ``other``'s ORT call: same model version object, same shapes."""
@@ -402,16 +403,24 @@ class Executor:
                     self._running -= len(jobs)
                     if not self._queued and not self._running:
                         self._idle.notify_all()
+            # Answered only now that the worker counts itself done: a caller's next request (a lone one
+            # may compute on its own thread) must not find this one still running.
+            for job in jobs:
+                if isinstance(job.outcome, BaseException):
+                    job.future.set_exception(job.outcome)
+                elif job.outcome is not None:
+                    job.future.set_result(job.outcome)
 
     def _execute(self, jobs: Sequence[_Job]) -> None:
-        """Run the jobs still wanted (not cancelled, not past their deadline) in one ORT call."""
+        """Run the jobs still wanted (not cancelled, not past their deadline) in one ORT call; each
+        job's ``outcome`` is what its future gets."""
         started = time.monotonic()
         live = []
         for job in jobs:
             if not job.future.set_running_or_notify_cancel():
                 continue  # the caller gave up while it was queued
             if job.deadline is not None and started >= job.deadline:
-                job.future.set_exception(DeadlineExceeded("deadline passed while the request was queued"))
+                job.outcome = DeadlineExceeded("deadline passed while the request was queued")
                 continue
             live.append(job)
         if len(live) == 1:
@@ -425,12 +434,12 @@ class Executor:
             outputs = job.model.run(job.feeds)
         except BaseException as error:  # surfaced to the caller, never kills the worker
             log.exception("inference failed on %s version %s", job.model.name, job.model.version)
-            job.future.set_exception(error)
+            job.outcome = error
             return
         finished = time.monotonic()
         self._remember_cost(job.model, job.signature, finished - started)
         self._observe(job.model, 1, job.rows)
-        job.future.set_result(ExecutionResult(outputs, queue_s=started - job.submitted, compute_s=finished - started))
+        job.outcome = ExecutionResult(outputs, queue_s=started - job.submitted, compute_s=finished - started)
 
     def _run_together(self, jobs: Sequence[_Job]) -> None:
         model = jobs[0].model
@@ -453,13 +462,11 @@ class Executor:
         offset = 0
         for job in jobs:
             end = offset + job.rows
-            job.future.set_result(
-                ExecutionResult(
-                    {name: value[offset:end] for name, value in outputs.items()},
-                    queue_s=started - job.submitted,
-                    compute_s=finished - started,
-                    batch_size=len(jobs),
-                )
+            job.outcome = ExecutionResult(
+                {name: value[offset:end] for name, value in outputs.items()},
+                queue_s=started - job.submitted,
+                compute_s=finished - started,
+                batch_size=len(jobs),
             )
             offset = end
 

@@ -253,17 +253,12 @@ class ThreadRecorder(Recorder):
 
 
 def call_from_a_loop(ex: Executor, model, alone) -> tuple[int, object]:
-    """(the caller's thread, the result) of one ``Executor.run`` awaited on a fresh event loop.
-
-    Returns once the executor is idle again: a worker sets the caller's result a moment before it
-    counts itself done, and the next call must not find it still running."""
+    """(the caller's thread, the result) of one ``Executor.run`` awaited on a fresh event loop."""
 
     async def call():
         return threading.get_ident(), await ex.run(model, job(1), alone=alone)
 
-    answer = asyncio.run(call())
-    assert ex.drain(2)
-    return answer
+    return asyncio.run(call())
 
 
 def test_a_caller_alone_runs_on_its_own_thread_and_not_when_something_is_in_flight():
@@ -305,6 +300,22 @@ def test_a_caller_alone_with_a_slow_model_still_goes_to_a_worker():
         model = Slow()
         callers = [call_from_a_loop(ex, model, alone=lambda: True)[0] for _ in range(3)]
         assert not set(callers) & set(model.threads)
+    finally:
+        ex.close(5)
+
+
+def test_a_job_is_answered_once_its_worker_counts_itself_done():
+    """A caller that sends its next request as soon as it has an answer finds the executor idle (so
+    a lone request may compute on its own thread), not the worker that answered still running."""
+    ex = Executor(workers=1, max_queue=4).start()
+    try:
+        seen = []
+        model = Recorder(hold=True)
+        future = ex.submit(model, job(1))
+        future.add_done_callback(lambda _: seen.append(ex.in_flight))  # runs as the answer is given
+        model.release.set()
+        future.result(2)
+        assert seen == [0]
     finally:
         ex.close(5)
 
