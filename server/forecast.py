@@ -488,7 +488,6 @@ class ForecastService:
                 names=("frames", "keypoints", "coordinates (x, y, z)"),
                 bound=self.settings.max_coordinate_m,
             )
-        kinematics = self.kinematics(card, field)
         q = v.array(
             value["joint_positions"],
             (history, N_ARM_JOINTS),
@@ -496,7 +495,11 @@ class ForecastService:
             names=("frames", "joint positions (rad)"),
             dtype=np.float64,
         )
-        points = kinematics.keypoints_from_joints(q, base_pose, field=field, base_field="robot_base_pose")
+        return self._keypoints_from_joints(q, card, base_pose, field)
+
+    def _keypoints_from_joints(self, q: np.ndarray, card: ModelCard, base_pose, field: str) -> np.ndarray:
+        """[T, 7] joint positions (checked) -> [T, P, 3] keypoints in the world frame, bounded."""
+        points = self.kinematics(card, field).keypoints_from_joints(q, base_pose, field=field, base_field="robot_base_pose")
         return self._bounded(points, field)
 
     def _candidates(self, value: Any, card: ModelCard, base_pose) -> tuple[list[str], np.ndarray]:
@@ -581,11 +584,58 @@ class ForecastService:
         try:
             model = self.request_model(document)
             request = self.parse(document, received=received, model=model)
-            alone = self._alone if protocol == "http" else None
-            execution = await self.executor.run(model, request.feeds(), deadline=request.deadline, alone=alone)
-            result = self._finish(request, execution, received)
         except BaseException as error:
             self._record_failure(error, model, protocol, received)
+            raise
+        return await self._compute(request, protocol, received)
+
+    async def forecast_checked(
+        self,
+        name: str | None,
+        version: int | None,
+        human_history: np.ndarray,
+        robot_kind: str,
+        robot_history: np.ndarray,
+        candidate_ids: list[str],
+        candidates: np.ndarray,
+        base_pose=None,
+        *,
+        protocol: str,
+    ) -> ForecastResult:
+        """``forecast`` for arrays already checked, as a stream holds them: a history resampled from
+        checked observations ([T, J, 3]; robot [T, P, 3] keypoints or [T, 7] joint positions) and
+        candidates parsed on arrival ([K, P, 3] float32). Only the kinematics' output is checked again;
+        ``base_pose`` as ``v.pose`` returns it (None: the server's default)."""
+        received = time.monotonic()
+        model = None
+        try:
+            model = self.resolve(name, version)
+            if robot_kind == "joint_positions":
+                pose = self._default_base_pose if base_pose is None else base_pose
+                robot = self._keypoints_from_joints(robot_history, model.card, pose, "robot_history.joint_positions")
+            else:
+                robot = np.ascontiguousarray(robot_history, dtype=np.float32)
+            deadline_s = self.settings.default_deadline_s
+            request = ForecastRequest(
+                model=model,
+                human_history=np.ascontiguousarray(human_history, dtype=np.float32),
+                robot_history=robot,
+                candidates=candidates,
+                candidate_ids=candidate_ids,
+                deadline=None if deadline_s is None else received + deadline_s,
+            )
+        except BaseException as error:
+            self._record_failure(error, model, protocol, received)
+            raise
+        return await self._compute(request, protocol, received)
+
+    async def _compute(self, request: ForecastRequest, protocol: str, received: float) -> ForecastResult:
+        try:
+            alone = self._alone if protocol == "http" else None
+            execution = await self.executor.run(request.model, request.feeds(), deadline=request.deadline, alone=alone)
+            result = self._finish(request, execution, received)
+        except BaseException as error:
+            self._record_failure(error, request.model, protocol, received)
             raise
         self._record_success(result, execution, protocol)
         return result

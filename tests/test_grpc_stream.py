@@ -148,35 +148,74 @@ def test_stream_of_the_snapshot_matches_unary_forecasts(server, episode):
                 assert ours.min_clearance_m == pytest.approx(theirs.min_clearance_m, abs=1e-5)
 
 
+class JointSpaceScene:
+    """A person in front of an arm that is sent as joint positions, 130 observations at 120 Hz."""
+
+    def __init__(self, n: int = 130):
+        self.times = EPOCH + np.arange(n) / SENSOR_HZ  # [n]
+        rng = np.random.default_rng(2)
+        self.human = (np.array([0.8, 0.0, 1.2]) + 0.1 * rng.standard_normal((1, 9, 3))
+                      + 0.1 * np.sin(self.times)[:, None, None])  # [n, 9, 3]
+        home = np.array([0.0, -0.4, 0.0, -2.2, 0.0, 1.9, 0.8])
+        self.q = home + 0.2 * np.sin(np.arange(n) / 40.0)[:, None]  # [n, 7]
+        self.goal = pb.CandidateSet(candidates=[pb.Candidate(id="home", joint_positions=tensor(home))])
+
+    def messages(self, base: pb.Pose) -> list[pb.StreamRequest]:
+        """One observation per message; the first also sets the base pose and the candidates."""
+        messages = [
+            pb.StreamRequest(observation=pb.Observation(t=t, human=tensor(h), robot_joint_positions=tensor(j)))
+            for t, h, j in zip(self.times, self.human, self.q)
+        ]
+        messages[0].settings.CopyFrom(pb.StreamSettings(robot_base_pose=base))
+        messages[0].candidate_set.CopyFrom(self.goal)
+        return messages
+
+    def unary(self, server, t: float, base: pb.Pose) -> pb.ForecastResponse:
+        """The unary forecast of the window ending at ``t``."""
+        with grpc.insecure_channel(f"127.0.0.1:{server.grpc_port}") as channel:
+            return pb_grpc.ForecastServiceStub(channel).Forecast(
+                pb.ForecastRequest(
+                    human_history=tensor(resample(self.times, self.human, t)),
+                    robot_history=pb.RobotHistory(joint_positions=tensor(resample(self.times, self.q, t))),
+                    robot_base_pose=base,
+                    candidates=self.goal.candidates,
+                ),
+                timeout=10,
+            )
+
+
 def test_joint_space_stream_matches_unary(server):
-    n = 130
-    times = EPOCH + np.arange(n) / SENSOR_HZ
-    rng = np.random.default_rng(2)
-    human = np.array([0.8, 0.0, 1.2]) + 0.1 * rng.standard_normal((1, 9, 3)) + 0.1 * np.sin(times)[:, None, None]
-    home = np.array([0.0, -0.4, 0.0, -2.2, 0.0, 1.9, 0.8])
-    q = home + 0.2 * np.sin(np.arange(n) / 40.0)[:, None]
+    scene = JointSpaceScene()
     base = pb.Pose(position=[0.0, 0.0, 0.8], quaternion=[0.0, 0.0, 0.0, 1.0])
-    goal = pb.CandidateSet(candidates=[pb.Candidate(id="home", joint_positions=tensor(home))])
-    messages = [
-        pb.StreamRequest(observation=pb.Observation(t=t, human=tensor(h), robot_joint_positions=tensor(j)))
-        for t, h, j in zip(times, human, q)
-    ]
-    messages[0].settings.CopyFrom(pb.StreamSettings(robot_base_pose=base))
-    messages[0].candidate_set.CopyFrom(goal)
-    forecasts = by_code(asyncio.run(exchange(server.grpc_port, messages)))[Code.STREAM_STATUS_OK]
+    forecasts = by_code(asyncio.run(exchange(server.grpc_port, scene.messages(base))))[Code.STREAM_STATUS_OK]
     last = forecasts[-1]
-    assert last.message_index == n - 1
-    with grpc.insecure_channel(f"127.0.0.1:{server.grpc_port}") as channel:
-        unary = pb_grpc.ForecastServiceStub(channel).Forecast(
-            pb.ForecastRequest(
-                human_history=tensor(resample(times, human, last.observation_t)),
-                robot_history=pb.RobotHistory(joint_positions=tensor(resample(times, q, last.observation_t))),
-                robot_base_pose=base,
-                candidates=goal.candidates,
-            ),
-            timeout=10,
-        )
+    assert last.message_index == len(scene.times) - 1
+    unary = scene.unary(server, last.observation_t, base)
     np.testing.assert_allclose(last.forecast.forecasts[0].human_future.data, unary.forecasts[0].human_future.data, atol=1e-5)
+
+
+def test_new_settings_apply_to_the_candidates_already_sent(server):
+    """Joint-space candidates are keypoints in the base's frame: moving the base moves them. Settings
+    under which the stream's candidates no longer fit are refused, and the stream keeps the old ones."""
+    scene = JointSpaceScene()
+    first = pb.Pose(position=[0.0, 0.0, 0.8], quaternion=[0.0, 0.0, 0.0, 1.0])
+    moved = pb.Pose(position=[0.3, 0.1, 0.8], quaternion=[0.0, 0.0, 0.0, 1.0])
+    too_far = pb.Pose(position=[99.8, 0.0, 0.0], quaternion=[0.0, 0.0, 0.0, 1.0])  # the arm reaches past 100 m
+    messages = scene.messages(first)
+    messages.insert(20, pb.StreamRequest(settings=pb.StreamSettings(robot_base_pose=moved)))
+    messages.insert(40, pb.StreamRequest(settings=pb.StreamSettings(robot_base_pose=too_far)))
+    codes = by_code(asyncio.run(exchange(server.grpc_port, messages)))
+
+    [refused] = codes[Code.STREAM_STATUS_INVALID_ARGUMENT]
+    assert refused.message_index == 40
+    assert refused.status.field == "candidate_set.candidates[0].joint_positions"
+    assert "send a candidate set with them" in refused.status.message
+    last = codes[Code.STREAM_STATUS_OK][-1]
+    assert last.message_index == len(messages) - 1
+    unary = scene.unary(server, last.observation_t, moved)
+    np.testing.assert_allclose(last.forecast.forecasts[0].human_future.data, unary.forecasts[0].human_future.data, atol=1e-5)
+    before = scene.unary(server, last.observation_t, first)
+    assert np.abs(np.subtract(before.forecasts[0].human_future.data, unary.forecasts[0].human_future.data)).max() > 1e-3
 
 
 def test_output_rate_is_capped_on_the_observation_clock(server, episode):

@@ -43,6 +43,7 @@ from server.streaming import (
     LatestSlot,
     RateGate,
     Rejected,
+    Window,
 )
 
 log = logging.getLogger("server.grpc.stream")
@@ -72,13 +73,24 @@ class StreamConfig:
     max_rate_hz: float
     max_gap_s: float
     robot_base_pose: dict[str, Any] | None  # as in the /v1/forecast document
+    base_pose: Any = None  # the same, checked (``v.pose``); None: the server's default
+
+
+@dataclass(frozen=True)
+class CandidateSet:
+    """The candidates as a unary request would carry them, and as the model takes them."""
+
+    documents: list[dict[str, Any]]
+    ids: list[str]
+    keypoints: np.ndarray  # [K, P, 3] float32, world frame
 
 
 @dataclass(frozen=True)
 class _Job:
     index: int
-    t: float
-    document: dict[str, Any]
+    window: Window
+    config: StreamConfig
+    candidates: CandidateSet
 
 
 def _window_of(card: ModelCard) -> tuple:
@@ -96,7 +108,7 @@ class StreamSession:
         self.config = StreamConfig(None, None, service.resolve(None, None).card, 0.0, default_max_gap_s, None)
         self.history = self._history_for(self.config)
         self.gate = RateGate(0.0)
-        self.candidates: list[dict[str, Any]] | None = None
+        self.candidates: CandidateSet | None = None
         self.slot: LatestSlot[_Job] = LatestSlot()
         self.outbox: deque[pb.StreamResponse] = deque()
         self._wake = asyncio.Event()
@@ -131,6 +143,8 @@ class StreamSession:
         try:
             config = self._settings(request.settings) if request.HasField("settings") else self.config
             candidates = self._candidate_set(request.candidate_set, config) if request.HasField("candidate_set") else None
+            if candidates is None and config is not self.config and self.candidates is not None:
+                candidates = self._recheck(self.candidates, config)
             history = self.history
             if config is not self.config and _window_of(config.card) != _window_of(self.config.card):
                 history = self._history_for(config)
@@ -169,10 +183,10 @@ class StreamSession:
                 raise InvalidInput(f"settings.{name}", f"must be a finite number >= 0, got {value!r}")
         if settings.max_gap_s > MAX_GAP_LIMIT_S:
             raise InvalidInput("settings.max_gap_s", f"must be at most {MAX_GAP_LIMIT_S:g} s, got {settings.max_gap_s!r}")
-        base_pose = None
+        base_pose = checked_pose = None
         if settings.HasField("robot_base_pose"):
             base_pose = convert.pose_to_document(settings.robot_base_pose)
-            v.pose(base_pose, "settings.robot_base_pose", bound=self.service.settings.max_coordinate_m)
+            checked_pose = v.pose(base_pose, "settings.robot_base_pose", bound=self.service.settings.max_coordinate_m)
         model = self.service.resolve(settings.model or None, version)
         return StreamConfig(
             model=settings.model or None,
@@ -181,33 +195,47 @@ class StreamSession:
             max_rate_hz=settings.max_rate_hz,
             max_gap_s=settings.max_gap_s or self.default_max_gap_s,
             robot_base_pose=base_pose,
+            base_pose=checked_pose,
         )
 
-    def _candidate_set(self, candidate_set: pb.CandidateSet, config: StreamConfig) -> list[dict[str, Any]]:
-        """The candidates as documents, checked now by the unary request's own validation.
-
-        The check parses a request made of these candidates and a still history, so a bad candidate
-        is reported once, on arrival, with the same reason a unary request would get.
-        """
+    def _candidate_set(self, candidate_set: pb.CandidateSet, config: StreamConfig) -> CandidateSet:
         field = "candidate_set.candidates"
-        candidates = convert.candidates_to_document(candidate_set.candidates, field)
-        card = config.card
-        probe = self._document(
-            config,
-            np.zeros((card.history_frames, len(card.human_joints), 3)),
-            "keypoints",
-            np.zeros((card.history_frames, len(card.robot_keypoints), 3)),
-            candidates,
-        )
+        return self._parse_candidates(convert.candidates_to_document(candidate_set.candidates, field), config)
+
+    def _recheck(self, candidates: CandidateSet, config: StreamConfig) -> CandidateSet:
+        """The stream's candidates under new settings (another model, another base pose)."""
         try:
-            self.service.parse(probe)
+            return self._parse_candidates(candidates.documents, config)
+        except InvalidInput as error:
+            if not error.field.startswith("candidate_set"):
+                raise
+            raise InvalidInput(error.field, f"{error.reason} under these settings; send a candidate set with them") from None
+
+    def _parse_candidates(self, candidates: list[dict[str, Any]], config: StreamConfig) -> CandidateSet:
+        """Candidates checked once, on arrival, by the unary request's own validation.
+
+        It parses the `/v1/forecast` document of these candidates and a still history, so a bad
+        candidate gets the reason a unary request would get; the forecasts then use what it parsed.
+        """
+        card = config.card
+        probe: dict[str, Any] = {
+            "human_history": np.zeros((card.history_frames, len(card.human_joints), 3)),
+            "robot_history": {"keypoints": np.zeros((card.history_frames, len(card.robot_keypoints), 3))},
+            "candidates": candidates,
+        }
+        for name, value in (("model", config.model), ("version", config.version),
+                            ("robot_base_pose", config.robot_base_pose)):
+            if value is not None:
+                probe[name] = value
+        try:
+            parsed = self.service.parse(probe)
         except InvalidInput as error:
             if error.field.startswith("candidates"):
                 raise InvalidInput("candidate_set." + error.field, error.reason) from None
             if error.field.startswith("robot_base_pose"):
                 raise InvalidInput("settings." + error.field, error.reason) from None
             raise
-        return candidates
+        return CandidateSet(candidates, parsed.candidate_ids, parsed.candidates)
 
     def _observation(self, observation: pb.Observation, config: StreamConfig):
         """(t, human, robot, robot kind): shapes and values checked like a unary request's."""
@@ -247,8 +275,7 @@ class StreamSession:
             self._status(Code.STREAM_STATUS_NO_CANDIDATES, "candidate_set",
                          "a forecast is due but no candidate set has been sent", index, t)
             return
-        document = self._document(self.config, window.human, window.robot_kind, window.robot, self.candidates)
-        if self.slot.put(_Job(index, window.t, document)):
+        if self.slot.put(_Job(index, window, self.config, self.candidates)):
             self.metrics.skipped.inc()
 
     def _history_for(self, config: StreamConfig) -> History:
@@ -260,22 +287,6 @@ class StreamSession:
             human_shape=(len(card.human_joints), 3),
             robot_shapes={"keypoints": (len(card.robot_keypoints), 3), "joint_positions": (7,)},
         )
-
-    @staticmethod
-    def _document(config: StreamConfig, human, robot_kind: str, robot, candidates) -> dict[str, Any]:
-        """The `/v1/forecast` document a unary client would send for this window."""
-        document: dict[str, Any] = {
-            "human_history": human,
-            "robot_history": {robot_kind: robot},
-            "candidates": candidates,
-        }
-        if config.model is not None:
-            document["model"] = config.model
-        if config.version is not None:
-            document["version"] = config.version
-        if config.robot_base_pose is not None:
-            document["robot_base_pose"] = config.robot_base_pose
-        return document
 
     # --- the responder ----------------------------------------------------------------------------
 
@@ -298,18 +309,22 @@ class StreamSession:
             await self._wake.wait()
 
     async def _forecast(self, job: _Job, skipped: int) -> pb.StreamResponse:
+        config, window, candidates, t = job.config, job.window, job.candidates, job.window.t
         try:
-            result = await self.service.forecast(job.document, protocol="grpc")
+            result = await self.service.forecast_checked(
+                config.model, config.version, window.human, window.robot_kind, window.robot,
+                candidates.ids, candidates.keypoints, config.base_pose, protocol="grpc",
+            )
         except (InvalidInput, ModelNotFound, NotReady, Overloaded, DeadlineExceeded) as error:
-            return self._error_response(error, job.index, job.t, skipped)
+            return self._error_response(error, job.index, t, skipped)
         except Exception:
             log.exception("stream forecast failed")
-            return self._response(Code.STREAM_STATUS_INTERNAL, "", "internal error", job.index, job.t, skipped)
+            return self._response(Code.STREAM_STATUS_INTERNAL, "", "internal error", job.index, t, skipped)
         self.metrics.responses.labels("ok").inc()
         return pb.StreamResponse(
             status=pb.StreamStatus(code=Code.STREAM_STATUS_OK),
             message_index=job.index,
-            observation_t=job.t,
+            observation_t=t,
             skipped=skipped,
             forecast=convert.result_to_response(result),
         )
