@@ -137,7 +137,6 @@ class History:
         ``max_gap_s`` checks against a gap limit about to be set (default: the current one).
         """
         # Runs for every observation of every stream: field names are only spelled out on an error.
-        max_gap_s = self.max_gap_s if max_gap_s is None else max_gap_s
         p = f"{prefix}." if prefix else ""
         if not math.isfinite(t):
             raise Rejected(INVALID_ARGUMENT, f"{p}t", "must be a finite number of seconds")
@@ -154,6 +153,14 @@ class History:
             )
         if not np.isfinite(robot).all():
             raise Rejected(INVALID_ARGUMENT, f"{p}robot_{robot_kind}", "must be finite")
+        return self.check_time(t, robot_kind, prefix, max_gap_s)
+
+    def check_time(self, t: float, robot_kind: str, prefix: str = "", max_gap_s: float | None = None) -> bool:
+        """`check` for arrays already checked (this history's shapes, finite): the time, the robot's kind."""
+        max_gap_s = self.max_gap_s if max_gap_s is None else max_gap_s
+        p = f"{prefix}." if prefix else ""
+        if not math.isfinite(t):
+            raise Rejected(INVALID_ARGUMENT, f"{p}t", "must be a finite number of seconds")
         if self._end == self._start:
             return False
         last = float(self._t[self._end - 1])

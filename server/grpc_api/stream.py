@@ -151,7 +151,8 @@ class StreamSession:
             observation = self._observation(request.observation, config) if request.HasField("observation") else None
             reset = False
             if observation is not None:
-                reset = history.check(*observation, prefix="observation", max_gap_s=config.max_gap_s)
+                # _observation checked the arrays against the card this history is made for
+                reset = history.check_time(observation[0], observation[3], prefix="observation", max_gap_s=config.max_gap_s)
         except Rejected as rejected:
             self._status(_REJECTIONS.get(rejected.code, Code.STREAM_STATUS_INVALID_ARGUMENT),
                          rejected.field, rejected.message, index, t)
@@ -239,6 +240,9 @@ class StreamSession:
 
     def _observation(self, observation: pb.Observation, config: StreamConfig):
         """(t, human, robot, robot kind): shapes and values checked like a unary request's."""
+        usual = self._usual_observation(observation, config)
+        if usual is not None:
+            return usual
         card, bound = config.card, self.service.settings.max_coordinate_m
         if not observation.HasField("human"):
             raise InvalidInput("observation.human", f"is required (shape [{len(card.human_joints)}, 3])")
@@ -257,6 +261,32 @@ class StreamSession:
         else:
             robot = v.array(robot, (7,), field, names=("joint positions (rad)",), dtype=np.float64)
         return observation.t, human, robot, ROBOT_KINDS[which]
+
+    def _usual_observation(self, observation: pb.Observation, config: StreamConfig):
+        """`_observation` in one pass for what nearly every message is (tensors of the exact shape,
+        every value finite and within bound), else None: the full check then names what is wrong.
+        Arrays are float64, as the history keeps them."""
+        card = config.card
+        which = observation.WhichOneof("robot")
+        human, robot = observation.human, getattr(observation, which) if which else None
+        if robot is None or human.shape != [len(card.human_joints), 3]:
+            return None
+        if which == "robot_keypoints":
+            if robot.shape != [len(card.robot_keypoints), 3]:
+                return None
+        elif robot.shape != [7]:
+            return None
+        human_values = np.array(human.data, dtype=np.float64)
+        robot_values = np.array(robot.data, dtype=np.float64)
+        if human_values.size != 3 * len(card.human_joints) or robot_values.size != math.prod(robot.shape):
+            return None
+        bound = self.service.settings.max_coordinate_m
+        if not np.abs(human_values).max() <= bound:  # NaN fails too
+            return None
+        if not (np.abs(robot_values).max() <= bound if which == "robot_keypoints" else np.isfinite(robot_values).all()):
+            return None
+        human_values.shape, robot_values.shape = tuple(human.shape), tuple(robot.shape)
+        return observation.t, human_values, robot_values, ROBOT_KINDS[which]
 
     def _observed(self, index: int, t: float) -> None:
         """A new observation is in: answer it now if it is due (at most ``max_rate_hz``)."""
