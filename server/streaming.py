@@ -55,15 +55,20 @@ def window_times(t_now: float, frames: int = WINDOW_FRAMES, rate_hz: float = RAT
     return t_now - np.arange(frames - 1, -1, -1, dtype=np.float64) / rate_hz
 
 
-def interpolate(times: np.ndarray, values: np.ndarray, targets: np.ndarray) -> np.ndarray:
-    """Linear interpolation of ``values[i]`` (any trailing shape) at ``targets``, clamped at the ends."""
+def interpolate(times: np.ndarray, targets: np.ndarray, *values: np.ndarray) -> list[np.ndarray]:
+    """Linear interpolation of each ``values[i]`` array (any trailing shape) at ``targets``, clamped
+    at the ends; the arrays share ``times``, so where each target falls is found once for all."""
     n = len(times)
     if n == 1:
-        return np.repeat(values[:1], len(targets), axis=0)
+        return [np.repeat(v[:1], len(targets), axis=0) for v in values]
     lo = np.clip(np.searchsorted(times, targets, side="right") - 1, 0, n - 2)
     w = np.clip((targets - times[lo]) / (times[lo + 1] - times[lo]), 0.0, 1.0)
-    w = w.reshape((-1,) + (1,) * (values.ndim - 1))
-    return values[lo] * (1.0 - w) + values[lo + 1] * w
+    out = []
+    for v in values:
+        before = v[lo]
+        before += (v[lo + 1] - before) * w.reshape((-1,) + (1,) * (v.ndim - 1))
+        out.append(before)
+    return out
 
 
 @dataclass
@@ -228,12 +233,8 @@ class History:
         targets = window_times(t[-1], self.frames, self.rate_hz)
         if t[0] > targets[0] + tolerance(t[-1]):
             raise InsufficientHistory(self.covered_s, self.span_s)
-        return Window(
-            t=float(t[-1]),
-            human=interpolate(t, self._human[self._start: self._end], targets),
-            robot=interpolate(t, self._robot[self._start: self._end], targets),
-            robot_kind=self.robot_kind,
-        )
+        human, robot = interpolate(t, targets, self._human[self._start: self._end], self._robot[self._start: self._end])
+        return Window(t=float(t[-1]), human=human, robot=robot, robot_kind=self.robot_kind)
 
 
 def _grow(a: np.ndarray, capacity: int) -> np.ndarray:

@@ -220,3 +220,14 @@ def test_several_processes_share_grpc_clients_on_separate_channels_and_count_the
             if sample.name == "interact_requests_total" and sample.labels["protocol"] == "grpc":
                 calls[sample.labels["process"]] = calls.get(sample.labels["process"], 0) + sample.value
     assert set(calls) == {"0", "1"} and all(v > 0 for v in calls.values()), calls
+
+
+def test_stream_session_costs_are_measured():
+    """The in-process stream figures are for a session that forecasts (``measure`` refuses to time
+    one that answers with statuses instead)."""
+    from benchmarks import stream_session
+
+    figures = stream_session.measure(number=40, repeat=1)
+    assert set(figures) == {"observation_us", "due_observation_us", "forecast_us", "forecast_wall_us"}
+    assert all(value > 0 for value in figures.values())
+    assert figures["due_observation_us"] > figures["observation_us"]  # a due one also resamples the window

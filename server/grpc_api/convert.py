@@ -64,9 +64,13 @@ def _values(tensor: pb.Tensor) -> np.ndarray:
 def tensor_bytes(array: np.ndarray) -> bytes:
     """The wire form of a `Tensor` holding ``array`` (shape and packed float32 data)."""
     array = np.ascontiguousarray(array, dtype="<f4")
-    shape = b"".join(_varint(n) for n in array.shape)
-    data = array.tobytes()
-    return _SHAPE_TAG + _varint(len(shape)) + shape + _DATA_TAG + _varint(len(data)) + data
+    return _tensor_head(array.shape) + array.tobytes()
+
+
+def _tensor_head(shape: tuple[int, ...]) -> bytes:
+    """A float32 `Tensor`'s wire form up to its data: the packed shape, then the data's tag and length."""
+    packed = b"".join(_varint(n) for n in shape)
+    return _SHAPE_TAG + _varint(len(packed)) + packed + _DATA_TAG + _varint(4 * math.prod(shape))
 
 
 def tensor_to_array(tensor: pb.Tensor, field: str) -> np.ndarray:
@@ -149,8 +153,9 @@ def result_to_response(result) -> pb.ForecastResponse:
         ),
     )
     add = response.forecasts.add
+    head = _tensor_head(future.shape[1:])  # every candidate's forecast has the same shape: one head for all
     for k, cid in enumerate(result.candidate_ids):
         add(id=cid, min_clearance_m=clearance[k], min_clearance_time_s=when[k]).human_future.MergeFromString(
-            tensor_bytes(future[k])
+            head + future[k].tobytes()
         )
     return response
