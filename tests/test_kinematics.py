@@ -199,6 +199,10 @@ def test_quaternions_are_normalised(fr3):
     base = [0.0, 0.0, 0.0, *quaternion_about([1, 0, 0], 0.3)]
     scaled = base[:3] + [5.0 * c for c in base[3:]]
     np.testing.assert_allclose(fr3.keypoints_from_joints(q, scaled), fr3.keypoints_from_joints(q, base), atol=1e-12)
+    # Finite, but their squares overflow: the same rotation all the same, not a zero quaternion.
+    np.testing.assert_allclose(fr3.keypoints_from_ee_pose(position, 1e300 * quaternion), expected, atol=1e-12)
+    huge = base[:3] + [1e300 * c for c in base[3:]]
+    np.testing.assert_allclose(fr3.keypoints_from_joints(q, huge), fr3.keypoints_from_joints(q, base), atol=1e-12)
 
 
 # --- errors --------------------------------------------------------------------------------------
