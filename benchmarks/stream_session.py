@@ -31,6 +31,7 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from benchmarks import payloads  # noqa: E402
+from benchmarks.stream_load import _tensor  # noqa: E402
 
 
 def _messages(pb, n: int, rate_hz: float = 120.0) -> list:
@@ -40,12 +41,10 @@ def _messages(pb, n: int, rate_hz: float = 120.0) -> list:
     human, robot = scene["human_history"][-1], scene["robot_history"][-1]
     out = []
     for i in range(n):
-        h = (human + 0.01 * rng.standard_normal(human.shape)).astype(np.float32)
-        r = (robot + 0.01 * rng.standard_normal(robot.shape)).astype(np.float32)
         message = pb.StreamRequest(observation=pb.Observation(
             t=1000.0 + i / rate_hz,
-            human=pb.Tensor(shape=h.shape, data=h.ravel()),
-            robot_keypoints=pb.Tensor(shape=r.shape, data=r.ravel()),
+            human=_tensor(pb, human + 0.01 * rng.standard_normal(human.shape)),
+            robot_keypoints=_tensor(pb, robot + 0.01 * rng.standard_normal(robot.shape)),
         ))
         out.append(pb.StreamRequest.FromString(message.SerializeToString()))
     return out
@@ -64,8 +63,7 @@ def measure(number: int = 2000, repeat: int = 5) -> dict:
     messages = _messages(pb, 200 + number * repeat * 2 + 1)
     scene = payloads.scene(8, 0)
     candidates = pb.CandidateSet(candidates=[
-        pb.Candidate(id=f"c{i}", keypoints=pb.Tensor(shape=g.shape, data=g.ravel()))
-        for i, g in enumerate(scene["candidates"])
+        pb.Candidate(id=f"c{i}", keypoints=_tensor(pb, g)) for i, g in enumerate(scene["candidates"])
     ])
 
     async def run() -> dict:

@@ -143,8 +143,6 @@ class History:
         """
         # Runs for every observation of every stream: field names are only spelled out on an error.
         p = f"{prefix}." if prefix else ""
-        if not math.isfinite(t):
-            raise Rejected(INVALID_ARGUMENT, f"{p}t", "must be a finite number of seconds")
         if human.shape != self.human_shape:
             raise Rejected(INVALID_ARGUMENT, f"{p}human", f"expected shape {list(self.human_shape)}, got {list(human.shape)}")
         if not np.isfinite(human).all():

@@ -196,12 +196,17 @@ def pose(value: Any, field: str, *, bound: float | None) -> tuple[np.ndarray, np
     quaternion = array(
         value["quaternion"], (4,), f"{field}.quaternion", names=("components (x, y, z, w)",), dtype=np.float64
     )
-    largest = float(np.max(np.abs(quaternion)))
-    if largest > 1e100:  # the same rotation, scaled so that its norm does not overflow
-        quaternion = quaternion / largest
+    quaternion = quaternion / overflow_scale(quaternion)
     if np.linalg.norm(quaternion) < 1e-6:
         raise InvalidInput(f"{field}.quaternion", "has zero norm; a rotation needs a non-zero quaternion (xyzw)")
     return position, quaternion
+
+
+def overflow_scale(quaternions: np.ndarray) -> np.ndarray:
+    """Per quaternion (the last axis), what to divide it by so that its norm does not overflow: 1 for
+    any usual one, the largest component for finite ones whose squares would be inf. The same rotation."""
+    largest = np.abs(quaternions).max(axis=-1)
+    return np.where(largest > 1e100, largest, 1.0)
 
 
 def _join(field: str, key: str) -> str:

@@ -19,6 +19,7 @@ import numpy as np
 import pinocchio as pin
 
 from server.errors import InvalidInput
+from server.validation import overflow_scale
 
 # Must match ROBOT_KEYPOINT_OFFSETS_M of the model card's contract: distances past the flange
 # along the flange's z axis of the finger base and of the grasp point.
@@ -112,7 +113,7 @@ def _as_batch(value, width: int, field: str, what: str) -> tuple[np.ndarray, boo
 
 
 def _normalised_quaternions(quaternions: np.ndarray, batched: bool, field: str) -> np.ndarray:
-    quaternions = quaternions / _overflow_scale(quaternions)[:, None]
+    quaternions = quaternions / overflow_scale(quaternions)[:, None]
     norms = np.linalg.norm(quaternions, axis=1)
     small = norms < MIN_QUATERNION_NORM
     if small.any():
@@ -122,13 +123,6 @@ def _normalised_quaternions(quaternions: np.ndarray, batched: bool, field: str) 
             f"quaternion (xyzw) has norm {norms[row]:.3g}; a rotation needs a non-zero quaternion",
         )
     return quaternions / norms[:, None]
-
-
-def _overflow_scale(quaternions: np.ndarray) -> np.ndarray:
-    """Per row [N, 4], what to divide by so that the norm does not overflow (1 for any usual quaternion;
-    the largest component for finite ones whose squares would be inf): the same rotation either way."""
-    largest = np.abs(quaternions).max(axis=-1)
-    return np.where(largest > 1e100, largest, 1.0)
 
 
 def base_transform(base_pose, field: str = "base_pose") -> tuple[np.ndarray, np.ndarray]:
@@ -159,7 +153,7 @@ def base_transform(base_pose, field: str = "base_pose") -> tuple[np.ndarray, np.
     if bad.any():
         k = int(np.argmax(bad))
         raise InvalidInput(names[k], f"must be finite, got {pose[k]}")
-    quaternion = pose[3:] / _overflow_scale(pose[3:])
+    quaternion = pose[3:] / overflow_scale(pose[3:])
     norm = float(np.linalg.norm(quaternion))
     if norm < MIN_QUATERNION_NORM:
         raise InvalidInput(
