@@ -23,6 +23,7 @@ CHROMIUM = shutil.which("chromium") or "/usr/bin/chromium"
 LAUNCH_ARGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-background-networking",
                "--disable-component-update", "--disable-sync", "--no-first-run"]
 CANDIDATES = 6  # recorded, hold, toward, away, left, right
+HISTORY, EXAMPLE_FRAMES = 15, 45  # the page's history length; frames in the bundled example episode
 
 
 @pytest.fixture(scope="module")
@@ -41,7 +42,7 @@ def test_page_and_examples_are_served(server):
     listing = httpx.get(server.url + "/ui/examples/").json()["examples"]
     assert [e["name"] for e in listing] == ["comad-cabinet-hr"]
     episode = httpx.get(server.url + listing[0]["url"]).json()
-    assert len(episode["human"]) == 45 and len(episode["human"][0]) == 27 and len(episode["robot"][0]) == 6
+    assert len(episode["human"]) == EXAMPLE_FRAMES and len(episode["human"][0]) == 27 and len(episode["robot"][0]) == 6
     assert httpx.get(server.url + "/ui/examples/nothing").status_code == 404
 
 
@@ -97,7 +98,12 @@ def test_page_calls_the_api_and_draws_forecasts(server, browser):
     data = page.evaluate("Object.assign({}, document.getElementById('scene').dataset)")
     assert int(data["drawnForecasts"]) == CANDIDATES
     assert int(data["drawnPolylines"]) == CANDIDATES * 4 * 2  # four hand/wrist paths per candidate, two views
-    assert data["model"] == "interact" and int(data["step"]) >= 14 + 4
+    # Each answer is drawn at the next step, and the example loops: after n answers the page shows step
+    # HISTORY - 1 + (n - 1) mod (frames - HISTORY + 1). The dataset is read in one go, so n and the step agree
+    # however late the wait above noticed the fifth answer.
+    first, steps = HISTORY - 1, EXAMPLE_FRAMES - HISTORY + 1
+    assert data["model"] == "interact"
+    assert int(data["step"]) == first + (int(data["responses"]) - 1) % steps, data
     assert len(forecast_posts) >= 5
     body = forecast_posts[0].post_data_json
     assert len(body["human_history"]) == 15 and len(body["robot_history"]["keypoints"]) == 15
