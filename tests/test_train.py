@@ -137,13 +137,15 @@ def test_alignment_loss_pulls_paired_embeddings_together(tiny, sources):
     batch = to_batch(w, idx)
     assert batch["has_teleop"].any()
     opt = torch.optim.Adam(model.parameters(), lr=1e-2)
-    before = step.alignment(batch)
+    with torch.no_grad():
+        before = step.alignment(batch)
     for _ in range(30):
         loss, _ = step(batch)
         opt.zero_grad()
         loss.backward()
         opt.step()
-    after = step.alignment(batch)
+    with torch.no_grad():
+        after = step.alignment(batch)
     assert float(after[0]) < 0.5 * float(before[0]) and float(after[1]) < 0.5 * float(before[1])
 
 
