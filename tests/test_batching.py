@@ -184,7 +184,7 @@ def test_overload_is_still_refused_at_once():
         started = time.perf_counter()
         with pytest.raises(Overloaded):
             ex.submit(model, job(9))
-        assert time.perf_counter() - started < 0.2  # well under the 0.5 s batch delay, with room for a loaded machine
+        assert time.perf_counter() - started < 0.05
         blocker.release.set()
         assert [f.result(2).outputs["y"][0, 0] for f in queued] == [0, 2]
         assert 9 not in sum(model.calls, [])
