@@ -142,12 +142,116 @@ def evaluate_all(finals, raw: dict) -> tuple[dict, dict]:
     return results, fde
 
 
+# the models that are bundled (make export), after their shrink factors are fitted on the selection clip
+BUNDLED = {"InteRACT + Align, calibrated": ("interact", "hr_align"), "Marginal, calibrated": ("marginal", "hr")}
+# the steps of the bundled conditional model, each measured on recorded motion (the ablation table)
+STEPS = [("pre-training (generated + recorded pairs)", "interact", "pretrain"), ("+ H-H fine-tuning", "interact", "hh"),
+         ("+ H-R transfer with alignment", "interact", "hr_align")]
+
+
+def calibrated(checkpoint: Path) -> Path:
+    """``X.pt`` with its shrink factors fitted on the selection clip, as ``X.calibrated.pt`` (once)."""
+    from interact import real
+    from interact.checkpoint import load_state, save_checkpoint
+
+    out = checkpoint.with_suffix(".calibrated.pt")
+    if out.exists() and out.stat().st_mtime >= checkpoint.stat().st_mtime:
+        return out
+    model, info = load_checkpoint(checkpoint)
+    selection = real.sequence_windows(real.mocap_clips("select"))
+    factors = real.calibrate_shrink(model, selection, partner=info.get("partner", "robot"))
+    info["calibration"] = {"data": "holosoma-retargeting " + ", ".join(real.MOCAP_ROLES["select"]) +
+                           f" ({len(selection)} windows at 15 Hz, a still robot)",
+                           "shrink": [round(float(f), 3) for f in factors]}
+    save_checkpoint(out, model, {**info, **{k: v for k, v in load_state(checkpoint)["info"].items() if k not in info}})
+    return out
+
+
+def evaluate_recorded(finals) -> tuple[dict, dict]:
+    """Every H-R model, the bundled ones calibrated, and the bundled model's steps, on recorded motion."""
+    from interact import real
+
+    sets = real.real_sets()
+    models, conditional = {}, set()
+    for label, variant, stage in HR_ROWS:
+        models[label] = real.torch_forecaster(load_checkpoint(finals[variant][stage])[0])
+        if variant == "interact":
+            conditional.add(label)
+    for label, (variant, stage) in BUNDLED.items():
+        models[label] = real.torch_forecaster(load_checkpoint(calibrated(finals[variant][stage]))[0])
+        if variant == "interact":
+            conditional.add(label)
+    report = real.evaluate(models, sets, conditional)
+    steps = {}
+    for label, variant, stage in STEPS:
+        model, info = load_checkpoint(finals[variant][stage])
+        steps[label] = real.torch_forecaster(model, info.get("partner", "robot"))
+    steps["+ shrink fitted on the selection clip"] = models["InteRACT + Align, calibrated"]
+    return report, real.evaluate(steps, sets)
+
+
+def recorded_markdown(report: dict, steps: dict) -> list[str]:
+    from interact import real
+
+    lines = ["## On recorded motion", "",
+             "The yardstick for every model decision. The sets (see `interact/real.py`): the CoMaD cabinet H-R "
+             "snapshot (a real person beside a real FR3, 3 s at 120 Hz, every window of all 8 decimation phases) "
+             "and the held-out motion-capture clips of holosoma-retargeting (" +
+             ", ".join(real.MOCAP_ROLES["report"]) + "; one person, the marginal task, a still robot 1.2 m in "
+             "front for the models that take one). Neither was used to train or select anything. The shrink "
+             "factors of the calibrated models were fitted on another clip (" + ", ".join(real.MOCAP_ROLES["select"]) +
+             "), the selection set; the pre-training clips are " + ", ".join(real.MOCAP_ROLES["train"]) + ". "
+             "*vs zero velocity*: the paired per-window difference in FDE (mm, ± its standard error; negative is "
+             "better) and the ratio of mean FDEs. Windows overlap (stride 1/15 s, 8 phases), so the standard errors "
+             "treat strongly correlated windows as independent and understate the uncertainty.", ""]
+    lines += real.markdown(report)
+    lines += ["### Which step moved the error on recorded motion", "",
+              "The bundled conditional model after each training step (FDE, mm; ratio to zero velocity):", "",
+              "| step | " + " | ".join(f"{n}, all" for n in steps) + " | " + " | ".join(f"{n}, moving" for n in steps) + " |",
+              "|---|" + "---:|" * (2 * len(steps))]
+    names = [n for n in next(iter(steps.values()))["methods"] if n not in ("zero velocity", "constant velocity")]
+    for row in ["zero velocity"] + names:
+        cells = []
+        for sub in ("all", "moving"):
+            for entry in steps.values():
+                r = entry["methods"][row][sub]
+                cells.append(f"{r['fde_mm']['mean']:.1f} ({r['ratio_to_zero_velocity']:.2f}x)")
+        lines.append(f"| {row} | " + " | ".join(cells) + " |")
+    return lines + [""]
+
+
+def motion_statistics(raw: dict) -> list[str]:
+    """Generated vs recorded motion, side by side (the generator's calibration)."""
+    from interact import real
+    from interact.data import motion_stats as S
+    from interact.data.comad import load_episode
+    from interact.data.generate import generate_episodes
+
+    ep = load_episode(real.SNAPSHOT)
+    sets = {"CoMaD cabinet H-R (recorded)": S.pooled([S.sequence_stats(ep.human, ep.rate_hz, ep.other)])}
+    if real.mocap_available():
+        clips = real.amass.load_holosoma_clips()
+        for source, label in (("holosoma/climb", "mocap climbing (recorded)"), ("holosoma/omomo", "mocap OMOMO (recorded)")):
+            sets[label] = S.pooled([S.sequence_stats(c.joints, c.rate_hz) for c in clips if c.source == source])
+    seed = int(raw["data"].get("generator_seed", 0))
+    for kind in ("HR", "HH"):
+        eps = generate_episodes(kind, n_per_task=6, seed=seed)
+        sets[f"generated {kind[0]}-{kind[1]}"] = S.pooled(
+            [S.sequence_stats(e.human, e.rate_hz, e.other if kind == "HR" else None) for e in eps])
+    return ["## Generated vs recorded motion", "",
+            "What the generator (`interact.data.generate`, 6 episodes per task) is calibrated against: the "
+            "statistics of `interact.data.motion_stats` on the recordings. Held samples are the recorder's, not the "
+            "person's: CoMaD's recordings repeat whole frames for 0.13-0.17 s and then jump, and the generator "
+            "now stalls the same way. Known gap: in the CoMaD snapshot the person stands about twice as far from "
+            "the robot's gripper as in the generated scenes.", ""] + S.compare(sets) + [""]
+
+
 def fmt(s: dict, key: str) -> str:
     return f"{s[key]:.1f} ± {s[key + '_se']:.1f}" if np.isfinite(s[key]) else "–"
 
 
 def markdown(results: dict, fde: dict, raw: dict, seconds: float, command: str,
-             stage_seconds: dict | None = None) -> str:
+             stage_seconds: dict | None = None, recorded: dict | None = None) -> str:
     stage_seconds = stage_seconds or {}
     opts = DataOptions.from_dict(raw["data"])
     lines = [
@@ -180,6 +284,9 @@ def markdown(results: dict, fde: dict, raw: dict, seconds: float, command: str,
             lines.append(f"| {method} | " + " | ".join(fmt(subsets["all"][t], "fde_mm") for t in tasks) + " |")
         lines.append("")
     lines += conditioning(results, fde)
+    if recorded:
+        lines += recorded_markdown(recorded["report"], recorded["steps"])
+        lines += recorded["statistics"]
     lines += observations(results, fde)
     lines += ["", "## Reading this table", ""] + reading(results)
     return "\n".join(lines) + "\n"
@@ -303,14 +410,22 @@ def main(out: Path, config: Path, quick: bool = False) -> int:
     runs = Path(raw.get("runs_dir", "runs/accuracy" + ("-quick" if quick else "")))
     finals = train_all(raw, runs)
     results, fde = evaluate_all(finals, raw)
+    from interact import real
+
+    recorded = None
+    if real.mocap_available():
+        report, steps = evaluate_recorded(finals)
+        recorded = {"report": report, "steps": steps, "statistics": motion_statistics(raw)}
     stage_seconds = {f"{variant}/{stage}": _stage_seconds(path)
                      for variant, stages in finals.items() for stage, path in stages.items()}
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     stem = "accuracy-quick" if quick else "accuracy"
     command = "make accuracy" if not quick else "python -m interact.cli accuracy --quick"
-    (out / f"{stem}.md").write_text(markdown(results, fde, raw, time.perf_counter() - t0, command, stage_seconds))
-    (out / f"{stem}.json").write_text(json.dumps({**results, "stage_seconds": stage_seconds}, indent=1) + "\n")
+    (out / f"{stem}.md").write_text(markdown(results, fde, raw, time.perf_counter() - t0, command, stage_seconds,
+                                             recorded))
+    (out / f"{stem}.json").write_text(json.dumps({**results, "stage_seconds": stage_seconds,
+                                                  "recorded": recorded}, indent=1) + "\n")
     plot(results, out / f"{stem}.png")
     print(out / f"{stem}.md")
     return 0

@@ -36,7 +36,9 @@ def load_state(path: Path) -> dict:
 
 def load_checkpoint(path: Path) -> tuple[InteRACT, dict]:
     state = load_state(path)
-    # checkpoints written before heading normalisation existed were trained without it
-    model = InteRACT(ModelConfig(**{"heading": False, **state["config"]}))
-    model.load_state_dict(state["model"])
+    # checkpoints written before heading normalisation (or the gate) existed were trained without it
+    model = InteRACT(ModelConfig(**{"heading": False, "gate": False, **state["config"]}))
+    weights = dict(state["model"])
+    weights.setdefault("shrink", model.shrink)  # saved before the shrink factors existed: none
+    model.load_state_dict(weights)
     return model.eval(), dict(state.get("info", {}))

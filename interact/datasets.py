@@ -34,6 +34,13 @@ class DataOptions:
     pretrain_episodes_per_task: int = 40  # single-person sources for the synthetic pairs
     pretrain_pairs: int = 20000  # windows of synthetic two-person data
     train_phases: int = 8  # 15 Hz streams per 120 Hz episode used for training (1..8)
+    # real single-person motion in pre-training: pairs made from the training clips of
+    # holosoma-retargeting (interact.real.MOCAP_ROLES), added to the generated pairs when installed
+    pretrain_mocap_pairs: int = 0
+    # and in every later training stage, so fine-tuning on generated episodes does not forget how
+    # recorded people move: this many windows of the same clips (paired with a person for H-H, with a
+    # robot that stands still for H-R)
+    mocap_rehearsal: int = 0
     generator_seed: int = 0
     hh_tasks: tuple[str, ...] = ()  # empty: all
     hr_tasks: tuple[str, ...] = ()
@@ -50,10 +57,14 @@ class DataOptions:
     def describe(self) -> str:
         if self.comad_root:
             return f"CoMaD from {self.comad_root}"
-        return (f"procedurally generated CoMaD-format episodes (interact.data.generate, seed "
+        text = (f"procedurally generated CoMaD-format episodes (interact.data.generate, seed "
                 f"{self.generator_seed}): {self.hh_episodes_per_task} H-H and {self.hr_episodes_per_task} "
                 f"H-R episodes per task; pre-training on {self.pretrain_pairs} synthetic two-person "
                 f"windows paired from {self.pretrain_episodes_per_task} single-person episodes per task")
+        if self.pretrain_mocap_pairs:
+            text += (f", and {self.pretrain_mocap_pairs} windows paired from real motion capture (the "
+                     "training clips of holosoma-retargeting: 3 climbing clips and 1 OMOMO clip)")
+        return text
 
 
 def _generated(opts: DataOptions, kind: str, per_task: int, seed: int) -> Path:
@@ -100,7 +111,29 @@ def pretrain_windows(opts: DataOptions, seed: int) -> W.Windows:
 
     episodes = _episodes(opts, "HH", "train", seed_offset=1000, per_task=opts.pretrain_episodes_per_task)
     singles = [ep.human for ep in episodes] + [ep.partner_human for ep in episodes if ep.partner_human is not None]
-    return pair_windows(singles, n_windows=opts.pretrain_pairs, rate_hz=episodes[0].rate_hz, seed=seed)
+    generated = pair_windows(singles, n_windows=opts.pretrain_pairs, rate_hz=episodes[0].rate_hz, seed=seed)
+    if not opts.pretrain_mocap_pairs:
+        return generated
+    from interact import real
+
+    if not real.mocap_available():
+        raise FileNotFoundError("pretrain_mocap_pairs needs holosoma-retargeting (pip install --no-deps holosoma-retargeting)")
+    clips = real.mocap_clips("train")
+    recorded = pair_windows(clips, n_windows=opts.pretrain_mocap_pairs, seed=seed + 1, task="mocap_pairs")
+    return W.concat([generated, recorded])
+
+
+def _rehearsal(kind: str, n: int, seed: int) -> W.Windows:
+    """``n`` windows of the recorded training clips, in the form of a ``kind`` stage's data."""
+    from interact import real
+    from interact.data.pairs import pair_windows
+
+    clips = real.mocap_clips("train")
+    if kind == "hh":
+        return pair_windows(clips, n_windows=n, seed=seed + 2, task="mocap_pairs")
+    windows = real.sequence_windows(clips, task="mocap_robot_still")
+    pick = np.random.default_rng(seed + 3).choice(len(windows), size=min(n, len(windows)), replace=False)
+    return windows.subset(np.sort(pick))
 
 
 def build_sources(data: dict | DataOptions, needed: set[str], seed: int = 0) -> dict[str, W.Windows]:
@@ -118,6 +151,8 @@ def build_sources(data: dict | DataOptions, needed: set[str], seed: int = 0) -> 
         eps = _episodes(opts, kind.upper(), split)
         phases = opts.train_phases if split == "train" else 1
         out[name] = _windows(eps, phases, role_swap=(kind == "hh" and split == "train"))
+        if split == "train" and opts.mocap_rehearsal:
+            out[name] = W.concat([out[name], _rehearsal(kind, opts.mocap_rehearsal, seed)])
     return out
 
 

@@ -142,10 +142,33 @@ def build_card(name: str, version: int, model: InteRACT, graph_path: Path, info:
         "config": cfg.to_dict(),
         "parameters": sum(p.numel() for p in model.parameters()),
         "training": info.get("training", {}),
+        "calibration": info.get("calibration"),
         "metrics": info.get("metrics", {}),
+        "recorded_motion": info.get("recorded_motion", {}),
         "created": info.get("created") or dt.datetime.now(dt.timezone.utc).isoformat(timespec="seconds"),
         "source_commit": info.get("source_commit", source_commit()),
     }
+
+
+def recorded_motion(graph: Path, name: str, conditional: bool) -> dict:
+    """The graph's own error on the recordings of ``interact.real`` (FDE in mm, beside zero and constant
+    velocity, per subset), and for a conditional model the gain from the robot's next keypoints."""
+    from interact import real
+
+    sets = real.real_sets()
+    report = real.evaluate({name: real.onnx_forecaster(graph)}, sets, {name} if conditional else set())
+    out = {"sets": {}, "units": "mm", "source": "interact.real (report sets; none used in training or selection)"}
+    for set_name, entry in report.items():
+        rows = {}
+        for method, subs in entry["methods"].items():
+            rows[method] = {sub: {"fde_mm": round(v["fde_mm"]["mean"], 1), "fde_mm_se": round(v["fde_mm"]["se"], 1),
+                                  "vs_zero_velocity_mm": round(v["vs_zero_velocity_mm"]["mean"], 1),
+                                  "vs_zero_velocity_mm_se": round(v["vs_zero_velocity_mm"]["se"], 1)}
+                            for sub, v in subs.items()}
+        out["sets"][set_name] = {"windows": entry["subsets"], "methods": rows,
+                                 "conditioning_gain_mm": {k: {"mean": round(g["mean"], 1), "se": round(g["se"], 1)}
+                                                          for k, g in entry["conditioning_gain_mm"].items()}}
+    return out
 
 
 def export(checkpoint: Path, store: Path, name: str, version: int, description: str = "",
@@ -161,6 +184,7 @@ def export(checkpoint: Path, store: Path, name: str, version: int, description: 
     info = {**info, **(extra or {})}
     if description:
         info["description"] = description
+    info["recorded_motion"] = recorded_motion(graph, name, model.cfg.uses_candidates)
     card = build_card(name, version, model, graph, info)
     (folder / "model.json").write_text(json.dumps(card, indent=2) + "\n")
     return folder

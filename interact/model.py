@@ -18,6 +18,12 @@ Variants, all from one class:
 - ``marginal_hist``: both histories, a learned constant query.
 ("Only FineTuned" is ``marginal`` trained without pre-training: a training choice, not a model.)
 
+The forecast is a residual on the last observed pose: the decoder's motion, scaled by a learned gate
+in (0, 1) per forecast (how sure the model is that the person moves as it thinks), and by ``shrink``,
+one fixed factor per forecast frame fitted on recorded motion after training (``calibrate_shrink``;
+1 until then). With every factor 0 the model is "the person stays where they are", so the fit can
+only pick a forecast at least as good as holding the last pose on the recordings it is fitted on.
+
 Every normalisation lives inside ``forward``: the scene is offset by the person's last observed pose
 and turned about the vertical to the person's facing (``heading``, a change from the paper's model),
 transformed, and turned and offset back, so callers (and the exported ONNX graph) work in world
@@ -51,6 +57,7 @@ class ModelConfig:
     dropout: float = 0.2
     attn_dropout: float = 0.1
     heading: bool = True  # turn each scene to the person's facing before encoding (see InteRACT.frame)
+    gate: bool = True  # scale each forecast's motion by a learned gate in (0, 1) (see InteRACT.decode)
     history: int = C.HISTORY_FRAMES
     horizon: int = C.HORIZON_FRAMES
 
@@ -191,6 +198,12 @@ class InteRACT(nn.Module):
         # instead of random metre-sized motions that the cumulative sum would amplify
         nn.init.zeros_(self.head_out.weight)
         nn.init.zeros_(self.head_out.bias)
+        if cfg.gate:
+            self.gate = nn.Linear(D, 1)
+            nn.init.zeros_(self.gate.weight)
+            nn.init.constant_(self.gate.bias, 2.0)  # starts open (0.88): the motion head learns first
+        # per forecast frame, how much of the decoded motion to keep: fitted on recorded motion
+        self.register_buffer("shrink", torch.ones(Fh))  # [F]
 
     # -- embeddings, exposed for the alignment loss --------------------------------------------
     def embed_history(self, other: torch.Tensor, partner: str) -> torch.Tensor:
@@ -284,7 +297,11 @@ class InteRACT(nn.Module):
         coeffs = self.head_out(z)  # [B, K, F, 27], DCT coefficients of per-frame velocities (m/s)
         disp = (self.idct_future @ coeffs) / C.RATE_HZ  # [B, K, F, 27], metres per frame
         disp = self.turn(disp, R.transpose(1, 2))  # back to the world's heading
-        future = torch.cumsum(disp, dim=2) + h_off.unsqueeze(1)  # [B, K, F, 27]
+        motion = torch.cumsum(disp, dim=2)  # [B, K, F, 27], relative to the last pose
+        if self.cfg.gate:
+            motion = motion * torch.sigmoid(self.gate(q)).unsqueeze(-1)  # [B, K, 1, 1] gate
+        motion = motion * self.shrink[:, None]  # [F, 1]
+        future = motion + h_off.unsqueeze(1)  # [B, K, F, 27]
         return future.reshape(B, -1, self.cfg.horizon, C.N_JOINTS, 3)
 
     def forward(self, human_history, other_history, candidates, partner: str = "robot"):

@@ -62,6 +62,8 @@ class RunConfig:
     seed: int = 0
     data: dict = field(default_factory=dict)  # options for the data sources (sizes, seeds)
     rotate_augment: bool = True  # random rotation of each scene about the vertical axis
+    mirror_augment: bool = True  # half the scenes mirrored left-right (left and right joints swapped)
+    stall_augment: float = 0.3  # share of windows whose frames repeat at random, as recordings stall
     # torch threads per process: these small models train fastest on one (on a busy 2-core machine,
     # two threads were 10x slower than one); scale out with more torchrun processes instead
     threads: int = 1
@@ -84,12 +86,14 @@ class RunConfig:
             name=raw["name"], model=ModelConfig(**raw.get("model", {})), stages=stages,
             seed=raw.get("seed", 0), data=raw.get("data", {}),
             rotate_augment=raw.get("rotate_augment", True), threads=raw.get("threads", 1),
+            mirror_augment=raw.get("mirror_augment", True), stall_augment=raw.get("stall_augment", 0.3),
         )
 
     def to_dict(self) -> dict:
         return {"name": self.name, "model": self.model.to_dict(),
                 "stages": [asdict(s) for s in self.stages], "seed": self.seed, "data": self.data,
-                "rotate_augment": self.rotate_augment, "threads": self.threads}
+                "rotate_augment": self.rotate_augment, "threads": self.threads,
+                "mirror_augment": self.mirror_augment, "stall_augment": self.stall_augment}
 
 
 # ----------------------------------------------------------------------------------------------
@@ -138,6 +142,51 @@ def rotate_z(batch: dict[str, torch.Tensor], generator: torch.Generator) -> dict
             out[k] = (flat @ R.transpose(1, 2) + pivot[:, None]).reshape(shape)
         else:
             out[k] = v
+    return out
+
+
+MIRROR_JOINTS = (0, 2, 1, 4, 3, 6, 5, 8, 7)  # each joint's left-right counterpart
+
+
+def mirror(batch: dict[str, torch.Tensor], generator: torch.Generator) -> dict[str, torch.Tensor]:
+    """Mirror half the scenes through the vertical plane x = pivot_x (y kept, x negated about the
+    person's last back-top), swapping the person's left and right joints, and a human partner's two
+    hands (a robot's two keypoints lie on one axis, so they keep their order)."""
+    n = batch["human"].shape[0]
+    flip = torch.rand(n, generator=generator) < 0.5
+    if not bool(flip.any()):
+        return batch
+    pivot_x = batch["human"][:, T - 1, 0, 0]  # [N]
+    out = dict(batch)
+    for key, v in batch.items():
+        if v.dim() < 3 or v.shape[-1] != 3:
+            continue
+        m = v.clone()
+        m[..., 0] = 2 * pivot_x.view(-1, *([1] * (v.dim() - 2))) - v[..., 0]
+        if key == "human":
+            m = m[:, :, list(MIRROR_JOINTS)]
+        elif key == "other" and "other_is_robot" in batch:
+            swapped = m[:, :, [1, 0]]
+            human_partner = ~batch["other_is_robot"]
+            m = torch.where(human_partner.view(-1, 1, 1, 1), swapped, m)
+        out[key] = torch.where(flip.view(-1, *([1] * (v.dim() - 1))), m, v)
+    return out
+
+
+def stall(batch: dict[str, torch.Tensor], generator: torch.Generator, share: float) -> dict[str, torch.Tensor]:
+    """In ``share`` of the windows, repeat frames at random (each frame held with probability 0.3), the
+    way a recording that stalls shows the last pose again and then jumps; every agent alike."""
+    human = batch["human"]
+    n, L = human.shape[:2]
+    chosen = torch.rand(n, generator=generator) < share
+    held = (torch.rand(n, L, generator=generator) < 0.3) & chosen[:, None]
+    held[:, 0] = False
+    steps = torch.arange(L).expand(n, L)
+    index = torch.where(held, torch.zeros_like(steps), steps).cummax(dim=1).values  # [N, L]
+    out = dict(batch)
+    for key, v in batch.items():
+        if v.dim() >= 3 and v.shape[1] == L and v.shape[-1] == 3:
+            out[key] = torch.gather(v, 1, index.view(n, L, *([1] * (v.dim() - 2))).expand_as(v))
     return out
 
 
@@ -192,6 +241,8 @@ def to_batch(windows, idx: np.ndarray) -> dict[str, torch.Tensor]:
         "human": torch.from_numpy(np.ascontiguousarray(windows.human[idx], np.float32)),
         "other": torch.from_numpy(np.ascontiguousarray(windows.other[idx], np.float32)),
     }
+    if getattr(windows, "other_is_robot", None) is not None:
+        batch["other_is_robot"] = torch.from_numpy(np.asarray(windows.other_is_robot[idx], bool))
     if getattr(windows, "teleop", None) is not None:
         batch["teleop"] = torch.from_numpy(np.ascontiguousarray(windows.teleop[idx], np.float32))
         batch["has_teleop"] = torch.from_numpy(np.asarray(windows.has_teleop[idx], bool))
@@ -202,7 +253,8 @@ def to_batch(windows, idx: np.ndarray) -> dict[str, torch.Tensor]:
 # one stage
 
 def train_stage(model: InteRACT, stage: StageConfig, windows, out_dir: Path, seed: int,
-                rotate_augment: bool = True, progress: bool = True, log=None) -> InteRACT:
+                rotate_augment: bool = True, progress: bool = True, log=None,
+                mirror_augment: bool = False, stall_augment: float = 0.0) -> InteRACT:  # fmt: skip
     """Train ``model`` in place on ``windows`` for one stage; resumes from the stage's last epoch."""
     rank, size = world()
     out_dir = Path(out_dir)
@@ -239,6 +291,10 @@ def train_stage(model: InteRACT, stage: StageConfig, windows, out_dir: Path, see
             batch = to_batch(windows, idx)
             if rotate_augment:
                 batch = rotate_z(batch, gen)
+            if mirror_augment:
+                batch = mirror(batch, gen)
+            if stall_augment > 0:
+                batch = stall(batch, gen, stall_augment)
             loss, parts = step_module(batch)
             opt.zero_grad(set_to_none=True)
             loss.backward()
@@ -342,7 +398,8 @@ def run(cfg: RunConfig, out_dir: Path, sources=None, progress: bool = True) -> d
             history = list(init_state["info"].get("training", {}).get("stages", []))
         windows = sources[stage.data]
         t0 = time.perf_counter()
-        train_stage(model, stage, windows, out_dir, cfg.seed, cfg.rotate_augment, progress, log)
+        train_stage(model, stage, windows, out_dir, cfg.seed, cfg.rotate_augment, progress, log,
+                    mirror_augment=cfg.mirror_augment, stall_augment=cfg.stall_augment)
         history.append({**asdict(stage), "windows": int(len(windows.human)),
                         "seconds": round(time.perf_counter() - t0, 1)})
         if rank == 0:

@@ -10,7 +10,9 @@ from interact.data.comad import iter_episodes, load_episode, write_episode
 from interact.data.generate import HH_TASKS, HR_TASKS, Options, generate_dataset, generate_episode, generate_episodes
 from interact.data.windows import make_windows
 
-FAST = Options(duration_s=(8.0, 12.0))
+# the people and the robot as simulated: without the recorder's stalls (tested on their own below),
+# whose catch-up jumps are not motion and blur the operator's lead
+FAST = Options(duration_s=(8.0, 12.0), stall_prob=0.0)
 
 
 @pytest.fixture(scope="module")
@@ -206,3 +208,19 @@ def test_dataset_layout_and_speed(tmp_path):
     assert np.array_equal(cabinet[0].human, again.human)
     w = make_windows(cabinet)
     assert len(w) > 100 and w.has_teleop.mean() > 0.9
+
+
+def test_recordings_stall_like_comads_and_the_statistics_see_it():
+    from interact.data.motion_stats import pooled, sequence_stats
+
+    stalled = generate_episode("HR", "cabinet", seed=5, index=0, options=Options(duration_s=(8.0, 9.0), stall_prob=1.0))
+    smooth = generate_episode("HR", "cabinet", seed=5, index=0, options=Options(duration_s=(8.0, 9.0), stall_prob=0.0))
+    held = np.all(stalled.human[1:] == stalled.human[:-1], axis=-1).all(-1)
+    # whole frames held, robot and tele-operator with the person, for 10-20 capture frames at a time
+    assert 0.15 < held.mean() < 0.6
+    assert np.array_equal(held, np.all(stalled.other[1:] == stalled.other[:-1], axis=-1).all(-1))
+    assert stalled.info["generator"]["held_frames"] == int(held.sum())
+    assert not np.all(smooth.human[1:] == smooth.human[:-1], axis=-1).any()
+    s, m = pooled([sequence_stats(stalled.human, 120.0)]), pooled([sequence_stats(smooth.human, 120.0)])
+    assert s["held_fraction"] > 0.15 and m["held_fraction"] == 0.0
+    assert 0.2 < m["upper_arm"] < 0.4 and 0.25 < m["shoulder_width"] < 0.45

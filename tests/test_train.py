@@ -193,3 +193,51 @@ def test_two_process_data_parallel_agree(tmp_path, tiny):
     init = torch.cat([p.detach().flatten() for p in InteRACT(tiny.model).parameters()])
     final = torch.load(tmp_path / "run" / "weights.pt")
     assert float((final - init).abs().max()) > 1e-4  # a few Adam steps of about the learning rate
+
+
+def _scene_batch(n=64, seed=0):
+    g = torch.Generator().manual_seed(seed)
+    human = torch.randn(n, 30, 9, 3, generator=g)
+    other = torch.randn(n, 30, 2, 3, generator=g)
+    return {"human": human, "other": other, "teleop": torch.randn(n, 30, 2, 3, generator=g),
+            "has_teleop": torch.ones(n, dtype=torch.bool), "other_is_robot": torch.arange(n) % 2 == 0}
+
+
+def test_mirroring_swaps_left_and_right_and_keeps_every_distance():
+    from interact.train import MIRROR_JOINTS, mirror
+
+    batch = _scene_batch()
+    out = mirror(batch, torch.Generator().manual_seed(1))
+    flipped = ~torch.isclose(out["human"], batch["human"]).all(dim=(1, 2, 3))
+    assert 10 < int(flipped.sum()) < 54  # about half the scenes
+    h, m = batch["human"][flipped], out["human"][flipped]
+    # the mirror of the left shoulder is where the right one was, reflected in x
+    pivot = h[:, 14:15, 0, 0]  # [n, 1]: the person's last back-top x
+    assert torch.allclose(m[..., 1, 1:], h[..., 2, 1:])
+    assert torch.allclose(m[..., 1, 0] + h[..., 2, 0], 2 * pivot.expand(-1, 30))
+    d = lambda x: torch.cdist(x.reshape(-1, 9, 3), x.reshape(-1, 9, 3))  # noqa: E731
+    assert torch.allclose(d(m)[:, list(MIRROR_JOINTS)][:, :, list(MIRROR_JOINTS)], d(h), atol=1e-5)
+    robot = batch["other_is_robot"] & flipped
+    partner = ~batch["other_is_robot"] & flipped
+    # a robot's keypoints keep their order, a human partner's two hands swap
+    assert torch.allclose(out["other"][robot][..., 0, 1], batch["other"][robot][..., 0, 1])
+    assert torch.allclose(out["other"][partner][..., 0, 1], batch["other"][partner][..., 1, 1])
+    assert torch.equal(out["human"][~flipped], batch["human"][~flipped])
+
+
+def test_stalls_only_repeat_earlier_frames_and_hit_every_agent_alike():
+    from interact.train import stall
+
+    batch = _scene_batch()
+    out = stall(batch, torch.Generator().manual_seed(2), share=0.5)
+    h, o = out["human"], out["other"]
+    same_h = (h[:, 1:] == h[:, :-1]).all(dim=(2, 3))
+    same_o = (o[:, 1:] == o[:, :-1]).all(dim=(2, 3))
+    assert torch.equal(same_h, same_o) and 0 < int(same_h.any(1).sum()) < 64
+    assert torch.equal(h[:, 0], batch["human"][:, 0])
+    # every frame shown is one of the window's recorded frames, never a later one
+    for i in range(4):
+        for t in range(30):
+            match = [s for s in range(30) if torch.equal(h[i, t], batch["human"][i, s])]
+            assert match and match[0] <= t
+    assert torch.equal(stall(batch, torch.Generator().manual_seed(2), share=0.0)["human"], batch["human"])

@@ -15,7 +15,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from interact.data.motion import Channel, minjerk, reach_duration, smooth_noise
+from interact.data.motion import Channel, excursions, minjerk, reach_duration, smooth_noise
 
 SIDES = ("L", "R")
 _SIGN = {"L": 1.0, "R": -1.0}
@@ -255,11 +255,19 @@ class BodyPlan:
 
     # --- rendering ----------------------------------------------------------------------------------
 
-    def render(self, t: np.ndarray, rng: np.random.Generator, sway: float = 0.01) -> dict[str, np.ndarray]:
-        """Joint and marker positions at times ``t`` [T]: a dict of name -> [T, 3] (no marker noise)."""
+    def render(self, t: np.ndarray, rng: np.random.Generator, sway: float = 0.01,
+               hand_wander: float = 0.025, gestures_hz: float = 0.0, gesture_m: tuple = (0.1, 0.3),
+               shifts_hz: float = 0.0, shift_m: tuple = (0.05, 0.25)) -> dict[str, np.ndarray]:  # fmt: skip
+        """Joint and marker positions at times ``t`` [T]: a dict of name -> [T, 3] (no marker noise).
+
+        ``hand_wander`` keeps the hands from ever being perfectly still between reaches: recorded
+        people's wrists move at a median 0.2-0.3 m/s, not 0.06 as a still hand between reaches would.
+        ``gestures_hz`` and ``shifts_hz``: occasional excursions of each hand and of the body's root
+        (``motion.excursions``), the larger movements recorded people make besides the task.
+        """
         shape = self.shape
         n = len(t)
-        root = self.root.at(t) + smooth_noise(rng, t, (2,), sway)
+        root = self.root.at(t) + smooth_noise(rng, t, (2,), sway) + excursions(rng, t, shifts_hz, shift_m, (2,))
         heading = self.heading.at(t) + smooth_noise(rng, t, (), 0.02)
         lean = self.lean.at(t) + smooth_noise(rng, t, (), 0.015)
         side = self.side.at(t) + smooth_noise(rng, t, (), 0.01)
@@ -274,7 +282,8 @@ class BodyPlan:
         out = {"BackTop": body([-0.07, 0.0, shape.spine])}
         for s in SIDES:
             shoulder = body(_shoulder_local(shape, s))
-            hand = self._hand_path(s, t, body)
+            hand = (self._hand_path(s, t, body) + smooth_noise(rng, t, (3,), hand_wander, 0.2, 1.2)
+                    + self._free(s, t)[:, None] * excursions(rng, t, gestures_hz, gesture_m))
             elbow, wrist, hand = arm_ik(shoulder, hand, rot, shape, s)
             lateral = rot[:, :, 1] * _SIGN[s]
             out[f"{s}ShoulderBack"] = shoulder + body([-0.06, 0.0, 0.02]) - pivot
@@ -293,6 +302,18 @@ class BodyPlan:
         out["BackLeft"] = body([-0.12, 0.1, shape.spine - 0.2])
         out["BackRight"] = body([-0.12, -0.1, shape.spine - 0.22])
         return out
+
+    def _free(self, side: str, t: np.ndarray, ramp_s: float = 0.3) -> np.ndarray:
+        """1 while ``side``'s hand is at or on its way to rest, 0 while it works at a world point
+        (reaching, holding, carrying), with ``ramp_s`` ramps between: where excursions may happen."""
+        track = self.hands[side]
+        free = np.full(len(t), float(track.first[0] == "body"))
+        for t0, _, (frame, _) in sorted(track.keys, key=lambda k: k[0]):
+            free[t >= t0] = float(frame == "body")
+        if len(t) > 1:
+            n = max(int(ramp_s / max(float(t[1] - t[0]), 1e-9)), 1)
+            free = np.convolve(np.pad(free, (n // 2, n - 1 - n // 2), mode="edge"), np.ones(n) / n, mode="valid")
+        return free
 
     def _hand_path(self, side: str, t: np.ndarray, body) -> np.ndarray:
         """Superposed min-jerk steps between keyframes, each keyframe evaluated along the rendered body."""

@@ -57,6 +57,11 @@ from interact.data.comad import HH_MARKERS, HR_PERSON_POINTS, Episode, write_epi
 from interact.data.robot import IKError, RobotArm, teleop_from_robot
 from interact.data.windows import split_counts
 
+# recorded H-R episodes are 3-15 s of nearly continuous action (the CoMaD snapshot: the person moves
+# in 125 of its 128 windows), so H-R cycles follow each other closely
+HR_GAP_S = (0.05, 0.5)  # from the end of one cycle to the next
+HR_FIRST_S = (0.2, 0.9)  # the first cycle's start
+
 HH_TASKS = ("handover", "tabletop", "react")
 HR_TASKS = ("cabinet", "cart", "tabletop")
 TASKS = {"HH": HH_TASKS, "HR": HR_TASKS}
@@ -69,8 +74,23 @@ class Options:
     """Knobs of the generator; the defaults aim at CoMaD-like data."""
 
     duration_s: tuple[float, float] = (8.0, 20.0)
-    marker_noise_m: tuple[float, float] = (0.002, 0.004)  # white noise per marker, drawn per episode
+    # calibrated against the recorded CoMaD and mocap clips (benchmarks/results/accuracy.md, "generated
+    # vs recorded motion"): 1-3 mm of jitter at 15 Hz
+    marker_noise_m: tuple[float, float] = (0.0005, 0.002)  # white noise per marker, drawn per episode
     dropout_prob: float = 0.15  # chance per person per episode of one marker gap (stored as 0)
+    # CoMaD's recordings repeat whole frames: the snapshot holds every point for 15-20 capture frames
+    # (0.13-0.17 s) every 25-45 frames, then jumps to the current pose (42% of its frames are repeats)
+    stall_prob: float = 0.6  # chance per episode that the recording stalls like that
+    # recorded people are rarely still: their wrists travel a median 0.3 m in 1 s (0.08 with hands
+    # resting between reaches), so hands and body wander around their plan
+    hand_wander_m: tuple[float, float] = (0.025, 0.025)  # RMS, drawn per episode and person
+    sway_m: tuple[float, float] = (0.01, 0.01)  # the body's horizontal wander, RMS
+    gestures_hz: tuple[float, float] = (0.3, 0.7)  # hand excursions per second (see motion.excursions)
+    gesture_m: tuple[float, float] = (0.15, 0.35)
+    shifts_hz: tuple[float, float] = (0.3, 0.6)  # weight shifts and small steps of the body per second
+    shift_m: tuple[float, float] = (0.1, 0.35)
+    stall_frames: tuple[int, int] = (10, 21)  # length of one hold, capture frames
+    stall_gap_frames: tuple[int, int] = (8, 40)  # recorded frames between two holds
     random_frame: bool = True  # place each scene at a random position and heading
     robot: str = "fr3"
 
@@ -329,7 +349,7 @@ def _robot_take(scene: _Scene, target, approach, t0: float, place=None, via=None
     return events
 
 
-def _hr_cycles(scene: _Scene, cycle, t: float, margin: float = 4.0) -> None:
+def _hr_cycles(scene: _Scene, cycle, t: float, margin: float = 2.5) -> None:
     """Run ``cycle(t) -> next t`` until the episode is over; a cycle with an unreachable robot goal is
     undone (person and robot plans both) and tried again a little later with new draws."""
     while t < scene.duration - margin:
@@ -346,7 +366,7 @@ def _hr_cycles(scene: _Scene, cycle, t: float, margin: float = 4.0) -> None:
 
 def _hr_cabinet(scene: _Scene) -> None:
     rng = scene.rng
-    robot = scene.add_robot(rng.uniform(0.95, 1.1), rng.normal(0.0, 0.05))
+    robot = scene.add_robot(rng.uniform(1.1, 1.3), rng.normal(0.0, 0.05))
     side = float(rng.choice([-1.0, 1.0]))  # the cabinet stands to the person's left (+1) or right
     shelf_y = side * rng.uniform(0.42, 0.52)
     shelf_z = rng.uniform(1.0, 1.3)
@@ -355,8 +375,8 @@ def _hr_cabinet(scene: _Scene) -> None:
 
     def cycle(t: float) -> float:
         person = scene.person
-        near = np.array([rng.uniform(0.3, 0.42), shelf_y, shelf_z + 0.06])
-        far = np.array([rng.uniform(0.62, 0.74), shelf_y, shelf_z + 0.06])
+        near = np.array([rng.uniform(0.4, 0.56), shelf_y, shelf_z + 0.06])
+        far = np.array([rng.uniform(0.72, 0.86), shelf_y, shelf_z + 0.06])
         objects = np.stack([near, far])
         robot_goal = int(rng.integers(2))
         person_first = rng.random() < 0.35
@@ -390,9 +410,9 @@ def _hr_cabinet(scene: _Scene) -> None:
                 "person_arrive": person_arrive,
             }
         )  # fmt: skip
-        return t_end + rng.uniform(0.2, 1.0)
+        return t_end + rng.uniform(*HR_GAP_S)
 
-    _hr_cycles(scene, cycle, rng.uniform(0.5, 1.2))
+    _hr_cycles(scene, cycle, rng.uniform(*HR_FIRST_S))
 
 
 def _hr_cart(scene: _Scene) -> None:
@@ -426,9 +446,9 @@ def _hr_cart(scene: _Scene) -> None:
                 "robot_placed": r_ev["placed"], "person_start": p_ev["start"], "person_arrive": p_ev["arrive"],
             }
         )  # fmt: skip
-        return max(r_ev["home"], p_ev["rest"]) + rng.uniform(0.2, 1.0)
+        return max(r_ev["home"], p_ev["rest"]) + rng.uniform(*HR_GAP_S)
 
-    _hr_cycles(scene, cycle, rng.uniform(0.5, 1.2))
+    _hr_cycles(scene, cycle, rng.uniform(*HR_FIRST_S))
 
 
 def _hr_tabletop(scene: _Scene) -> None:
@@ -461,9 +481,9 @@ def _hr_tabletop(scene: _Scene) -> None:
                 "person_start": t_person, "person_arrive": p_ev["arrive"],
             }
         )  # fmt: skip
-        return max(r_ev["home"], p_ev["rest"]) + rng.uniform(0.2, 1.0)
+        return max(r_ev["home"], p_ev["rest"]) + rng.uniform(*HR_GAP_S)
 
-    _hr_cycles(scene, cycle, rng.uniform(0.5, 1.2))
+    _hr_cycles(scene, cycle, rng.uniform(*HR_FIRST_S))
 
 
 _PLANNERS = {
@@ -516,6 +536,20 @@ def _dropout(points: np.ndarray, rng: np.random.Generator, prob: float, candidat
     return [{"marker": marker, "start": start, "frames": length}]
 
 
+def _stall_index(n: int, rng: np.random.Generator, options: Options) -> np.ndarray | None:
+    """For each capture frame, the frame whose values the recording shows (itself, or an earlier
+    one while the recording holds); None when this episode does not stall."""
+    if rng.random() >= options.stall_prob:
+        return None
+    index = np.arange(n)
+    t = int(rng.integers(*options.stall_gap_frames))
+    while t < n:
+        length = int(rng.integers(*options.stall_frames))
+        index[t : t + length] = t - 1
+        t += length + int(rng.integers(*options.stall_gap_frames))
+    return index
+
+
 def generate_episode(kind: str, task: str, seed: int = 0, index: int = 0, name: str | None = None,
                      options: Options = Options()) -> Episode:  # fmt: skip
     """One synthetic episode at 120 Hz, in the contract's frame, with its full on-disk markers."""
@@ -534,10 +568,16 @@ def generate_episode(kind: str, task: str, seed: int = 0, index: int = 0, name: 
     def place(points: np.ndarray) -> np.ndarray:
         return (points @ rot.T + shift).astype(np.float32)
 
-    person = scene.person.render(t, rng)
+    def render(plan: BodyPlan) -> dict[str, np.ndarray]:
+        return plan.render(t, rng, sway=float(rng.uniform(*options.sway_m)),
+                           hand_wander=float(rng.uniform(*options.hand_wander_m)),
+                           gestures_hz=float(rng.uniform(*options.gestures_hz)), gesture_m=options.gesture_m,
+                           shifts_hz=float(rng.uniform(*options.shifts_hz)), shift_m=options.shift_m)
+
+    person = render(scene.person)
     dropped: dict[str, list] = {}
     if kind == "HH":
-        partner = scene.partner.render(t, rng)
+        partner = render(scene.partner)
         p1 = _noisy(place(np.stack([person[m] for m in HH_MARKERS], axis=1)), rng, sigma)
         p2 = _noisy(place(np.stack([partner[m] for m in HH_MARKERS], axis=1)), rng, sigma)
         dropped["Person_1"] = _dropout(p1, rng, options.dropout_prob, range(len(HH_MARKERS)))
@@ -563,10 +603,16 @@ def generate_episode(kind: str, task: str, seed: int = 0, index: int = 0, name: 
         subjects = {"Person_1": scene.subjects[0]}
         scene.info["robot_base_pos"] = scene.robot.base_xyz.tolist()
         scene.info["robot_base_yaw"] = float(scene.robot.base_yaw + np.arctan2(rot[1, 0], rot[0, 0]))
+    held = _stall_index(n, rng, options)
+    if held is not None:
+        human = human[held]
+        markers = {k: v[held] for k, v in markers.items()}
+        episode_kw = {k: v[held] for k, v in episode_kw.items()}
     info = _transform_info(scene.info, rot, shift)
     info.update(
         {
-            "generator": {"seed": seed, "index": index, "marker_noise_m": sigma, "dropouts": dropped},
+            "generator": {"seed": seed, "index": index, "marker_noise_m": sigma, "dropouts": dropped,
+                          "held_frames": 0 if held is None else int((held != np.arange(n)).sum())},
             "frame": {"rotation": rot.tolist(), "translation": shift.tolist()},
         }
     )

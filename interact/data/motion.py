@@ -21,10 +21,11 @@ def minjerk(tau: np.ndarray) -> np.ndarray:
     return tau**3 * (10.0 + tau * (-15.0 + 6.0 * tau))
 
 
-def reach_duration(distance: float, rng: np.random.Generator, base: float = 0.42, per_metre: float = 0.95) -> float:
+def reach_duration(distance: float, rng: np.random.Generator, base: float = 0.3, per_metre: float = 0.75) -> float:
     """A human reach time for ``distance`` metres: Fitts-like, with person-to-person variation.
 
-    0.2 m takes about 0.6 s (peak 0.6 m/s); 0.6 m about 1.0 s (peak 1.1 m/s).
+    0.2 m takes about 0.45 s (peak 0.83 m/s); 0.6 m about 0.75 s (peak 1.5 m/s): as fast as the
+    recorded reaches (wrist speed p90 about 1-1.3 m/s in the mocap clips, more in CoMaD).
     """
     return float((base + per_metre * distance) * rng.uniform(0.85, 1.2))
 
@@ -63,6 +64,31 @@ class Channel:
 
     def value(self, t: float) -> np.ndarray:
         return self.at(np.array([t]))[0]
+
+
+def excursions(rng: np.random.Generator, t: np.ndarray, rate_hz: float, reach_m: tuple[float, float],
+               shape: tuple = (3,), vertical: float = 0.6) -> np.ndarray:
+    """Occasional movements away from a plan and back, [T, *shape]: at random times (``rate_hz`` on
+    average) the offset goes by min-jerk to a random displacement of ``reach_m`` metres (its vertical
+    part scaled by ``vertical``), stays 0.1-0.8 s and returns, at human reach speeds. Recorded people
+    gesture, adjust and shift their weight this way between (and during) the task's actions."""
+    channel = Channel(np.zeros(shape))
+    if rate_hz <= 0 or len(t) == 0:
+        return channel.at(t)
+    now, end = float(t[0]) + rng.exponential(1.0 / rate_hz), float(t[-1])
+    while now < end:
+        direction = rng.normal(size=shape)
+        if shape == (3,):
+            direction[2] *= vertical
+        direction /= max(float(np.linalg.norm(direction)), 1e-9)
+        offset = direction * rng.uniform(*reach_m)
+        out_d = reach_duration(float(np.linalg.norm(offset)), rng)
+        channel.move_to(offset, now, out_d)
+        back = now + out_d + rng.uniform(0.1, 0.8)
+        back_d = reach_duration(float(np.linalg.norm(offset)), rng)
+        channel.move_to(np.zeros(shape), back, back_d)
+        now = back + back_d + rng.exponential(1.0 / rate_hz)
+    return channel.at(t)
 
 
 def smooth_noise(

@@ -1,0 +1,99 @@
+"""Recorded motion as the yardstick: the real sets, the paired comparison, and the shrink fit."""
+
+import numpy as np
+import pytest
+
+torch = pytest.importorskip("torch")
+
+from interact import contract as C  # noqa: E402
+from interact import real  # noqa: E402
+from interact.export import export  # noqa: E402
+from interact.metrics import per_window_errors  # noqa: E402
+from interact.model import InteRACT, ModelConfig  # noqa: E402
+
+T = C.HISTORY_FRAMES
+
+
+@pytest.fixture(scope="module")
+def snapshot():
+    return real.snapshot_windows()
+
+
+def test_the_snapshot_gives_every_window_of_every_phase(snapshot):
+    assert len(snapshot) == 128 and sorted(set(snapshot.phase.tolist())) == list(range(8))
+    assert snapshot.other_is_robot.all()
+
+
+def test_the_mocap_roles_are_disjoint_and_cover_every_clip():
+    pytest.importorskip("holosoma_retargeting")
+    names = [c.name for c in real.amass.load_holosoma_clips()]
+    roles = {role: {c.name for c in real.mocap_clips(role)} for role in real.MOCAP_ROLES}
+    assert set().union(*roles.values()) == set(names)
+    assert sum(len(r) for r in roles.values()) == len(names) == 7
+    assert roles["report"] and roles["select"] and not roles["report"] & roles["select"]
+
+
+def test_zero_velocity_is_paired_against_itself_and_the_table_matches_a_direct_computation(snapshot):
+    rep = real.evaluate({}, {"cabinet": snapshot})["cabinet"]
+    zv = rep["methods"]["zero velocity"]["all"]
+    history, future = snapshot.human[:, :T], snapshot.human[:, T:]
+    direct = per_window_errors(np.repeat(history[:, -1:], 15, 1), future)["fde_mm"]
+    assert zv["fde_mm"]["mean"] == pytest.approx(direct.mean())
+    assert zv["vs_zero_velocity_mm"]["mean"] == 0.0
+    moving, still = rep["subsets"]["moving"], rep["subsets"]["still"]
+    assert moving + still == 128 and moving > 100  # the recorded person moves in almost every window
+
+
+def test_a_conditional_forecaster_that_follows_the_robot_shows_a_gain_and_one_that_ignores_it_none(snapshot):
+    def ignores(human, robot, candidates):
+        return np.repeat(human[:, -1:], 15, 1)[:, None].repeat(candidates.shape[1], 1)
+
+    def follows(human, robot, candidates):
+        # moves every joint by where the robot goes, a caricature of reacting to it
+        step = candidates[:, :, :1] - robot[:, -1:, :1]  # [N, K, 1, 3]
+        out = np.repeat(human[:, -1:], 15, 1)[:, None].repeat(candidates.shape[1], 1)
+        return out + step[:, :, None] * np.linspace(0, 1, 15)[None, None, :, None, None]
+
+    rep = real.evaluate({"ignores": ignores, "follows": follows}, {"cabinet": snapshot},
+                        conditional={"ignores", "follows"})["cabinet"]
+    assert rep["conditioning_gain_mm"]["ignores"]["mean"] == 0.0
+    assert rep["conditioning_gain_mm"]["follows"]["mean"] != 0.0
+    assert rep["subsets"]["robot moves"] > 0
+
+
+def test_the_fitted_shrink_is_never_worse_than_holding_the_last_pose_and_finds_a_known_factor():
+    rng = np.random.default_rng(0)
+    truth = rng.normal(0, 0.1, (200, 15, 9, 3))
+    factors = real.fit_shrink(2.0 * truth, truth)  # the motion is twice the truth: 0.5 fits
+    assert np.allclose(factors, 0.5)
+    noise = rng.normal(0, 0.1, truth.shape)  # motion unrelated to the truth: 0 (hold) is best
+    factors = real.fit_shrink(noise, truth)
+    fitted = np.linalg.norm(factors[None, :, None, None] * noise - truth, axis=-1).mean()
+    held = np.linalg.norm(truth, axis=-1).mean()
+    assert fitted <= held and factors.max() <= 0.1
+
+
+def test_calibrated_factors_travel_in_the_checkpoint_and_the_exported_graph(snapshot, tmp_path):
+    torch.manual_seed(0)
+    model = InteRACT(ModelConfig(d_model=32, d_inner=64, n_layers=1, n_heads=2, d_k=16, d_v=16))
+    torch.nn.init.normal_(model.head_out.weight, std=0.05)  # a model that predicts some motion
+    factors = real.calibrate_shrink(model, snapshot.subset(np.arange(40)))
+    assert np.allclose(model.shrink.numpy(), factors) and factors.shape == (15,)
+    from interact.checkpoint import load_checkpoint, save_checkpoint
+
+    save_checkpoint(tmp_path / "m.pt", model, {"partner": "robot"})
+    again, _ = load_checkpoint(tmp_path / "m.pt")
+    assert torch.equal(again.shrink, model.shrink)
+    folder = export(tmp_path / "m.pt", tmp_path / "store", "m", 1)
+    window = snapshot.subset(np.arange(8))
+    from_graph = real.forecasts(real.onnx_forecaster(folder / "model.onnx"), window)
+    from_torch = real.forecasts(real.torch_forecaster(again), window)
+    assert np.abs(from_graph - from_torch).max() < 1e-4
+
+
+def test_the_still_robot_of_single_person_clips_stands_in_front_and_does_not_move(snapshot):
+    robot = real.static_robot(snapshot.human)
+    assert np.ptp(robot, axis=1).max() == 0.0  # the same keypoints in every frame
+    gap = np.linalg.norm(robot[:, 0, 0, :2] - snapshot.human[:, T - 1, 0, :2], axis=-1)
+    assert np.allclose(gap, 1.2, atol=1e-5)
+    assert np.allclose(robot[:, 0, 0] - robot[:, 0, 1], [0, 0, 0.14], atol=1e-6)
