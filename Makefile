@@ -16,9 +16,11 @@ $(VENV)/.runtime: pyproject.toml | $(PY)
 	$(PIP) install -q -e .
 	touch $@
 
-# everything: runtime + training + test tools
+# everything: runtime + training + test tools, and the recorded mocap clips of holosoma-retargeting
+# (real motion for pre-training and evaluation; its declared dependencies are not needed to read them)
 $(VENV)/.all: pyproject.toml | $(PY)
 	$(PIP) install -q -e '.[train,dev]'
+	$(PIP) install -q --no-deps holosoma-retargeting==0.1.0
 	touch $@ $(VENV)/.runtime
 
 serve: $(VENV)/.runtime

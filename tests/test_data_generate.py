@@ -178,10 +178,29 @@ def test_handover_receiver_goes_to_the_givers_point(hh):
     assert np.linalg.norm(spread - spread.mean(0), axis=1).mean() > 0.15  # ...which varies a lot
 
 
-def test_stirrer_moves_away_from_the_pourer(hh):
+def test_hr_handover_the_persons_hand_meets_the_gripper_where_the_robot_goes(hr):
+    gaps, spread, lead = [], [], []
+    for ep in hr["handover"]:
+        for cycle in ep.info["cycles"]:
+            t_swap = int(cycle["swap"] * 120)
+            if t_swap >= len(ep):
+                continue
+            meet = np.asarray(cycle["meet_pos"])
+            gaps.append(np.linalg.norm(ep.human[t_swap, 7:9] - ep.other[t_swap, 1], axis=-1).min())
+            spread.append(meet)
+            lead.append(cycle["person_start"] - cycle["robot_go"])
+    assert len(gaps) >= 6
+    assert np.median(gaps) < 0.12  # the hand is at the gripper at the hand-over...
+    spread = np.asarray(spread)
+    assert np.linalg.norm(spread - spread.mean(0), axis=1).mean() > 0.1  # ...whose place varies
+    assert np.median(lead) > 0.1  # and the person mostly follows the robot's move, not the other way
+
+
+@pytest.mark.parametrize("kind", ["HH", "HR"])
+def test_stirrer_moves_away_from_the_pourer(hh, hr, kind):
     agree = total = 0
-    for ep in hh["react"]:
-        stirrer = ep.human if ep.info["stirrer"] == "person" else ep.partner_human
+    for ep in (hh if kind == "HH" else hr)["react"]:
+        stirrer = ep.human if ep.info.get("stirrer", "person") == "person" else ep.partner_human
         pot = np.asarray(ep.info["pot_pos"])
         for cycle in ep.info["cycles"]:
             t0, t1 = int(cycle["stirrer_react"] * 120), int((cycle["stirrer_react"] + 0.9) * 120)
@@ -198,7 +217,8 @@ def test_stirrer_moves_away_from_the_pourer(hh):
 
 def test_dataset_layout_and_speed(tmp_path):
     summary = generate_dataset(tmp_path, episodes_per_task=3, seed=1, workers=1, options=FAST)
-    assert summary["episodes"] == 18 and summary["test"] == 6
+    n_tasks = len(HH_TASKS) + len(HR_TASKS)
+    assert summary["episodes"] == 3 * n_tasks and summary["test"] == n_tasks
     assert summary["seconds"] < 20
     hr_test = list(iter_episodes(tmp_path, "test", "HR"))
     assert sorted(e.task for e in hr_test) == sorted(HR_TASKS)

@@ -267,7 +267,8 @@ class BodyPlan:
         """
         shape = self.shape
         n = len(t)
-        root = self.root.at(t) + smooth_noise(rng, t, (2,), sway) + excursions(rng, t, shifts_hz, shift_m, (2,))
+        idle = self._free("L", t) * self._free("R", t)  # both hands resting: the body may shift too
+        root = self.root.at(t) + smooth_noise(rng, t, (2,), sway) + idle[:, None] * excursions(rng, t, shifts_hz, shift_m, (2,))
         heading = self.heading.at(t) + smooth_noise(rng, t, (), 0.02)
         lean = self.lean.at(t) + smooth_noise(rng, t, (), 0.015)
         side = self.side.at(t) + smooth_noise(rng, t, (), 0.01)

@@ -63,7 +63,7 @@ HR_GAP_S = (0.05, 0.5)  # from the end of one cycle to the next
 HR_FIRST_S = (0.2, 0.9)  # the first cycle's start
 
 HH_TASKS = ("handover", "tabletop", "react")
-HR_TASKS = ("cabinet", "cart", "tabletop")
+HR_TASKS = ("cabinet", "cart", "tabletop", "handover", "react")
 TASKS = {"HH": HH_TASKS, "HR": HR_TASKS}
 N_SUBJECTS = 16  # a fixed pool of simulated subjects; each keeps its proportions across episodes
 _SUBJECT_SEED = 20231121
@@ -265,6 +265,58 @@ def _hh_tabletop(scene: _Scene) -> None:
         t = max(ev_l["rest"], ev_f["rest"]) + rng.uniform(0.2, 1.2)
 
 
+def _stir_setup(scene: _Scene, stirrer: BodyPlan) -> tuple:
+    """The stirrer reaches the pot and starts stirring: (hand, pot, radius, hz, left, first free time)."""
+    rng = scene.rng
+    hand_s = stirrer.shape.handedness
+    pot = scene.ahead_of(stirrer, rng.uniform(0.34, 0.42), rng.normal(0.0, 0.04), scene.table_z + 0.14)
+    radius, hz = rng.uniform(0.035, 0.06), rng.uniform(0.6, 1.1)
+    t_in = stirrer.reach(hand_s, pot, rng.uniform(0.2, 0.6), rng)
+    stirrer.circle(hand_s, 1.0, t_in - 0.2, 0.6, radius, hz)
+    # the stirrer's left, as seen in the world: which way "left of the pot" is
+    h = stirrer.home_heading
+    left = np.array([-np.sin(h), np.cos(h), 0.0])
+    return hand_s, pot, radius, hz, left, t_in
+
+
+def _pour_point(scene: _Scene, pot: np.ndarray, left: np.ndarray) -> tuple[float, np.ndarray]:
+    """Which side the pourer comes in from (+1: the stirrer's left) and where it pours."""
+    rng = scene.rng
+    from_side = float(rng.choice([-1.0, 1.0]))
+    return from_side, pot + from_side * rng.uniform(0.1, 0.2) * left + np.array([0.0, 0.0, rng.uniform(0.12, 0.22)])
+
+
+def _dodge(scene: _Scene, stirrer: BodyPlan, stir: tuple, from_side: float, t_start: float, t_leave: float) -> dict:
+    """The stirrer's reaction to a pourer that starts coming in at ``t_start`` and leaves at
+    ``t_leave``: pull the spoon back and away from the pourer's side, lean (sometimes step) away,
+    and go back to stirring once the pourer has gone. Event times and where the spoon went."""
+    rng = scene.rng
+    hand_s, pot, radius, hz, left, _ = stir
+    h = stirrer.home_heading
+    t_react = t_start + rng.uniform(0.2, 0.45)
+    dodge = rng.uniform(0.1, 0.2)
+    away = pot - from_side * dodge * left - 0.08 * np.array([np.cos(h), np.sin(h), 0.0])
+    away[2] += rng.uniform(0.0, 0.06)
+    react_d = rng.uniform(0.45, 0.8)
+    stirrer.circle(hand_s, rng.uniform(0.0, 0.3), t_react, 0.4, radius, hz)
+    stirrer.reach(hand_s, away, t_react, rng, duration=react_d, posture=False)
+    stirrer.side.move_to(-from_side * rng.uniform(0.06, 0.14), t_react, react_d)
+    stirrer.twist.move_to(-from_side * rng.uniform(0.05, 0.15), t_react, react_d)
+    stepped = rng.random() < 0.5
+    if stepped:
+        stirrer.root.move_to(stirrer.home_xy - from_side * rng.uniform(0.05, 0.15) * left[:2], t_react, react_d + 0.1)
+    t_resume = t_leave + rng.uniform(0.2, 0.5)
+    t_stir = stirrer.reach(hand_s, pot, t_resume, rng, posture=False)
+    stirrer.circle(hand_s, 1.0, t_stir - 0.2, 0.5, radius, hz)
+    back_d = t_stir - t_resume + 0.1
+    stirrer.side.move_to(0.0, t_resume, back_d)
+    stirrer.twist.move_to(0.0, t_resume, back_d)
+    if stepped:
+        stirrer.root.move_to(stirrer.home_xy, t_resume, back_d + 0.1)
+    return {"away_pos": away.tolist(), "stirrer_react": t_react, "stirrer_resume": t_resume,
+            "stirrer_stir": t_stir, "stepped": stepped}
+
+
 def _hh_react(scene: _Scene) -> None:
     rng = scene.rng
     across = rng.uniform(1.0, 1.3)
@@ -272,56 +324,23 @@ def _hh_react(scene: _Scene) -> None:
     people = [scene.person, partner]
     stirrer_i = int(rng.integers(2))
     stirrer, pourer = people[stirrer_i], people[1 - stirrer_i]
-    hand_s = stirrer.shape.handedness
-    pot = scene.ahead_of(stirrer, rng.uniform(0.34, 0.42), rng.normal(0.0, 0.04), scene.table_z + 0.14)
-    radius, hz = rng.uniform(0.035, 0.06), rng.uniform(0.6, 1.1)
-    t_in = stirrer.reach(hand_s, pot, rng.uniform(0.2, 0.6), rng)
-    stirrer.circle(hand_s, 1.0, t_in - 0.2, 0.6, radius, hz)
-    scene.info.update({"stirrer": "person" if stirrer_i == 0 else "partner", "pot_pos": pot.tolist()})
-    # the stirrer's left, as seen in the world: which way "left of the pot" is
-    h = stirrer.home_heading
-    left = np.array([-np.sin(h), np.cos(h), 0.0])
-    t = t_in + rng.uniform(0.8, 2.0)
+    stir = _stir_setup(scene, stirrer)
+    scene.info.update({"stirrer": "person" if stirrer_i == 0 else "partner", "pot_pos": stir[1].tolist()})
+    t = stir[5] + rng.uniform(0.8, 2.0)
     while t < scene.duration - 3.0:
-        from_side = float(rng.choice([-1.0, 1.0]))  # +1: the pourer comes in on the stirrer's left
-        pour = pot + from_side * rng.uniform(0.1, 0.2) * left + np.array([0.0, 0.0, rng.uniform(0.12, 0.22)])
+        from_side, pour = _pour_point(scene, stir[1], stir[4])
         hand_p = pourer.free_hand(pour, t)
         t_arrive = pourer.reach(hand_p, pour, t, rng)
         t_leave = t_arrive + rng.uniform(0.8, 1.8)
         pourer.circle(hand_p, 0.25, t_arrive, 0.3, 0.03, 0.5)  # tipping the bowl
         pourer.circle(hand_p, 0.0, t_leave - 0.2, 0.3, 0.03, 0.5)
         t_back = pourer.rest(hand_p, t_leave, rng)
-        # the stirrer's reaction: pull the spoon back and away from the pourer, lean away
-        t_react = t + rng.uniform(0.2, 0.45)
-        dodge = rng.uniform(0.1, 0.2)
-        away = pot - from_side * dodge * left - 0.08 * np.array([np.cos(h), np.sin(h), 0.0])
-        away[2] += rng.uniform(0.0, 0.06)
-        react_d = rng.uniform(0.45, 0.8)
-        stirrer.circle(hand_s, rng.uniform(0.0, 0.3), t_react, 0.4, radius, hz)
-        stirrer.reach(hand_s, away, t_react, rng, duration=react_d, posture=False)
-        lean_away = -from_side * rng.uniform(0.06, 0.14)
-        stirrer.side.move_to(lean_away, t_react, react_d)
-        stirrer.twist.move_to(-from_side * rng.uniform(0.05, 0.15), t_react, react_d)
-        stepped = rng.random() < 0.5
-        if stepped:
-            stirrer.root.move_to(stirrer.home_xy - from_side * rng.uniform(0.05, 0.15) * left[:2], t_react, react_d + 0.1)
-        # back to stirring once the pourer has gone
-        t_resume = t_leave + rng.uniform(0.2, 0.5)
-        t_stir = stirrer.reach(hand_s, pot, t_resume, rng, posture=False)
-        stirrer.circle(hand_s, 1.0, t_stir - 0.2, 0.5, radius, hz)
-        back_d = t_stir - t_resume + 0.1
-        stirrer.side.move_to(0.0, t_resume, back_d)
-        stirrer.twist.move_to(0.0, t_resume, back_d)
-        if stepped:
-            stirrer.root.move_to(stirrer.home_xy, t_resume, back_d + 0.1)
+        reaction = _dodge(scene, stirrer, stir, from_side, t, t_leave)
         scene.info["cycles"].append(
-            {
-                "from_side": from_side, "pour_pos": pour.tolist(), "away_pos": away.tolist(),
-                "pourer_start": t, "pourer_arrive": t_arrive, "pourer_leave": t_leave,
-                "stirrer_react": t_react, "stirrer_resume": t_resume, "stepped": stepped,
-            }
+            {"from_side": from_side, "pour_pos": pour.tolist(), "pourer_start": t, "pourer_arrive": t_arrive,
+             "pourer_leave": t_leave, **reaction}
         )  # fmt: skip
-        t = max(t_back, t_stir) + rng.uniform(0.5, 2.5)
+        t = max(t_back, reaction["stirrer_stir"]) + rng.uniform(0.5, 2.5)
 
 
 # --- human-robot tasks -------------------------------------------------------------------------------
@@ -486,6 +505,69 @@ def _hr_tabletop(scene: _Scene) -> None:
     _hr_cycles(scene, cycle, rng.uniform(*HR_FIRST_S))
 
 
+def _hr_handover(scene: _Scene) -> None:
+    """The robot picks an object up on its side and brings it to a meeting point that varies
+    (sideways, height, how far across); the person reaches for that point 0.15-0.6 s after the arm
+    heads there (sometimes earlier), takes the object once both are there and puts it down on its side."""
+    rng = scene.rng
+    robot = scene.add_robot(rng.uniform(1.0, 1.25), rng.normal(0.0, 0.05))
+    down = np.array([0.0, 0.0, -1.0])
+
+    def cycle(t: float) -> float:
+        person = scene.person
+        pick = robot.to_world([rng.uniform(0.3, 0.45), rng.choice([-1, 1]) * rng.uniform(0.2, 0.4), 0.05])
+        r_ev = robot.pick(pick, down, t, rng)
+        base, home = robot.base_xyz.copy(), np.append(person.home_xy, 0.0)
+        towards = (home - base) / np.linalg.norm(home - base)
+        meet = base + rng.uniform(0.5, 0.68) * (home - base)
+        meet[:2] += rng.uniform(-0.3, 0.3) * np.array([-towards[1], towards[0]])
+        meet[2] = rng.uniform(0.95, 1.25)
+        approach = towards + np.array([0.0, 0.0, -0.4])  # the gripper points at the person, tilted down
+        t_go = r_ev["clear"] - 0.1
+        t_meet_r = robot.move_to(meet, approach, t_go, rng)
+        anticipating = rng.random() < 0.2
+        t_p = t_go + (rng.uniform(-0.1, 0.15) if anticipating else rng.uniform(0.15, 0.6))
+        grab = meet + 0.06 * towards + rng.normal(0.0, 0.01, 3)
+        hand = person.free_hand(grab, t_p)
+        t_meet_p = person.reach(hand, grab, t_p, rng, duration=max(t_meet_r - t_p + rng.uniform(-0.1, 0.3), 0.5))
+        t_swap = max(t_meet_r, t_meet_p) + rng.uniform(0.15, 0.4)
+        t_home = robot.go_home(t_swap + rng.uniform(0.05, 0.2), rng)
+        p_ev = scene.take_and_place(person, hand, grab, t_p, hold=t_swap - t_meet_p + rng.uniform(0.0, 0.15),
+                                    arrived=t_meet_p)
+        scene.info["cycles"].append(
+            {"meet_pos": meet.tolist(), "robot_start": t, "robot_go": t_go, "robot_arrive": t_meet_r,
+             "person_start": t_p, "person_arrive": t_meet_p, "swap": t_swap, "anticipating": anticipating}
+        )  # fmt: skip
+        return max(t_home, p_ev["rest"]) + rng.uniform(*HR_GAP_S)
+
+    _hr_cycles(scene, cycle, rng.uniform(*HR_FIRST_S))
+
+
+def _hr_react(scene: _Scene) -> None:
+    """The person stirs a pot; the robot comes in from the person's left or right to pour into it,
+    and the person pulls the spoon back and leans (sometimes steps) away from that side until the
+    robot has gone, as in the H-H task with the robot as the pourer."""
+    rng = scene.rng
+    robot = scene.add_robot(rng.uniform(0.95, 1.15), rng.normal(0.0, 0.05))
+    stir = _stir_setup(scene, scene.person)
+    scene.info["pot_pos"] = stir[1].tolist()
+    down = np.array([0.0, 0.0, -1.0])
+
+    def cycle(t: float) -> float:
+        from_side, pour = _pour_point(scene, stir[1], stir[4])
+        t_arrive = robot.move_to(pour, down + 0.3 * from_side * stir[4], t, rng)
+        t_leave = t_arrive + rng.uniform(0.8, 1.8)
+        t_home = robot.go_home(t_leave, rng)
+        reaction = _dodge(scene, scene.person, stir, from_side, t, t_leave)
+        scene.info["cycles"].append(
+            {"from_side": from_side, "pour_pos": pour.tolist(), "robot_start": t, "robot_arrive": t_arrive,
+             "robot_leave": t_leave, **reaction}
+        )  # fmt: skip
+        return max(t_home, reaction["stirrer_stir"]) + rng.uniform(0.3, 1.5)
+
+    _hr_cycles(scene, cycle, stir[5] + rng.uniform(0.5, 1.5))
+
+
 _PLANNERS = {
     ("HH", "handover"): _hh_handover,
     ("HH", "tabletop"): _hh_tabletop,
@@ -493,6 +575,8 @@ _PLANNERS = {
     ("HR", "cabinet"): _hr_cabinet,
     ("HR", "cart"): _hr_cart,
     ("HR", "tabletop"): _hr_tabletop,
+    ("HR", "handover"): _hr_handover,
+    ("HR", "react"): _hr_react,
 }
 
 
