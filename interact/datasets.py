@@ -15,7 +15,7 @@ from __future__ import annotations
 
 import hashlib
 import json
-from dataclasses import asdict, dataclass, fields
+from dataclasses import asdict, dataclass, field, fields
 from pathlib import Path
 
 import numpy as np
@@ -42,6 +42,7 @@ class DataOptions:
     # robot that stands still for H-R)
     mocap_rehearsal: int = 0
     generator_seed: int = 0
+    generator: dict = field(default_factory=dict)  # overrides of interact.data.generate.Options
     hh_tasks: tuple[str, ...] = ()  # empty: all
     hr_tasks: tuple[str, ...] = ()
 
@@ -53,6 +54,15 @@ class DataOptions:
             raise ValueError(f"[data]: unknown keys {sorted(unknown)}")
         raw = {k: tuple(v) if isinstance(v, list) else v for k, v in raw.items()}
         return DataOptions(**raw)
+
+    def generator_options(self):
+        from interact.data.generate import Options
+
+        known = {f.name for f in fields(Options)}
+        unknown = set(self.generator) - known
+        if unknown:
+            raise ValueError(f"[data.generator]: unknown keys {sorted(unknown)}")
+        return Options(**{k: tuple(v) if isinstance(v, list) else v for k, v in self.generator.items()})
 
     def describe(self) -> str:
         if self.comad_root:
@@ -75,11 +85,13 @@ def _generated(opts: DataOptions, kind: str, per_task: int, seed: int) -> Path:
 
     # the generator's own source is part of the fingerprint: a changed generator means new data
     source = hashlib.sha1(Path(generator.__file__).read_bytes()).hexdigest()
-    key = hashlib.sha1(json.dumps([kind, per_task, seed, source], sort_keys=True).encode()).hexdigest()[:10]
+    overrides = dict(sorted(opts.generator.items()))
+    key = [kind, per_task, seed, source] + ([overrides] if overrides else [])
+    key = hashlib.sha1(json.dumps(key, sort_keys=True).encode()).hexdigest()[:10]
     root = Path(opts.generated_root) / f"{kind.lower()}-{per_task}-s{seed}-{key}"
     done = root / "summary.json"
     if not done.exists():
-        summary = generate_dataset(root, per_task, seed=seed, kinds=(kind,))
+        summary = generate_dataset(root, per_task, seed=seed, kinds=(kind,), options=opts.generator_options())
         done.write_text(json.dumps(summary, indent=2))
     return root
 

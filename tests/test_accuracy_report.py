@@ -44,3 +44,24 @@ def test_noise_is_reported_as_noise_and_a_loss_as_a_loss():
     assert _verdict(observations(_results(fde), fde), "O1 (H-H)").startswith("within noise")
     fde = _fde({"InteRACT": 5.0}, noise=1.0)  # InteRACT worse than both marginals
     assert _verdict(observations(_results(fde), fde), "O1 (H-H)") == "does NOT hold"
+
+
+def test_the_recorded_motion_section_shows_every_model_beside_zero_velocity():
+    from interact import real
+    from interact.accuracy import recorded_markdown
+
+    def holds(human, robot, candidates):
+        return np.repeat(human[:, -1:], 15, 1)[:, None].repeat(candidates.shape[1], 1)
+
+    sets = {"CoMaD cabinet H-R": real.snapshot_windows()}
+    report = real.evaluate({"InteRACT + Align": holds}, sets, conditional={"InteRACT + Align"})
+    steps = real.evaluate({"pre-training": holds, "+ H-R": holds}, sets)
+    text = "\n".join(recorded_markdown(report, steps))
+    w = sets["CoMaD cabinet H-R"]
+    zv = np.linalg.norm(w.human[:, 14] - w.human[:, -1], axis=-1).mean(-1) * 1000  # FDE of holding still
+    figure = f"{zv.mean():.1f} ± {zv.std(ddof=1) / np.sqrt(len(zv)):.1f}"
+    assert f"| zero velocity | {figure}" in text
+    assert f"| InteRACT + Align | {figure}" in text and "+0.0 ± 0.0 (1.00x)" in text
+    moves = report["CoMaD cabinet H-R"]["subsets"]["robot moves"]
+    assert f"Conditioning gain on the {moves} windows" in text and "- InteRACT + Align: +0.0 ± 0.0 mm" in text
+    assert f"| + H-R | {zv.mean():.1f} (1.00x)" in text
