@@ -56,12 +56,13 @@ def stage_plan(variant: str, budget: dict) -> list[StageConfig]:
         StageConfig(name="pretrain", data="pretrain", partner="human", epochs=ep, lr=scratch,
                     **{**common, "max_windows": budget.get("pretrain_max_windows", common["max_windows"])}),
         StageConfig(name="hh", data="hh", partner="human", init="pretrain", epochs=ep, lr=tune, **common),
-        StageConfig(name="hr", data="hr", partner="robot", init="hh", epochs=ep, lr=tune, **common),
-        StageConfig(name="hr_only", data="hr", partner="robot", epochs=ep, lr=scratch, **common),
+        StageConfig(name="hr", data="hr", partner="robot", init="hh", epochs=ep, lr=tune, select_on_recorded=True,
+                    **common),
+        StageConfig(name="hr_only", data="hr", partner="robot", epochs=ep, lr=scratch, select_on_recorded=True, **common),
     ]
     if variant == "interact":
         stages.append(StageConfig(name="hr_align", data="hr", partner="robot", init="hh", epochs=ep, lr=tune,
-                                  align=True, **common))
+                                  align=True, select_on_recorded=True, **common))
         stages.append(StageConfig(name="hh_scratch", data="hh", partner="human", epochs=ep, lr=scratch, **common))
     return stages
 
@@ -152,7 +153,7 @@ STEPS = [("pre-training (generated + recorded pairs)", "interact", "pretrain"), 
 def calibrated(checkpoint: Path) -> Path:
     """``X.pt`` with its shrink factors fitted on the selection clip, as ``X.calibrated.pt`` (once)."""
     from interact import real
-    from interact.checkpoint import load_state, save_checkpoint
+    from interact.checkpoint import save_checkpoint
 
     out = checkpoint.with_suffix(".calibrated.pt")
     if out.exists() and out.stat().st_mtime >= checkpoint.stat().st_mtime:
@@ -163,7 +164,7 @@ def calibrated(checkpoint: Path) -> Path:
     info["calibration"] = {"data": "holosoma-retargeting " + ", ".join(real.MOCAP_ROLES["select"]) +
                            f" ({len(selection)} windows at 15 Hz, a still robot)",
                            "shrink": [round(float(f), 3) for f in factors]}
-    save_checkpoint(out, model, {**info, **{k: v for k, v in load_state(checkpoint)["info"].items() if k not in info}})
+    save_checkpoint(out, model, info)
     return out
 
 

@@ -52,6 +52,9 @@ class StageConfig:
     lambda_h: float = 0.1
     lambda_f: float = 0.1
     max_windows: int | None = None  # windows per epoch, drawn afresh each epoch (default: all)
+    # keep the epoch with the lowest FDE on the recorded selection clip (interact.real), not the last:
+    # the training budget chosen on real motion rather than on generated validation data
+    select_on_recorded: bool = False
 
 
 @dataclass
@@ -279,6 +282,9 @@ def train_stage(model: InteRACT, stage: StageConfig, windows, out_dir: Path, see
     total = len(windows.human)
     n = min(total, stage.max_windows) if stage.max_windows else total  # windows per epoch
     steps_per_epoch = max(1, n // (stage.batch_size * size))
+    select = _recorded_selection(stage.partner) if stage.select_on_recorded and rank == 0 else None
+    best_path = out_dir / f"{stage.name}.best.pt"
+    best = load_state(best_path)["info"]["selection"] if select and start_epoch and best_path.exists() else None
     for epoch in range(start_epoch, stage.epochs):
         model.train()
         rng = np.random.default_rng([seed, epoch])
@@ -310,9 +316,36 @@ def train_stage(model: InteRACT, stage: StageConfig, windows, out_dir: Path, see
         if bar is not None:
             bar.close()
         sched.step()
+        if select is not None:
+            fde = select(model)
+            if log is not None:
+                log({"stage": stage.name, "epoch": epoch, "selection_fde_mm": fde})
+            if best is None or fde < best["fde_mm"]:
+                best = {"epoch": epoch, "fde_mm": round(fde, 2), "epochs": stage.epochs}
+                save_checkpoint(best_path, model, {"selection": best})
         if rank == 0:
             save_checkpoint(resume, model, {}, optimizer=opt, scheduler=sched, epoch=epoch)
+    if dist.is_initialized() and stage.select_on_recorded:
+        dist.barrier()
+    if stage.select_on_recorded and best_path.exists():
+        model.load_state_dict(load_state(best_path)["model"])
     return model
+
+
+def _recorded_selection(partner: str):
+    """FDE (mm) on the recorded selection clip of interact.real, as a function of the model."""
+    from interact import real
+    from interact.metrics import per_window_errors
+
+    windows = real.sequence_windows(real.mocap_clips("select"))
+    truth = np.asarray(windows.human[:, T:])
+
+    def fde(model: InteRACT) -> float:
+        pred = real.forecasts(real.torch_forecaster(model, partner), windows)
+        model.train()
+        return float(per_window_errors(pred, truth)["fde_mm"].mean())
+
+    return fde
 
 
 def _check_same_run(path: Path, cfg: RunConfig) -> None:
@@ -402,6 +435,9 @@ def run(cfg: RunConfig, out_dir: Path, sources=None, progress: bool = True) -> d
                     mirror_augment=cfg.mirror_augment, stall_augment=cfg.stall_augment)
         history.append({**asdict(stage), "windows": int(len(windows.human)),
                         "seconds": round(time.perf_counter() - t0, 1)})
+        best = out_dir / f"{stage.name}.best.pt"
+        if stage.select_on_recorded and best.exists():
+            history[-1]["selected"] = load_state(best)["info"]["selection"]
         if rank == 0:
             from interact.datasets import DataOptions
 

@@ -35,3 +35,19 @@ def test_cards_say_what_the_models_were_trained_on(name, version):
     methods = card["metrics"]["methods"]
     assert {"zero velocity", "constant velocity"} <= set(methods)
     assert card["variant"] == ("interact" if name == "interact" else "marginal")
+
+
+@pytest.mark.parametrize("name,version", BUNDLED)
+def test_cards_carry_the_graphs_error_on_recorded_motion_and_its_calibration(name, version):
+    card = json.loads((MODEL_STORE / name / str(version) / "model.json").read_text())
+    sets = card["recorded_motion"]["sets"]
+    assert set(sets) >= {"CoMaD cabinet H-R", "mocap, held-out clips"}
+    for entry in sets.values():
+        methods = entry["methods"]
+        assert {"zero velocity", "constant velocity", name} <= set(methods)
+        assert {"all", "moving"} <= set(methods[name])
+    gains = sets["CoMaD cabinet H-R"]["conditioning_gain_mm"]
+    assert (name in gains) == card["conditional"]
+    shrink = card["calibration"]["shrink"]
+    assert len(shrink) == 15 and all(0.0 <= f <= 1.0 for f in shrink)
+    assert "seq_3" in card["calibration"]["data"]  # fitted on the selection clip, not a report set

@@ -241,3 +241,20 @@ def test_stalls_only_repeat_earlier_frames_and_hit_every_agent_alike():
             match = [s for s in range(30) if torch.equal(h[i, t], batch["human"][i, s])]
             assert match and match[0] <= t
     assert torch.equal(stall(batch, torch.Generator().manual_seed(2), share=0.0)["human"], batch["human"])
+
+
+def test_a_stage_selected_on_recorded_motion_keeps_its_best_epoch(tiny, sources, tmp_path):
+    pytest.importorskip("holosoma_retargeting")
+    stage = StageConfig(name="sel", data="hr", partner="robot", epochs=3, lr=3e-3, batch_size=64, max_windows=256,
+                        select_on_recorded=True)
+    finals = run(replace(tiny, stages=[stage]), tmp_path, sources=sources, progress=False)
+    scores = {r["epoch"]: r["selection_fde_mm"] for r in map(json.loads, (tmp_path / "log.jsonl").read_text().splitlines())
+              if "selection_fde_mm" in r}
+    assert sorted(scores) == [0, 1, 2]
+    model, info = load_checkpoint(finals["sel"])
+    chosen = info["training"]["stages"][-1]["selected"]
+    assert chosen["epoch"] == min(scores, key=scores.get)
+    from interact.train import _recorded_selection
+
+    # the stage's final weights are the chosen epoch's: they score what was logged for it
+    assert _recorded_selection("robot")(model) == pytest.approx(scores[chosen["epoch"]], abs=0.01)
