@@ -29,22 +29,23 @@ serve: $(VENV)/.runtime
 test: $(VENV)/.all
 	$(PY) -m pytest -q
 
-# The bundled models come from the accuracy run (make accuracy trains every variant): InteRACT + Align
-# and the Marginal baseline, with their shrink factors fitted on the mocap selection clip (make accuracy
-# writes those as *.calibrated.pt), evaluated on the H-R test split and exported with their cards (which
-# also carry each graph's error on the recorded motion of interact/real.py). Their checkpoints are kept
+# The bundled models come from the accuracy run (make accuracy trains every variant): of InteRACT's and
+# of the Marginal baseline's H-R stages, the one with the lowest error on the recorded selection clip,
+# with its shrink factors fitted on that clip (make accuracy writes it as <variant>/bundled.pt),
+# evaluated on the H-R test split and exported with their cards (which also carry each graph's error on
+# the recorded motion of interact/real.py). Their checkpoints are kept
 # in checkpoints/ (small), so that `interact export` can reproduce the graphs.
 ACC := runs/accuracy
 train: accuracy export
 
 export: $(VENV)/.all
-	$(PY) -m interact.cli evaluate --config configs/accuracy.toml --checkpoint $(ACC)/interact/hr_align.calibrated.pt --data hr --card --out $(ACC)/interact-card-metrics.json > /dev/null
-	$(PY) -m interact.cli evaluate --config configs/accuracy.toml --checkpoint $(ACC)/marginal/hr.calibrated.pt --data hr --card --out $(ACC)/marginal-card-metrics.json > /dev/null
+	$(PY) -m interact.cli evaluate --config configs/accuracy.toml --checkpoint $(ACC)/interact/bundled.pt --data hr --card --out $(ACC)/interact-card-metrics.json > /dev/null
+	$(PY) -m interact.cli evaluate --config configs/accuracy.toml --checkpoint $(ACC)/marginal/bundled.pt --data hr --card --out $(ACC)/marginal-card-metrics.json > /dev/null
 	mkdir -p checkpoints
-	cp $(ACC)/interact/hr_align.calibrated.pt checkpoints/interact-1.pt
-	cp $(ACC)/marginal/hr.calibrated.pt checkpoints/interact-marginal-1.pt
+	cp $(ACC)/interact/bundled.pt checkpoints/interact-1.pt
+	cp $(ACC)/marginal/bundled.pt checkpoints/interact-marginal-1.pt
 	$(PY) -m interact.cli export --checkpoint checkpoints/interact-1.pt --name interact --version 1 --metrics $(ACC)/interact-card-metrics.json \
-		--description "InteRACT + Align: conditioned on the robot's planned action; trained on generated CoMaD-format data and recorded motion-capture clips, not on CoMaD"
+		--description "InteRACT: conditioned on the robot's planned action; trained on generated CoMaD-format data and recorded motion-capture clips, not on CoMaD"
 	$(PY) -m interact.cli export --checkpoint checkpoints/interact-marginal-1.pt --name interact-marginal --version 1 --metrics $(ACC)/marginal-card-metrics.json \
 		--description "Marginal baseline (the person's own history only); trained on generated CoMaD-format data and recorded motion-capture clips, not on CoMaD"
 

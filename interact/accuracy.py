@@ -143,8 +143,10 @@ def evaluate_all(finals, raw: dict) -> tuple[dict, dict]:
     return results, fde
 
 
-# the models that are bundled (make export), after their shrink factors are fitted on the selection clip
-BUNDLED = {"InteRACT + Align, calibrated": ("interact", "hr_align"), "Marginal, calibrated": ("marginal", "hr")}
+# the models that are bundled (make export): of each architecture's H-R stages, the one with the lowest
+# error on the recorded selection clip, with its shrink factors then fitted on that clip
+BUNDLED = {"InteRACT, bundled": ("interact", ("hr_align", "hr", "hr_only")),
+           "Marginal, bundled": ("marginal", ("hr", "hr_only"))}
 # the steps of the bundled conditional model, each measured on recorded motion (the ablation table)
 STEPS = [("pre-training (generated + recorded pairs)", "interact", "pretrain"), ("+ H-H fine-tuning", "interact", "hh"),
          ("+ H-R transfer with alignment", "interact", "hr_align")]
@@ -168,6 +170,20 @@ def calibrated(checkpoint: Path) -> Path:
     return out
 
 
+def bundled(finals, variant: str, stages: tuple[str, ...]) -> Path:
+    """``{variant}/bundled.pt``: the stage of ``stages`` whose selected epoch scored lowest on the
+    selection clip, calibrated, with the choice recorded in its info."""
+    from interact.checkpoint import load_state, save_checkpoint
+
+    scores = {s: load_state(finals[variant][s])["info"]["training"]["stages"][-1]["selected"]["fde_mm"] for s in stages}
+    best = min(scores, key=scores.get)
+    model, info = load_checkpoint(calibrated(finals[variant][best]))
+    info["calibration"] = {**info["calibration"], "stage": best, "selection_fde_mm_by_stage": scores}
+    out = finals[variant][best].parent / "bundled.pt"
+    save_checkpoint(out, model, info)
+    return out
+
+
 def evaluate_recorded(finals) -> tuple[dict, dict]:
     """Every H-R model, the bundled ones calibrated, and the bundled model's steps, on recorded motion."""
     from interact import real
@@ -178,8 +194,8 @@ def evaluate_recorded(finals) -> tuple[dict, dict]:
         models[label] = real.torch_forecaster(load_checkpoint(finals[variant][stage])[0])
         if variant == "interact":
             conditional.add(label)
-    for label, (variant, stage) in BUNDLED.items():
-        models[label] = real.torch_forecaster(load_checkpoint(calibrated(finals[variant][stage]))[0])
+    for label, (variant, stages) in BUNDLED.items():
+        models[label] = real.torch_forecaster(load_checkpoint(bundled(finals, variant, stages))[0])
         if variant == "interact":
             conditional.add(label)
     report = real.evaluate(models, sets, conditional)
@@ -187,7 +203,8 @@ def evaluate_recorded(finals) -> tuple[dict, dict]:
     for label, variant, stage in STEPS:
         model, info = load_checkpoint(finals[variant][stage])
         steps[label] = real.torch_forecaster(model, info.get("partner", "robot"))
-    steps["+ shrink fitted on the selection clip"] = models["InteRACT + Align, calibrated"]
+    steps["+ shrink fitted on the selection clip"] = real.torch_forecaster(
+        load_checkpoint(calibrated(finals["interact"]["hr_align"]))[0])
     return report, real.evaluate(steps, sets)
 
 
@@ -207,7 +224,8 @@ def recorded_markdown(report: dict, steps: dict) -> list[str]:
              "treat strongly correlated windows as independent and understate the uncertainty.", ""]
     lines += real.markdown(report)
     lines += ["### Which step moved the error on recorded motion", "",
-              "The bundled conditional model after each training step (FDE, mm; ratio to zero velocity):", "",
+              "The paper's recipe for the conditional model after each training step (FDE, mm; ratio to zero "
+              "velocity); `benchmarks/results/sim_to_real.md` has the ablation of the changes to data and model:", "",
               "| step | " + " | ".join(f"{n}, all" for n in steps) + " | " + " | ".join(f"{n}, moving" for n in steps) + " |",
               "|---|" + "---:|" * (2 * len(steps))]
     names = [n for n in next(iter(steps.values()))["methods"] if n not in ("zero velocity", "constant velocity")]
