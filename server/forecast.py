@@ -36,7 +36,7 @@ import numpy as np
 from server import validation as v
 from server.admission import Admission
 from server.config import Settings
-from server.errors import DeadlineExceeded, InvalidInput, ModelNotFound, NotReady, Overloaded
+from server.errors import InvalidInput, ModelNotFound, NotReady, error_code
 from server.executor import ExecutionResult, Executor
 from server.metrics import Metrics
 from server.model_store import LoadState, ModelCard, ModelStore, ModelVersion, session_options
@@ -57,26 +57,6 @@ ROBOT_HISTORY_KINDS = ("keypoints", "joint_positions")
 CANDIDATE_KINDS = ("keypoints", "joint_positions", "ee_pose")
 N_ARM_JOINTS = 7
 MAX_DEADLINE_MS = 60_000.0
-
-
-def error_code(error: BaseException) -> str:
-    """A short, stable name for an outcome, used as a metric label and in error bodies."""
-    code = getattr(error, "code", None)
-    if isinstance(code, str):
-        return code
-    if isinstance(error, v.MalformedBody):
-        return "malformed_body"
-    if isinstance(error, InvalidInput):
-        return "invalid_input"
-    if isinstance(error, ModelNotFound):
-        return "model_not_found"
-    if isinstance(error, Overloaded):
-        return "overloaded"
-    if isinstance(error, DeadlineExceeded):
-        return "deadline_exceeded"
-    if isinstance(error, NotReady):
-        return "not_ready"
-    return "internal"
 
 
 # --- values ---------------------------------------------------------------------------------------------

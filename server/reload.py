@@ -26,7 +26,7 @@ import threading
 import time
 from typing import Any
 
-from server.errors import InvalidInput, ModelNotFound
+from server.errors import InvalidInput, ModelNotFound, ServiceError
 from server.forecast import ForecastService, warmup_feeds
 from server.model_store import LoadState, ModelVersion, fingerprint, valid_model_name
 
@@ -42,20 +42,20 @@ INDEX_STATES = {
 }
 
 
-class ModelControlDisabled(Exception):
-    """Load and unload calls are off (``model_control=none``): HTTP 403."""
-
-    code = "model_control_disabled"
+class ModelControlDisabled(ServiceError, code="model_control_disabled", http=403, grpc="PERMISSION_DENIED"):
+    """Load and unload calls are off (``model_control=none``)."""
 
 
-class LoadFailed(Exception):
-    """Some versions of the model did not load (the others serve): HTTP 400, like Triton."""
+class LoadFailed(ServiceError, code="load_failed", http=400, grpc="FAILED_PRECONDITION"):
+    """Some versions of the model did not load (the others serve): 400, as Triton answers."""
 
-    code = "load_failed"
-
-    def __init__(self, message: str, versions: list[dict[str, Any]]):
+    def __init__(self, name: str, message: str, versions: list[dict[str, Any]]):
         super().__init__(message)
+        self.name = name
         self.versions = versions
+
+    def details(self) -> dict:
+        return {"name": self.name, "versions": self.versions}
 
 
 class ModelReloader:
@@ -120,7 +120,7 @@ class ModelReloader:
         failed = [r for r in results if r["result"] == "failed"]
         if failed:
             detail = "; ".join(f"version {r['version']}: {r['reason']}" for r in failed)
-            raise LoadFailed(f"model {name!r}: {detail}", results)
+            raise LoadFailed(name, f"model {name!r}: {detail}", results)
         return results
 
     def unload_blocking(self, name: str) -> list[dict[str, Any]]:

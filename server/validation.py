@@ -20,10 +20,6 @@ MAX_ID_LENGTH = 128
 _FLOAT_MAX = float(np.finfo(np.float64).max)
 
 
-class MalformedBody(InvalidInput):
-    """The body is not a JSON document at all (HTTP 400 rather than 422)."""
-
-
 def index_path(field: str, index: Sequence[int]) -> str:
     return field + "".join(f"[{int(i)}]" for i in index)
 

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import asyncio
-import logging
 import time
 
 import grpc
@@ -15,11 +14,10 @@ from server.grpc_api import convert
 from server.grpc_api.gen.interact.v1 import forecast_pb2 as pb
 from server.grpc_api.gen.interact.v1 import forecast_pb2_grpc as pb_grpc
 from server.grpc_api.metrics import StreamMetrics
-from server.grpc_api.status import handle_errors, status_of
+from server.grpc_api.status import abort, handle_errors
 from server.grpc_api.stream import StreamSession
 from server.model_store import LoadState, ModelVersion
 
-log = logging.getLogger("server.grpc")
 
 PROTOCOL = "grpc"
 
@@ -66,16 +64,13 @@ class ForecastServicer(pb_grpc.ForecastServiceServicer):
             deadline = deadline_ms(context)
         except Exception as error:  # counted like any failed request, then answered by its status
             self.service.record_failure(error, PROTOCOL, received)
-            await context.abort(*status_of(error))
+            await abort(context, error)
         if deadline is not None:
             document["deadline_ms"] = deadline
         try:
             result = await self.service.forecast(document, protocol=PROTOCOL, received=received)
         except Exception as error:  # recorded by the service
-            code, details, metadata = status_of(error)
-            if code is grpc.StatusCode.INTERNAL:
-                log.exception("Forecast failed")
-            await context.abort(code, details, metadata)
+            await abort(context, error, "Forecast")
         return convert.result_to_response(result)
 
     async def StreamForecast(self, request_iterator, context: grpc.aio.ServicerContext):
@@ -88,7 +83,7 @@ class ForecastServicer(pb_grpc.ForecastServiceServicer):
         try:
             session = StreamSession(self.service, self.metrics, self.service.settings.stream_max_gap_s)
         except Exception as error:
-            await context.abort(*status_of(error))
+            await abort(context, error)
         self.sessions.add(session)
         self.metrics.open_streams.inc()
         self.service.admission.streams += 1

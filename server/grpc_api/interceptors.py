@@ -35,12 +35,11 @@ import grpc
 from server import request_context
 from server.admission import INFER_GRPC_METHODS, Admission
 from server.auth import TokenSet
-from server.errors import Overloaded
-from server.grpc_api.status import status_of
+from server.errors import MalformedBody, Overloaded
+from server.grpc_api.status import abort
 from server.logs import log_request
 from server.request_context import RequestInfo
 from server.tracing import GRPC_SERVER_ERRORS
-from server.validation import MalformedBody
 
 log = logging.getLogger("server.grpc")
 
@@ -330,7 +329,7 @@ class AdmissionInterceptor(grpc.aio.ServerInterceptor):
                 if info is not None:
                     info.code = "overloaded"
                 service.metrics.refusal_duration.labels("grpc").observe(time.monotonic() - arrived)
-                await context.abort(*status_of(error))
+                await abort(context, error)
             try:
                 return await behavior(request, context)
             finally:

@@ -9,7 +9,6 @@ as ``raw_output_contents``. The checks on the tensors are the HTTP infer route's
 
 from __future__ import annotations
 
-import logging
 import time
 from importlib import metadata
 
@@ -21,10 +20,9 @@ from server.forecast import ForecastService
 from server.grpc_api.forecast_service import PROTOCOL
 from server.grpc_api.gen.inference import grpc_predict_v2_pb2 as pb
 from server.grpc_api.gen.inference import grpc_predict_v2_pb2_grpc as pb_grpc
-from server.grpc_api.status import handle_errors, status_of
+from server.grpc_api.status import abort, handle_errors
 from server.model_store import DATATYPES
 
-log = logging.getLogger("server.grpc")
 
 SERVER_NAME = "interact-forecast"
 # The typed `contents` field that carries each datatype.
@@ -138,7 +136,7 @@ class InferenceServicer(pb_grpc.GRPCInferenceServiceServicer):
                     raise InvalidInput(f"outputs.{name}", f"unknown output; the model gives {', '.join(specs)}")
         except Exception as error:  # counted like any failed request, then answered by its status
             self.service.record_failure(error, PROTOCOL, received)
-            await context.abort(*status_of(error))
+            await abort(context, error)
         try:
             model, outputs, _ = await self.service.infer(
                 request.model_name or None,
@@ -149,10 +147,7 @@ class InferenceServicer(pb_grpc.GRPCInferenceServiceServicer):
                 received=received,
             )
         except Exception as error:  # recorded by the service
-            code, details, trailing = status_of(error)
-            if code is grpc.StatusCode.INTERNAL:
-                log.exception("ModelInfer failed")
-            await context.abort(code, details, trailing)
+            await abort(context, error, "ModelInfer")
         response = pb.ModelInferResponse(model_name=model.name, model_version=str(model.version), id=request.id)
         for name in names:
             array = np.ascontiguousarray(outputs[name], dtype=specs[name].dtype.newbyteorder("<"))

@@ -23,13 +23,7 @@ from typing import Any
 import numpy as np
 
 from server import validation as v
-from server.errors import (
-    DeadlineExceeded,
-    InvalidInput,
-    ModelNotFound,
-    NotReady,
-    Overloaded,
-)
+from server.errors import InvalidInput, ModelNotFound, NotReady, ServiceError
 from server.forecast import ForecastService
 from server.grpc_api import convert
 from server.grpc_api.gen.interact.v1 import forecast_pb2 as pb
@@ -53,13 +47,6 @@ MAX_GAP_LIMIT_S = 10.0
 OUTBOX_LIMIT = 256  # statuses waiting for the client; past it the reader waits (back-pressure)
 ROBOT_KINDS = {"robot_keypoints": "keypoints", "robot_joint_positions": "joint_positions"}
 _REJECTIONS = {OUT_OF_ORDER: Code.STREAM_STATUS_OUT_OF_ORDER, DUPLICATE_TIMESTAMP: Code.STREAM_STATUS_DUPLICATE_TIMESTAMP}
-_ERRORS = (
-    (InvalidInput, Code.STREAM_STATUS_INVALID_ARGUMENT),
-    (ModelNotFound, Code.STREAM_STATUS_NOT_FOUND),
-    (Overloaded, Code.STREAM_STATUS_RESOURCE_EXHAUSTED),
-    (NotReady, Code.STREAM_STATUS_UNAVAILABLE),
-    (DeadlineExceeded, Code.STREAM_STATUS_DEADLINE_EXCEEDED),
-)
 STATUS_LABELS = {value: name.removeprefix("STREAM_STATUS_").lower() for name, value in Code.items()}
 
 
@@ -345,7 +332,7 @@ class StreamSession:
                 config.model, config.version, window.human, window.robot_kind, window.robot,
                 candidates.ids, candidates.keypoints, config.base_pose, protocol="grpc",
             )
-        except (InvalidInput, ModelNotFound, NotReady, Overloaded, DeadlineExceeded) as error:
+        except ServiceError as error:
             return self._error_response(error, job.index, t, skipped)
         except Exception:
             log.exception("stream forecast failed")
@@ -364,17 +351,17 @@ class StreamSession:
     def _status(self, code: int, field: str, message: str, index: int, t: float) -> None:
         self.outbox.append(self._response(code, field, message, index, t))
 
-    def _error_status(self, error: BaseException, index: int, t: float) -> None:
+    def _error_status(self, error: ServiceError, index: int, t: float) -> None:
         self.outbox.append(self._error_response(error, index, t))
 
-    def _error_response(self, error: BaseException, index: int, t: float, skipped: int = 0) -> pb.StreamResponse:
-        code = next(c for kind, c in _ERRORS if isinstance(error, kind))
+    def _error_response(self, error: ServiceError, index: int, t: float, skipped: int = 0) -> pb.StreamResponse:
+        code = Code.Value(f"STREAM_STATUS_{error.grpc_status}")
         if isinstance(error, InvalidInput):
             field, message = error.field, error.reason
         else:
             # Only the settings name a model, so an unknown one is always their fault.
             field = "settings.model" if isinstance(error, ModelNotFound) else ""
-            message = str(error.args[0]) if error.args else type(error).__name__
+            message = error.message
         return self._response(code, field, message, index, t, skipped)
 
     def _response(self, code: int, field: str, message: str, index: int, t: float, skipped: int = 0) -> pb.StreamResponse:

@@ -6,9 +6,9 @@ from fastapi import FastAPI, Request
 from fastapi.exceptions import RequestValidationError
 from starlette.exceptions import HTTPException as StarletteHTTPException
 
-from server.errors import DeadlineExceeded, InvalidInput, ModelNotFound, NotReady, Overloaded
+from server.errors import ServiceError
 from server.http.schemas import ErrorBody
-from server.http.wire import PayloadTooLarge, UnsupportedEncoding, error_response, json_response
+from server.http.wire import error_response, json_response
 
 ERROR_RESPONSES = {
     400: {"model": ErrorBody, "description": "The body is not JSON (or not the binary KServe layout)"},
@@ -18,17 +18,6 @@ ERROR_RESPONSES = {
     503: {"model": ErrorBody, "description": "Queue full or not ready; see Retry-After"},
     504: {"model": ErrorBody, "description": "The request's deadline passed; nothing was computed"},
 }
-
-DOMAIN_ERRORS = (
-    InvalidInput,
-    ModelNotFound,
-    Overloaded,
-    NotReady,
-    DeadlineExceeded,
-    PayloadTooLarge,
-    UnsupportedEncoding,
-)
-
 
 async def _domain_error(request: Request, error: Exception):
     return error_response(error)
@@ -57,8 +46,7 @@ async def _unexpected_error(request: Request, error: Exception):
 
 
 def install(app: FastAPI) -> None:
-    for kind in DOMAIN_ERRORS:
-        app.add_exception_handler(kind, _domain_error)
+    app.add_exception_handler(ServiceError, _domain_error)
     app.add_exception_handler(StarletteHTTPException, _http_error)
     app.add_exception_handler(RequestValidationError, _request_validation_error)
     app.add_exception_handler(Exception, _unexpected_error)

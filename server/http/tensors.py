@@ -15,10 +15,10 @@ from typing import Any, Mapping
 
 import numpy as np
 
-from server.errors import InvalidInput
+from server.errors import InvalidInput, MalformedBody
 from server.http.wire import dumps, parse_json
 from server.model_store import DATATYPES, ModelVersion
-from server.validation import MalformedBody, describe, obj
+from server.validation import describe, obj
 
 HEADER_LENGTH = "Inference-Header-Content-Length"
 INPUT_FIELDS = ("name", "shape", "datatype", "parameters", "data")

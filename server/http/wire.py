@@ -18,31 +18,12 @@ from fastapi import Request
 from fastapi.responses import Response
 from starlette.requests import ClientDisconnect
 
-from server.errors import DeadlineExceeded, InvalidInput, ModelNotFound, NotReady, Overloaded
-from server.forecast import error_code
-from server.validation import MalformedBody
+from server.errors import MalformedBody, PayloadTooLarge, ServiceError, UnsupportedEncoding
 
 log = logging.getLogger("server.http")
 
 JSON = "application/json"
 _DUMPS_OPTIONS = orjson.OPT_SERIALIZE_NUMPY
-
-
-class PayloadTooLarge(Exception):
-    """The body (or its decompressed form) is over the configured limit: HTTP 413."""
-
-    code = "payload_too_large"
-
-    def __init__(self, limit: int, size: int | None = None):
-        detail = f"{size} bytes" if size is not None else "more"
-        super().__init__(f"body: request body is {detail}; the limit is {limit} bytes")
-        self.limit = limit
-
-
-class UnsupportedEncoding(Exception):
-    """A Content-Encoding other than gzip, deflate or identity: HTTP 415."""
-
-    code = "unsupported_encoding"
 
 
 # --- reading -------------------------------------------------------------------------------------------
@@ -122,47 +103,17 @@ def json_response(document: Any, status_code: int = 200, headers: Mapping[str, s
 
 # --- errors --------------------------------------------------------------------------------------------
 
-# (exception class, HTTP status), most specific first.
-STATUS = (
-    (MalformedBody, 400),
-    (InvalidInput, 422),
-    (ModelNotFound, 404),
-    (PayloadTooLarge, 413),
-    (UnsupportedEncoding, 415),
-    (Overloaded, 503),
-    (NotReady, 503),
-    (DeadlineExceeded, 504),
-)
-
-
-def error_status(error: BaseException) -> int:
-    for kind, status in STATUS:
-        if isinstance(error, kind):
-            return status
-    return 500
-
-
 def error_response(error: BaseException) -> Response:
-    """The JSON error body every route uses: KServe's ``error`` string plus code, field and reason.
+    """The JSON error body every route uses: KServe's ``error`` string, the code and the error's details.
 
     ``{"error": "candidates[1].keypoints: expected 2 keypoints, got 3", "code": "invalid_input",
     "field": "candidates[1].keypoints", "reason": "expected 2 keypoints, got 3"}``
     """
-    status = error_status(error)
-    code = error_code(error)
-    headers = {}
-    if status == 500:
+    if not isinstance(error, ServiceError):
         log.error("unexpected error", exc_info=error)
-        message = "internal server error"
-    else:
-        message = str(error) or code
-    body: dict[str, Any] = {"error": message, "code": code}
-    if isinstance(error, InvalidInput):
-        body["field"] = error.field
-        body["reason"] = error.reason
-    if isinstance(error, Overloaded):
-        body["retry_after_ms"] = round(error.retry_after_s * 1e3, 1)
-        headers["Retry-After"] = str(max(1, math.ceil(error.retry_after_s)))
-    elif isinstance(error, NotReady):
-        headers["Retry-After"] = "1"
-    return json_response(body, status_code=status, headers=headers)
+        return json_response({"error": "internal server error", "code": "internal"}, status_code=500)
+    headers = {}
+    if error.http_status == 503:  # queue full or not ready: when to come back
+        headers["Retry-After"] = str(max(1, math.ceil(getattr(error, "retry_after_s", 1.0))))
+    body = {"error": error.message, "code": error.code, **error.details()}
+    return json_response(body, status_code=error.http_status, headers=headers)

@@ -19,7 +19,7 @@ from server.errors import InvalidInput
 from server.http.errors import ERROR_RESPONSES
 from server.http.schemas import ErrorBody, RepositoryIndexEntry, RepositoryLoadError, RepositoryLoadResponse
 from server.http.wire import json_response, parse_json, read_body
-from server.reload import LoadFailed, ModelControlDisabled, ModelReloader
+from server.reload import ModelReloader
 
 router = APIRouter(tags=["model-repository"])
 
@@ -52,10 +52,6 @@ async def _options(request: Request, allowed: tuple[str, ...]) -> dict[str, Any]
     return document
 
 
-def _refused(error: Exception, status: int, **extra) -> Response:
-    return json_response({"error": str(error), "code": error.code, **extra}, status_code=status)
-
-
 @router.post(
     "/v2/repository/index",
     summary="Every model version on disk or loaded, with its state",
@@ -78,12 +74,7 @@ async def index(request: Request) -> Response:
 )
 async def load(name: str, request: Request) -> Response:
     await _options(request, ("parameters",))
-    try:
-        versions = await _reloader(request).load(name)
-    except ModelControlDisabled as error:
-        return _refused(error, 403)
-    except LoadFailed as error:
-        return _refused(error, 400, name=name, versions=error.versions)
+    versions = await _reloader(request).load(name)
     return json_response({"name": name, "versions": versions})
 
 
@@ -95,8 +86,5 @@ async def load(name: str, request: Request) -> Response:
 )
 async def unload(name: str, request: Request) -> Response:
     await _options(request, ("parameters",))
-    try:
-        versions = await _reloader(request).unload(name)
-    except ModelControlDisabled as error:
-        return _refused(error, 403)
+    versions = await _reloader(request).unload(name)
     return json_response({"name": name, "versions": versions})
