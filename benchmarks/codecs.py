@@ -8,7 +8,7 @@ Each pair times the earlier way and the current one on the benchmark's scene:
 - gRPC forecast out: ``Tensor(data=array.tolist())`` per candidate vs wire bytes parsed in C
   (``convert.result_to_response``).
 - clearance: broadcasting over a trailing axis of 3 in float64 vs coordinate-major float32
-  (``server.forecast.clearance``).
+  (``server.core.scoring.clearance``).
 - JSON out: orjson's own numpy writer vs a vectorised fixed-point writer (numpy digit tables, kept
   here only to show why it was not adopted: it is slower than orjson).
 - the HTTP route: a FastAPI route vs a plain Starlette route, for an endpoint that reads the body
@@ -16,7 +16,7 @@ Each pair times the earlier way and the current one on the benchmark's scene:
 - the executor round trip from asyncio, for a model that does nothing: ``asyncio.wrap_future`` +
   ``asyncio.wait_for`` vs ``Executor.run`` (``call_soon_threadsafe`` and a deadline timer), and
   ``Executor.run`` for a caller alone (computed on the loop, after its settle turns).
-- parsing a ``/v1/forecast`` document into arrays (``ForecastService.parse``), after only.
+- parsing a ``/v1/forecast`` document into arrays (``server.http.codec`` and ``server.core.checks``), after only.
 """
 
 from __future__ import annotations
@@ -228,11 +228,11 @@ def executor_round_trip_us(repeats: int) -> tuple[float, float, float]:
 
 
 def compare(ks: tuple[int, ...] = (8, 64), repeats: int = 1000) -> list[dict]:
-    from server.forecast import ForecastResult, Timing, clearance, ranking
-    from server.grpc_api import convert
-
     from server.config import Settings
-    from server.forecast import ForecastService
+    from server.core import ForecastResult, ForecastService, Timing
+    from server.core.scoring import clearance, ranking
+    from server.grpc_api import convert
+    from server.http import codec
 
     service = ForecastService(Settings.from_env({}))
     service.load_models()
@@ -246,7 +246,7 @@ def compare(ks: tuple[int, ...] = (8, 64), repeats: int = 1000) -> list[dict]:
                      "before_us": median_us(lambda: np.asarray(tensor.data, np.float32).reshape(15, 9, 3), repeats),
                      "after_us": median_us(lambda: convert.tensor_to_array(tensor, "h"), repeats)})
         rows.append({"step": "gRPC request to arrays", "k": k, "before_us": None,
-                     "after_us": median_us(lambda: convert.request_to_document(request), repeats)})
+                     "after_us": median_us(lambda: convert.request_to_query(request), repeats)})
         scene = payloads.scene(k)
         future = (scene["human_history"][None, :] + 0.01 * rng.standard_normal((k, 15, 9, 3))).astype(np.float32)
         distance, when = clearance(future, scene["robot_history"][-1], scene["candidates"], 15.0)
@@ -265,7 +265,7 @@ def compare(ks: tuple[int, ...] = (8, 64), repeats: int = 1000) -> list[dict]:
                      "after_us": median_us(lambda: fixed_point_json(future), repeats)})
         document = orjson.loads(payloads.forecast_body(k))
         rows.append({"step": "parse /v1/forecast document into arrays", "k": k, "before_us": None,
-                     "after_us": median_us(lambda: service.parse(document, model=entry), repeats)})
+                     "after_us": median_us(lambda: service.checks.request(codec.query_of(document), entry, 0.0), repeats)})
     fastapi_us, plain_us = route_call_us(repeats)
     rows.append({"step": "HTTP route: FastAPI route / plain Starlette route (ASGI call)", "k": None,
                  "before_us": fastapi_us, "after_us": plain_us})

@@ -6,7 +6,7 @@ Each stage is a bare ASGI app on uvicorn (httptools, uvloop), in its own process
 concurrency 1 by the load generator (its own process) with the benchmark's K = 8 request:
 
 - A  read the body, answer prebuilt bytes of a K = 8 answer's size (the transport floor);
-- B  + decode the JSON and validate it into arrays (``ForecastService.parse``);
+- B  + decode the JSON and validate it into arrays (``server.http.codec``, ``server.core.checks``);
 - C  + run the model through the executor (one thread hop each way);
 - D  + clearances, ranking and the JSON answer (the service's real response);
 - E  the service's own app (``server.http.app``: middlewares, request ids, metrics, the route).
@@ -42,7 +42,9 @@ def serve(stage: str, port: int) -> None:
 
     from benchmarks.floor_service import answer, http_body, read_body
     from server.config import Settings
-    from server.forecast import ForecastService
+    from server.core import ForecastService
+    from server.core.scoring import score
+    from server.http import codec
     from server.http.wire import dumps, parse_json
 
     service = ForecastService(Settings.from_env())
@@ -56,12 +58,13 @@ def serve(stage: str, port: int) -> None:
         if scope["path"] == "/v1/forecast" and stage > "A":
             received = time.monotonic()
             document = parse_json(body)
-            model = service.request_model(document)
-            request = service.parse(document, received=received, model=model)
+            request = codec.checked_request(service, document, received)
             if stage > "B":
-                execution = await service.executor.run(model, request.feeds(), deadline=request.deadline)
+                execution = await service.executor.run(request.model, request.feeds(), deadline=request.deadline)
                 if stage > "C":
-                    out = dumps(service._finish(request, execution, received).to_document())
+                    future = execution.outputs["human_future"][0]
+                    result = score(request, future, execution.queue_s, execution.compute_s, received)
+                    out = dumps(codec.result_document(result))
         await answer(send, out)
 
     async def main() -> None:

@@ -24,7 +24,7 @@ from server import tls as tls_files
 from server import tracing
 from server.auth import TokenSet
 from server.config import Settings
-from server.forecast import ForecastService
+from server.core import ForecastService
 from server.grpc_api import start_grpc_server
 from server.http import create_app
 from server.logs import setup_logging

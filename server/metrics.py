@@ -13,6 +13,8 @@
 - ``interact_model_reloads_total{model,result}``: model repository loads and unloads (``ok``, ``failed``,
   ``unloaded``), by explicit call or by watching the store.
 - ``interact_model_reload_duration_seconds``: how long a load (read, check, warm up) took.
+- ``interact_model_store_polls_total``: looks at the store by ``model_control=poll`` (a stalled watch
+  stops counting).
 - ``interact_refusal_duration_seconds{protocol}``: from an inference request's arrival to its early
   refusal (overload) being sent: what a refusal costs the server.
 
@@ -124,6 +126,7 @@ class Metrics:
         self.reloads = Counter(
             "interact_model_reloads", "Model repository loads and unloads by result", ["model", "result"], registry=r
         )
+        self.store_polls = Counter("interact_model_store_polls", "Looks at the model store by the poll watch", registry=r)
         self.refusal_duration = Histogram(
             "interact_refusal_duration_seconds",
             "Time from an inference request's arrival to its early refusal (overload) being sent",

@@ -26,8 +26,9 @@ import threading
 import time
 from typing import Any
 
-from server.errors import InvalidInput, ModelNotFound, ServiceError
-from server.forecast import ForecastService, warmup_feeds
+from server.errors import ModelNotFound, ServiceError
+from server.core import ForecastService
+from server.core.warmup import warm_up
 from server.model_store import LoadState, ModelVersion, fingerprint, valid_model_name
 
 log = logging.getLogger("server.reload")
@@ -177,19 +178,8 @@ class ModelReloader:
         return {**row, "result": "loading", "state": entry.state.value}
 
     def _warm_up(self, entry: ModelVersion) -> None:
-        """The start-up warm-up (K=1 and K=max), so the first requests on the new version are fast."""
-        try:
-            for k in sorted({1, self.settings.max_candidates}):
-                feeds = warmup_feeds(entry.card, k)
-                for _ in range(max(1, self.settings.warmup_runs)):
-                    entry.run(feeds)
-        except Exception as error:
-            entry.set_state(LoadState.FAILED, f"warm-up failed: {error}")
-            return
-        try:
-            self.service.kinematics(entry.card, "robot_history")
-        except InvalidInput as error:
-            log.warning("joint and pose inputs unavailable for %s: %s", entry.name, error.reason)
+        """The start-up warm-up, so the first requests on the new version are fast."""
+        warm_up(entry, self.settings.max_candidates, max(1, self.settings.warmup_runs), self.service.robot)
 
     # --- watching the store ----------------------------------------------------------------------
 
@@ -235,6 +225,8 @@ class ModelReloader:
             except Exception:
                 log.exception("model store poll failed")
                 continue
+            finally:
+                self.service.metrics.store_polls.inc()
             changed = [r for r in results if r.get("result") not in ("unchanged", "loading")]
             if changed:
                 log.info("model store poll: %s", ", ".join(f"{r['name']}/{r['version']} {r['result']}" for r in changed))

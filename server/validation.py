@@ -186,11 +186,14 @@ def positive_number(value: Any, field: str, *, maximum: float | None = None) -> 
 def pose(value: Any, field: str, *, bound: float | None) -> tuple[np.ndarray, np.ndarray]:
     """``{"position": [x, y, z], "quaternion": [x, y, z, w]}`` as float64 arrays (quaternion unnormalised)."""
     obj(value, field, allowed=("position", "quaternion"), required=("position", "quaternion"))
-    position = array(
-        value["position"], (3,), f"{field}.position", names=("coordinates",), bound=bound, dtype=np.float64
-    )
+    return pose_arrays(value["position"], value["quaternion"], field, bound=bound)
+
+
+def pose_arrays(position: Any, quaternion: Any, field: str, *, bound: float | None) -> tuple[np.ndarray, np.ndarray]:
+    """A position [3] and a quaternion [4] (xyzw) as float64 arrays; the quaternion must not be zero."""
+    position = array(position, (3,), f"{field}.position", names=("coordinates",), bound=bound, dtype=np.float64)
     quaternion = array(
-        value["quaternion"], (4,), f"{field}.quaternion", names=("components (x, y, z, w)",), dtype=np.float64
+        quaternion, (4,), f"{field}.quaternion", names=("components (x, y, z, w)",), dtype=np.float64
     )
     quaternion = quaternion / overflow_scale(quaternion)
     if np.linalg.norm(quaternion) < 1e-6:

@@ -14,6 +14,7 @@ from __future__ import annotations
 import contextlib
 import json
 import os
+import re
 import socket
 import subprocess
 import sys
@@ -132,6 +133,35 @@ def run_server(
         os.unlink(log_file.name)
 
 
+# --- polling the server's state ---------------------------------------------------------------------
+
+
+def metric(server, name: str, **labels) -> float:
+    """The sum of a metric's samples that carry ``labels``, from ``/metrics`` (0 if absent).
+
+    ``server`` is a ``ServerProcess`` or an HTTP base URL."""
+    text = httpx.get(getattr(server, "url", server) + "/metrics", timeout=5).text
+    total = 0.0
+    for line in text.splitlines():
+        if not line.startswith(name):
+            continue
+        match = re.match(r"^([a-zA-Z_:][\w:]*)(\{[^}]*\})? (\S+)$", line)
+        if not match or match.group(1) != name:
+            continue
+        found = dict(re.findall(r'(\w+)="([^"]*)"', match.group(2) or ""))
+        if all(found.get(k) == v for k, v in labels.items()):
+            total += float(match.group(3))
+    return total
+
+
+def wait_until(predicate, timeout: float = 20.0, what: str = "") -> None:
+    """Poll ``predicate`` until it holds; fail with ``what`` after ``timeout`` seconds."""
+    end = time.monotonic() + timeout
+    while not predicate():
+        assert time.monotonic() < end, what or "the condition never held"
+        time.sleep(0.02)
+
+
 # --- data -------------------------------------------------------------------------------------------
 
 
@@ -163,3 +193,29 @@ def comad_window() -> Window:
                 start=start,
             )
     raise AssertionError("no complete window in the snapshot")
+
+
+def still_document(ids: Sequence[str] = ("a",), **fields) -> dict:
+    """A ``/v1/forecast`` body for a still scene: the person's joints at 0.5 m, the robot at the origin,
+    candidate ``i`` at 0.1 i m (``fields``: more top-level fields)."""
+    return {
+        "human_history": np.full((15, 9, 3), 0.5).tolist(),
+        "robot_history": {"keypoints": np.zeros((15, 2, 3)).tolist()},
+        "candidates": [{"id": cid, "keypoints": np.full((2, 3), 0.1 * i).tolist()} for i, cid in enumerate(ids)],
+        **fields,
+    }
+
+
+def still_grpc_request(ids: Sequence[str] = ("a",)):
+    """``still_document`` as an ``interact.v1`` ``ForecastRequest``."""
+    from server.grpc_api.gen.interact.v1 import forecast_pb2 as pb
+
+    def tensor(a) -> pb.Tensor:
+        a = np.asarray(a, np.float32)
+        return pb.Tensor(shape=a.shape, data=a.ravel().tolist())
+
+    return pb.ForecastRequest(
+        human_history=tensor(np.full((15, 9, 3), 0.5)),
+        robot_history=pb.RobotHistory(keypoints=tensor(np.zeros((15, 2, 3)))),
+        candidates=[pb.Candidate(id=cid, keypoints=tensor(np.full((2, 3), 0.1 * i))) for i, cid in enumerate(ids)],
+    )

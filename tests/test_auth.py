@@ -13,7 +13,6 @@ from pathlib import Path
 
 import grpc
 import httpx
-import numpy as np
 import pytest
 from grpc_health.v1 import health_pb2, health_pb2_grpc
 
@@ -21,7 +20,7 @@ from server.auth import OpenPaths, TokenSet, bearer_token, open_grpc_services
 from server.config import Settings
 from server.grpc_api.gen.interact.v1 import forecast_pb2 as pb
 from server.grpc_api.gen.interact.v1 import forecast_pb2_grpc as pb_grpc
-from tests.conftest import run_server
+from tests.conftest import run_server, still_document, still_grpc_request
 
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO / "clients" / "python"))
@@ -47,26 +46,6 @@ def server(token_file):
         yield srv
 
 
-def body() -> dict:
-    return {
-        "human_history": np.full((15, 9, 3), 0.5).tolist(),
-        "robot_history": {"keypoints": np.zeros((15, 2, 3)).tolist()},
-        "candidates": [{"id": "a", "keypoints": np.zeros((2, 3)).tolist()}],
-    }
-
-
-def grpc_request() -> pb.ForecastRequest:
-    def tensor(a):
-        a = np.asarray(a, np.float32)
-        return pb.Tensor(shape=a.shape, data=a.ravel().tolist())
-
-    return pb.ForecastRequest(
-        human_history=tensor(np.full((15, 9, 3), 0.5)),
-        robot_history=pb.RobotHistory(keypoints=tensor(np.zeros((15, 2, 3)))),
-        candidates=[pb.Candidate(id="a", keypoints=tensor(np.zeros((2, 3))))],
-    )
-
-
 # --- HTTP ---------------------------------------------------------------------------------------------
 
 
@@ -78,7 +57,7 @@ def grpc_request() -> pb.ForecastRequest:
     ids=["missing", "wrong", "basic", "empty", "longer", "prefix"],
 )
 def test_http_refuses_without_a_valid_token_and_says_nothing_more(server, headers):
-    for method, path, kwargs in (("POST", "/v1/forecast", {"json": body()}), ("GET", "/v1/models", {}),
+    for method, path, kwargs in (("POST", "/v1/forecast", {"json": still_document()}), ("GET", "/v1/models", {}),
                                  ("POST", "/v2/repository/index", {}), ("GET", "/openapi.json", {})):
         response = httpx.request(method, server.url + path, headers=headers, timeout=10, **kwargs)
         assert response.status_code == 401, (path, response.text)
@@ -90,7 +69,7 @@ def test_http_refuses_without_a_valid_token_and_says_nothing_more(server, header
 @pytest.mark.parametrize("token", ENV_TOKENS + FILE_TOKENS)
 def test_http_accepts_every_configured_token(server, token):
     headers = {"Authorization": f"Bearer {token}"}
-    response = httpx.post(server.url + "/v1/forecast", json=body(), headers=headers, timeout=10)
+    response = httpx.post(server.url + "/v1/forecast", json=still_document(), headers=headers, timeout=10)
     assert response.status_code == 200, response.text
     lower = {"authorization": f"bearer {token}"}  # the scheme is case-insensitive (RFC 7235)
     assert httpx.get(server.url + "/v1/models", headers=lower, timeout=10).status_code == 200
@@ -127,7 +106,7 @@ def channel(server):
 def test_grpc_refuses_without_a_valid_token(channel, metadata):
     stub = pb_grpc.ForecastServiceStub(channel)
     with pytest.raises(grpc.RpcError) as error:
-        stub.Forecast(grpc_request(), metadata=metadata, timeout=10)
+        stub.Forecast(still_grpc_request(), metadata=metadata, timeout=10)
     assert error.value.code() == grpc.StatusCode.UNAUTHENTICATED
     assert error.value.details() == "unauthenticated"
     with pytest.raises(grpc.RpcError) as error:
@@ -141,7 +120,7 @@ def test_grpc_refuses_without_a_valid_token(channel, metadata):
 def test_grpc_accepts_tokens_and_health_is_open(channel):
     stub = pb_grpc.ForecastServiceStub(channel)
     for token in (ENV_TOKENS[1], FILE_TOKENS[0]):
-        response = stub.Forecast(grpc_request(), metadata=(("authorization", f"Bearer {token}"),), timeout=10)
+        response = stub.Forecast(still_grpc_request(), metadata=(("authorization", f"Bearer {token}"),), timeout=10)
         assert response.forecasts[0].id == "a"
     health = health_pb2_grpc.HealthStub(channel)
     assert health.Check(health_pb2.HealthCheckRequest(), timeout=10).status == health_pb2.HealthCheckResponse.SERVING

@@ -152,8 +152,14 @@ def test_rules_have_the_alerts_an_operator_needs():
 
 
 def test_error_codes_in_rules_are_codes_the_server_uses():
-    forecast = (REPO / "server" / "forecast.py").read_text()
-    codes = set(re.findall(r'return "([a-z_]+)"', forecast)) | set(re.findall(r'code = "([a-z_]+)"', forecast)) | {"ok"}
+    from server import reload  # noqa: F401  (its errors carry codes too)
+    from server.errors import ServiceError
+
+    codes, kinds = {"ok", "cancelled"}, [ServiceError]  # "cancelled": a client that went away (server.core.record)
+    while kinds:
+        kind = kinds.pop()
+        codes.add(kind.code)
+        kinds += kind.__subclasses__()
     used = set()
     for rule in rules():
         for alternatives in re.findall(r'code[!=]~?"([^"]+)"', rule["expr"]):

@@ -100,7 +100,8 @@ def test_integers_past_float_range_directly(arm):
 
 def test_integers_past_float_range_through_the_service_are_refused():
     from server.config import Settings
-    from server.forecast import ForecastService
+    from server.core import ForecastService
+    from server.http.codec import checked_request
 
     service = ForecastService(Settings.from_env({"INTERACT_WARMUP_RUNS": "1"}))
     service.load_models()
@@ -110,9 +111,9 @@ def test_integers_past_float_range_through_the_service_are_refused():
         "candidates": [{"id": "a", "joint_positions": [0.0, -0.785, 0.0, -2.356, 0.0, 1.571, 10**400]}],
     }
     with pytest.raises(InvalidInput) as error:
-        service.parse(document)
+        checked_request(service, document)
     assert error.value.field == "robot_history.joint_positions[0][0]" and "too large" in error.value.reason
     document["robot_history"] = {"keypoints": np.zeros((15, 2, 3)).tolist()}
     with pytest.raises(InvalidInput) as error:
-        service.parse(document)
+        checked_request(service, document)
     assert error.value.field == "candidates[0].joint_positions[6]"

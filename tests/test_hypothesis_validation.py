@@ -21,8 +21,9 @@ from hypothesis.extra import numpy as hnp  # noqa: E402
 
 from server import validation as v  # noqa: E402
 from server.config import Settings  # noqa: E402
+from server.core import ForecastService  # noqa: E402
 from server.errors import InvalidInput, ModelNotFound, NotReady  # noqa: E402
-from server.forecast import ForecastService  # noqa: E402
+from server.http.codec import checked_request  # noqa: E402
 
 BOUND = 100.0
 SCALE = int(os.environ.get("FUZZ_SCALE", "1"))  # FUZZ_SCALE=20 for the campaign size
@@ -172,7 +173,7 @@ def test_parse_refuses_cleanly_whatever_is_changed(service, path, value):
     _set(document, path, value)
     before = (len(service.store.versions()), service.executor.in_flight)
     try:
-        request = service.parse(document)
+        request = checked_request(service, document)
     except (InvalidInput, ModelNotFound, NotReady) as error:
         assert str(error)
     else:
@@ -185,7 +186,7 @@ def test_parse_refuses_cleanly_whatever_is_changed(service, path, value):
 @given(document=json_like | st.dictionaries(st.text(max_size=12), json_like, max_size=6))
 def test_parse_of_anything(service, document):
     try:
-        service.parse(document)
+        checked_request(service, document)
     except (InvalidInput, ModelNotFound, NotReady):
         pass
 

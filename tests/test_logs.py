@@ -18,30 +18,9 @@ from server.grpc_api.gen.interact.v1 import forecast_pb2 as pb
 from server.grpc_api.gen.interact.v1 import forecast_pb2_grpc as pb_grpc
 from server.logs import JsonFormatter, TextFormatter
 from server.request_context import RequestInfo, accept_request_id
-from tests.conftest import REPO, run_server
+from tests.conftest import REPO, run_server, still_document, still_grpc_request
 
 REQUEST_FIELDS = {"ts", "level", "logger", "msg", "request_id", "protocol", "status", "duration_ms"}
-
-
-def body(**extra) -> dict:
-    return {
-        "human_history": np.full((15, 9, 3), 0.5).tolist(),
-        "robot_history": {"keypoints": np.zeros((15, 2, 3)).tolist()},
-        "candidates": [{"id": "a", "keypoints": np.zeros((2, 3)).tolist()}],
-        **extra,
-    }
-
-
-def grpc_request() -> pb.ForecastRequest:
-    def tensor(a):
-        a = np.asarray(a, np.float32)
-        return pb.Tensor(shape=a.shape, data=a.ravel().tolist())
-
-    return pb.ForecastRequest(
-        human_history=tensor(np.full((15, 9, 3), 0.5)),
-        robot_history=pb.RobotHistory(keypoints=tensor(np.zeros((15, 2, 3)))),
-        candidates=[pb.Candidate(id="a", keypoints=tensor(np.zeros((2, 3))))],
-    )
 
 
 @pytest.fixture(scope="module")
@@ -68,7 +47,7 @@ def request_line(server, request_id: str) -> dict:
 
 
 def test_http_request_id_is_echoed_and_logged(server):
-    response = httpx.post(server.url + "/v1/forecast", json=body(), headers={"X-Request-ID": "planner-42.a"}, timeout=10)
+    response = httpx.post(server.url + "/v1/forecast", json=still_document(), headers={"X-Request-ID": "planner-42.a"}, timeout=10)
     assert response.status_code == 200 and response.headers["x-request-id"] == "planner-42.a"
     line = request_line(server, "planner-42.a")
     assert REQUEST_FIELDS <= set(line), line
@@ -84,7 +63,7 @@ def test_unsafe_client_ids_are_replaced(server, sent):
 
 
 def test_refusals_and_errors_carry_ids_too(server):
-    bad = httpx.post(server.url + "/v1/forecast", json=body(deadline_ms=-1), timeout=10)
+    bad = httpx.post(server.url + "/v1/forecast", json=still_document(deadline_ms=-1), timeout=10)
     assert bad.status_code == 422 and bad.headers["x-request-id"]
     line = request_line(server, bad.headers["x-request-id"])
     assert line["status"] == 422 and line["code"] == "invalid_input"
@@ -95,7 +74,7 @@ def test_refusals_and_errors_carry_ids_too(server):
 def test_grpc_request_id_in_metadata_and_log(server):
     with grpc.insecure_channel(f"127.0.0.1:{server.grpc_port}") as channel:
         stub = pb_grpc.ForecastServiceStub(channel)
-        _, call = stub.Forecast.with_call(grpc_request(), metadata=(("x-request-id", "grpc-call-7"),), timeout=10)
+        _, call = stub.Forecast.with_call(still_grpc_request(), metadata=(("x-request-id", "grpc-call-7"),), timeout=10)
         assert dict(call.trailing_metadata())["x-request-id"] == "grpc-call-7"  # unary: with the status
         with pytest.raises(grpc.RpcError) as error:
             stub.Forecast(pb.ForecastRequest(), metadata=(("x-request-id", "grpc-bad-8"),), timeout=10)

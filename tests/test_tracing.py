@@ -13,7 +13,6 @@ from http.server import BaseHTTPRequestHandler, ThreadingHTTPServer
 
 import grpc
 import httpx
-import numpy as np
 import pytest
 
 pytest.importorskip("opentelemetry.sdk")
@@ -21,35 +20,22 @@ from opentelemetry.sdk.trace.export.in_memory_span_exporter import InMemorySpanE
 
 from server import tracing  # noqa: E402
 from server.config import Settings  # noqa: E402
-from server.forecast import ForecastService  # noqa: E402
+from server.core import ForecastService  # noqa: E402
 from server.grpc_api.gen.interact.v1 import forecast_pb2 as pb  # noqa: E402
 from server.grpc_api.gen.interact.v1 import forecast_pb2_grpc as pb_grpc  # noqa: E402
 from server.http import create_app  # noqa: E402
-from tests.conftest import REPO, run_server  # noqa: E402
+from tests.conftest import REPO, run_server, still_document, still_grpc_request  # noqa: E402
 
 TRACE_ID = "4bf92f3577b34da6a3ce929d0e0e4736"
 PARENT_ID = "00f067aa0ba902b7"
 
 
 def body(k: int = 3) -> dict:
-    return {
-        "human_history": np.full((15, 9, 3), 0.5).tolist(),
-        "robot_history": {"keypoints": np.zeros((15, 2, 3)).tolist()},
-        "candidates": [{"id": str(i), "keypoints": np.full((2, 3), 0.1 * i).tolist()} for i in range(k)],
-    }
+    return still_document([str(i) for i in range(k)])
 
 
-def grpc_request(k: int = 2) -> pb.ForecastRequest:
-    def tensor(a):
-        a = np.asarray(a, np.float32)
-        return pb.Tensor(shape=a.shape, data=a.ravel().tolist())
-
-    return pb.ForecastRequest(
-        human_history=tensor(np.full((15, 9, 3), 0.5)),
-        robot_history=pb.RobotHistory(keypoints=tensor(np.zeros((15, 2, 3)))),
-        candidates=[pb.Candidate(id=str(i), keypoints=tensor(np.zeros((2, 3)))) for i in range(k)],
-    )
-
+def grpc_request(k: int = 2):
+    return still_grpc_request([str(i) for i in range(k)])
 
 def test_spans_for_http_and_grpc_in_process():
     exporter = InMemorySpanExporter()
@@ -179,7 +165,7 @@ from opentelemetry.sdk.trace.export import SimpleSpanProcessor
 from opentelemetry.sdk.trace.export.in_memory_span_exporter import InMemorySpanExporter
 from server import tracing
 from server.config import Settings
-from server.forecast import ForecastService
+from server.core import ForecastService
 from server.http import create_app
 
 global_spans = InMemorySpanExporter()

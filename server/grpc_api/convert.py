@@ -1,9 +1,8 @@
-"""Protobuf <-> the plain values `server.forecast` takes and returns.
+"""Protobuf <-> the core's types (``server.core.types``).
 
-Decoding only reshapes: a `Tensor` becomes a numpy array of its declared shape, a oneof becomes the
-key the HTTP document would carry. Every check on the values themselves is left to
-`ForecastService.parse`, so gRPC and HTTP requests are validated by the same code and fail with the
-same field paths.
+Decoding only reshapes: a `Tensor` becomes a numpy array of its declared shape, a oneof names the
+kind of robot input. Every check on the values is left to ``server.core.checks``, so gRPC and HTTP
+requests are validated by the same code and fail with the same field paths.
 
 Tensors cross as bytes, never one Python float at a time: a `Tensor`'s packed `data` field is read
 with `np.frombuffer` from the message's own serialisation, and an output tensor is written as its
@@ -14,10 +13,9 @@ For a [15, 9, 3] tensor that is ~1 us each way, against ~10-15 us through `Repea
 from __future__ import annotations
 
 import math
-from typing import Any
-
 import numpy as np
 
+from server.core.types import CandidateGiven, ForecastQuery, PoseGiven, RobotHistoryGiven
 from server.errors import InvalidInput
 from server.grpc_api.gen.interact.v1 import forecast_pb2 as pb
 
@@ -91,54 +89,51 @@ def array_to_tensor(array: np.ndarray) -> pb.Tensor:
     return pb.Tensor.FromString(tensor_bytes(array))
 
 
-def pose_to_document(pose: pb.Pose) -> dict[str, Any]:
-    return {"position": list(pose.position), "quaternion": list(pose.quaternion)}
+def pose_given(pose: pb.Pose) -> PoseGiven:
+    return PoseGiven(list(pose.position), list(pose.quaternion))
 
 
-def candidate_to_document(candidate: pb.Candidate, field: str) -> dict[str, Any]:
-    document: dict[str, Any] = {"id": candidate.id}
-    kind = candidate.WhichOneof("action")
-    if kind == "ee_pose":
-        document["ee_pose"] = pose_to_document(candidate.ee_pose)
-    elif kind is not None:
-        document[kind] = tensor_to_array(getattr(candidate, kind), f"{field}.{kind}")
-    return document
+def candidates_given(candidates, field: str = "candidates") -> list[CandidateGiven]:
+    out = []
+    for i, candidate in enumerate(candidates):
+        kind = candidate.WhichOneof("action")
+        if kind == "ee_pose":
+            value = pose_given(candidate.ee_pose)
+        else:
+            value = None if kind is None else tensor_to_array(getattr(candidate, kind), f"{field}[{i}].{kind}")
+        out.append(CandidateGiven(candidate.id, kind, value))
+    return out
 
 
-def candidates_to_document(candidates, field: str = "candidates") -> list[dict[str, Any]]:
-    return [candidate_to_document(c, f"{field}[{i}]") for i, c in enumerate(candidates)]
-
-
-def version_to_document(version: int, field: str = "version") -> int | None:
+def version_of(version: int, field: str = "version") -> int | None:
     """0 means the latest version."""
     if version < 0:
         raise InvalidInput(field, f"must be a positive integer, or 0 for the latest, got {version}")
     return version or None
 
 
-def request_to_document(request: pb.ForecastRequest) -> dict[str, Any]:
-    """A `ForecastRequest` as the `/v1/forecast` document; absent fields stay absent."""
-    document: dict[str, Any] = {"candidates": candidates_to_document(request.candidates)}
-    if request.model:
-        document["model"] = request.model
-    version = version_to_document(request.version)
-    if version is not None:
-        document["version"] = version
-    if request.HasField("human_history"):
-        document["human_history"] = tensor_to_array(request.human_history, "human_history")
+def request_to_query(request: pb.ForecastRequest, deadline_ms: float | None = None) -> ForecastQuery:
+    """A `ForecastRequest` as the core's query; absent message fields stay None."""
+    robot = None
     if request.HasField("robot_history"):
         kind = request.robot_history.WhichOneof("kind")
-        document["robot_history"] = (
-            {} if kind is None
-            else {kind: tensor_to_array(getattr(request.robot_history, kind), f"robot_history.{kind}")}
-        )
-    if request.HasField("robot_base_pose"):
-        document["robot_base_pose"] = pose_to_document(request.robot_base_pose)
-    return document
+        values = None if kind is None else tensor_to_array(getattr(request.robot_history, kind), f"robot_history.{kind}")
+        robot = RobotHistoryGiven(kind, values)
+    return ForecastQuery(
+        candidates=candidates_given(request.candidates),
+        model=request.model or None,
+        version=version_of(request.version),
+        human_history=(
+            tensor_to_array(request.human_history, "human_history") if request.HasField("human_history") else None
+        ),
+        robot_history=robot,
+        robot_base_pose=pose_given(request.robot_base_pose) if request.HasField("robot_base_pose") else None,
+        deadline_ms=deadline_ms,
+    )
 
 
 def result_to_response(result) -> pb.ForecastResponse:
-    """A `server.forecast.ForecastResult` as a `ForecastResponse`."""
+    """A `server.core.ForecastResult` as a `ForecastResponse`."""
     future = np.ascontiguousarray(result.human_future, dtype="<f4")
     clearance = result.min_clearance_m.tolist()
     when = result.min_clearance_time_s.tolist()

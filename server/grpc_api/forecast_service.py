@@ -8,15 +8,16 @@ import time
 import grpc
 import orjson
 
-from server.errors import DeadlineExceeded, ModelNotFound, NotReady
-from server.forecast import MAX_DEADLINE_MS, ForecastService
+from server.errors import DeadlineExceeded
+from server.core import ForecastService
+from server.core.checks import MAX_DEADLINE_MS
 from server.grpc_api import convert
 from server.grpc_api.gen.interact.v1 import forecast_pb2 as pb
 from server.grpc_api.gen.interact.v1 import forecast_pb2_grpc as pb_grpc
 from server.grpc_api.metrics import StreamMetrics
 from server.grpc_api.status import abort, handle_errors
 from server.grpc_api.stream import StreamSession
-from server.model_store import LoadState, ModelVersion
+from server.model_store import ModelVersion
 
 
 PROTOCOL = "grpc"
@@ -60,15 +61,12 @@ class ForecastServicer(pb_grpc.ForecastServiceServicer):
     async def Forecast(self, request: pb.ForecastRequest, context: grpc.aio.ServicerContext) -> pb.ForecastResponse:
         received = time.monotonic()
         try:
-            document = convert.request_to_document(request)
-            deadline = deadline_ms(context)
+            query = convert.request_to_query(request, deadline_ms(context))
         except Exception as error:  # counted like any failed request, then answered by its status
             self.service.record_failure(error, PROTOCOL, received)
             await abort(context, error)
-        if deadline is not None:
-            document["deadline_ms"] = deadline
         try:
-            result = await self.service.forecast(document, protocol=PROTOCOL, received=received)
+            result = await self.service.forecast(query, protocol=PROTOCOL, received=received)
         except Exception as error:  # recorded by the service
             await abort(context, error, "Forecast")
         return convert.result_to_response(result)
@@ -118,11 +116,5 @@ class ForecastServicer(pb_grpc.ForecastServiceServicer):
 
     @handle_errors
     async def GetModel(self, request: pb.GetModelRequest, context) -> pb.ModelInfo:
-        version = convert.version_to_document(request.version)
-        name = request.name or self.service.settings.default_model
-        entry = self.service.store.get(name, version, ready_only=False)
-        if entry.state is LoadState.FAILED:
-            raise ModelNotFound(f"model {name!r} version {entry.version} failed to load: {entry.reason}")
-        if entry.card is None:
-            raise NotReady(f"model {name!r} version {entry.version} is {entry.state.value}")
-        return model_info(entry, [e.version for e in self.service.store.versions(name) if e.ready])
+        entry = self.service.resolve(request.name, convert.version_of(request.version), serving=False)
+        return model_info(entry, [e.version for e in self.service.store.versions(entry.name) if e.ready])

@@ -4,36 +4,29 @@ Standard clients (``tritonclient.grpc``, KServe tooling, probes) get health, met
 inference. Tensors arrive as ``raw_input_contents`` (what tritonclient sends by default: flattened
 row-major little-endian bytes, one entry per input) or as typed ``contents``; outputs always go back
 as ``raw_output_contents``. The checks on the tensors are the HTTP infer route's
-(``ForecastService.check_tensors``).
+(``server.core.tensors``).
 """
 
 from __future__ import annotations
 
 import time
-from importlib import metadata
 
 import grpc
 import numpy as np
 
+from server.core import ForecastService
 from server.errors import DeadlineExceeded, InvalidInput, ModelNotFound, NotReady
-from server.forecast import ForecastService
 from server.grpc_api.forecast_service import PROTOCOL
 from server.grpc_api.gen.inference import grpc_predict_v2_pb2 as pb
 from server.grpc_api.gen.inference import grpc_predict_v2_pb2_grpc as pb_grpc
 from server.grpc_api.status import abort, handle_errors
-from server.model_store import DATATYPES
+from server.model_card import DATATYPES
+from server.version import SERVER_NAME, server_version
 
 
-SERVER_NAME = "interact-forecast"
 # The typed `contents` field that carries each datatype.
 CONTENTS_FIELD = {"FP32": "fp32_contents", "FP64": "fp64_contents", "INT32": "int_contents", "INT64": "int64_contents"}
 
-
-def _server_version() -> str:
-    try:
-        return metadata.version(SERVER_NAME)
-    except metadata.PackageNotFoundError:
-        return "0+unknown"
 
 
 def decode_inputs(request: pb.ModelInferRequest) -> dict[str, np.ndarray]:
@@ -100,7 +93,7 @@ class InferenceServicer(pb_grpc.GRPCInferenceServiceServicer):
         return pb.ModelReadyResponse(ready=True)
 
     async def ServerMetadata(self, request, context) -> pb.ServerMetadataResponse:
-        return pb.ServerMetadataResponse(name=SERVER_NAME, version=_server_version(), extensions=[])
+        return pb.ServerMetadataResponse(name=SERVER_NAME, version=server_version(), extensions=[])
 
     @handle_errors
     async def ModelMetadata(self, request: pb.ModelMetadataRequest, context) -> pb.ModelMetadataResponse:

@@ -24,11 +24,12 @@ import numpy as np
 
 from server import validation as v
 from server.errors import InvalidInput, ModelNotFound, NotReady, ServiceError
-from server.forecast import ForecastService
+from server.core import ForecastService
+from server.core.types import CandidateGiven
 from server.grpc_api import convert
 from server.grpc_api.gen.interact.v1 import forecast_pb2 as pb
 from server.grpc_api.metrics import StreamMetrics
-from server.model_store import ModelCard
+from server.model_card import ModelCard
 from server.streaming import (
     DUPLICATE_TIMESTAMP,
     OUT_OF_ORDER,
@@ -45,6 +46,7 @@ log = logging.getLogger("server.grpc.stream")
 Code = pb.StreamStatusCode
 MAX_GAP_LIMIT_S = 10.0
 OUTBOX_LIMIT = 256  # statuses waiting for the client; past it the reader waits (back-pressure)
+CANDIDATES_FIELD = "candidate_set.candidates"
 ROBOT_KINDS = {"robot_keypoints": "keypoints", "robot_joint_positions": "joint_positions"}
 _REJECTIONS = {OUT_OF_ORDER: Code.STREAM_STATUS_OUT_OF_ORDER, DUPLICATE_TIMESTAMP: Code.STREAM_STATUS_DUPLICATE_TIMESTAMP}
 STATUS_LABELS = {value: name.removeprefix("STREAM_STATUS_").lower() for name, value in Code.items()}
@@ -59,15 +61,14 @@ class StreamConfig:
     card: ModelCard
     max_rate_hz: float
     max_gap_s: float
-    robot_base_pose: dict[str, Any] | None  # as in the /v1/forecast document
-    base_pose: Any = None  # the same, checked (``v.pose``); None: the server's default
+    base_pose: Any = None  # checked (``RequestChecks.base_pose``); None: the server's default
 
 
 @dataclass(frozen=True)
 class CandidateSet:
-    """The candidates as a unary request would carry them, and as the model takes them."""
+    """The candidates as sent (to check them again under new settings), and as the model takes them."""
 
-    documents: list[dict[str, Any]]
+    given: list[CandidateGiven]
     ids: list[str]
     keypoints: np.ndarray  # [K, P, 3] float32, world frame
 
@@ -164,17 +165,17 @@ class StreamSession:
             self._observed(index, observation[0])
 
     def _settings(self, settings: pb.StreamSettings) -> StreamConfig:
-        version = convert.version_to_document(settings.version, "settings.version")
+        version = convert.version_of(settings.version, "settings.version")
         for name in ("max_rate_hz", "max_gap_s"):
             value = getattr(settings, name)
             if not math.isfinite(value) or value < 0:
                 raise InvalidInput(f"settings.{name}", f"must be a finite number >= 0, got {value!r}")
         if settings.max_gap_s > MAX_GAP_LIMIT_S:
             raise InvalidInput("settings.max_gap_s", f"must be at most {MAX_GAP_LIMIT_S:g} s, got {settings.max_gap_s!r}")
-        base_pose = checked_pose = None
+        base_pose = None
         if settings.HasField("robot_base_pose"):
-            base_pose = convert.pose_to_document(settings.robot_base_pose)
-            checked_pose = v.pose(base_pose, "settings.robot_base_pose", bound=self.service.settings.max_coordinate_m)
+            given = convert.pose_given(settings.robot_base_pose)
+            base_pose = self.service.checks.base_pose(given, "settings.robot_base_pose")
         model = self.service.resolve(settings.model or None, version)
         return StreamConfig(
             model=settings.model or None,
@@ -182,48 +183,28 @@ class StreamSession:
             card=model.card,
             max_rate_hz=settings.max_rate_hz,
             max_gap_s=settings.max_gap_s or self.default_max_gap_s,
-            robot_base_pose=base_pose,
-            base_pose=checked_pose,
+            base_pose=base_pose,
         )
 
     def _candidate_set(self, candidate_set: pb.CandidateSet, config: StreamConfig) -> CandidateSet:
-        field = "candidate_set.candidates"
-        return self._parse_candidates(convert.candidates_to_document(candidate_set.candidates, field), config)
+        return self._checked(convert.candidates_given(candidate_set.candidates, CANDIDATES_FIELD), config)
 
     def _recheck(self, candidates: CandidateSet, config: StreamConfig) -> CandidateSet:
         """The stream's candidates under new settings (another model, another base pose)."""
         try:
-            return self._parse_candidates(candidates.documents, config)
+            return self._checked(candidates.given, config)
         except InvalidInput as error:
             if not error.field.startswith("candidate_set"):
                 raise
             raise InvalidInput(error.field, f"{error.reason} under these settings; send a candidate set with them") from None
 
-    def _parse_candidates(self, candidates: list[dict[str, Any]], config: StreamConfig) -> CandidateSet:
-        """Candidates checked once, on arrival, by the unary request's own validation.
-
-        It parses the `/v1/forecast` document of these candidates and a still history, so a bad
-        candidate gets the reason a unary request would get; the forecasts then use what it parsed.
-        """
-        card = config.card
-        probe: dict[str, Any] = {
-            "human_history": np.zeros((card.history_frames, len(card.human_joints), 3)),
-            "robot_history": {"keypoints": np.zeros((card.history_frames, len(card.robot_keypoints), 3))},
-            "candidates": candidates,
-        }
-        for name, value in (("model", config.model), ("version", config.version),
-                            ("robot_base_pose", config.robot_base_pose)):
-            if value is not None:
-                probe[name] = value
-        try:
-            parsed = self.service.parse(probe)
-        except InvalidInput as error:
-            if error.field.startswith("candidates"):
-                raise InvalidInput("candidate_set." + error.field, error.reason) from None
-            if error.field.startswith("robot_base_pose"):
-                raise InvalidInput("settings." + error.field, error.reason) from None
-            raise
-        return CandidateSet(candidates, parsed.candidate_ids, parsed.candidates)
+    def _checked(self, given: list[CandidateGiven], config: StreamConfig) -> CandidateSet:
+        """Candidates checked once, on arrival, by the unary request's own checks (same reasons)."""
+        base_pose = self.service.checks.base_pose(None) if config.base_pose is None else config.base_pose
+        ids, keypoints = self.service.checks.candidates(
+            given, config.card, base_pose, field=CANDIDATES_FIELD, base_field="settings.robot_base_pose"
+        )
+        return CandidateSet(given, ids, keypoints)
 
     def _observation(self, observation: pb.Observation, config: StreamConfig):
         """(t, human, robot, robot kind): shapes and values checked like a unary request's."""
@@ -328,7 +309,7 @@ class StreamSession:
     async def _forecast(self, job: _Job, skipped: int) -> pb.StreamResponse:
         config, window, candidates, t = job.config, job.window, job.candidates, job.window.t
         try:
-            result = await self.service.forecast_checked(
+            result = await self.service.forecast_window(
                 config.model, config.version, window.human, window.robot_kind, window.robot,
                 candidates.ids, candidates.keypoints, config.base_pose, protocol="grpc",
             )

@@ -20,7 +20,7 @@ from pydantic.json_schema import models_json_schema
 
 from server.admission import is_inference_path
 from server.auth import OpenPaths, TokenSet
-from server.forecast import ForecastService
+from server.core import ForecastService
 from server.http import errors
 from server.http.middleware import RequestMiddleware
 from server.http.middleware_admission import AdmissionMiddleware

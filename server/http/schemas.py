@@ -1,7 +1,7 @@
 """Typed schemas of the HTTP API, for the OpenAPI document and ``/docs`` only.
 
 The routes do not validate through these models (that would build a Python object per float on the
-hot path); ``server.forecast`` and ``server.validation`` check requests into numpy and say which field
+hot path); ``server.http.codec`` and ``server.core.checks`` check requests into numpy and say which field
 is wrong. Keep these in step with those checks: they are the published contract.
 """
 

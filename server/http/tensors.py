@@ -17,7 +17,8 @@ import numpy as np
 
 from server.errors import InvalidInput, MalformedBody
 from server.http.wire import dumps, parse_json
-from server.model_store import DATATYPES, ModelVersion
+from server.model_card import DATATYPES
+from server.model_store import ModelVersion
 from server.validation import describe, obj
 
 HEADER_LENGTH = "Inference-Header-Content-Length"

@@ -7,6 +7,7 @@ import time
 from fastapi import APIRouter, Request
 from fastapi.responses import Response
 
+from server.http import codec
 from server.http.errors import ERROR_RESPONSES
 from server.http.schemas import EXAMPLE_FORECAST_REQUEST, ForecastResponse
 from server.http.wire import json_response, parse_json, read_body
@@ -18,18 +19,21 @@ async def forecast(request: Request) -> Response:
     """One scene (the person's and the robot's last second) and K candidate robot goals in; K
     forecasts out, in request order, each with its minimum clearance, plus the ids ranked safest first.
 
-    The body is decoded by orjson and validated straight into numpy (no per-value Python models);
-    errors are 4xx with the offending field's path.
+    The body is decoded by orjson into the core's query (no per-value Python models) and checked by
+    the core into numpy; errors are 4xx with the offending field's path.
     """
     received = time.monotonic()
     service = request.app.state.service
+    model = None
     try:
         document = parse_json(await read_body(request, service.settings.max_body_bytes))
+        model = service.resolve(*codec.model_of(document))
+        query = codec.query_of(document)
     except Exception as error:
-        service.record_failure(error, "http", received)
+        service.record_failure(error, "http", received, model)
         raise
-    result = await service.forecast(document, protocol="http", received=received)
-    return json_response(result.to_document())
+    result = await service.forecast(query, protocol="http", received=received, model=model)
+    return json_response(codec.result_document(result))
 
 
 # POST is answered by ``server.http.fast_path`` before the router; this FastAPI route documents the

@@ -8,48 +8,26 @@ answer 200 for true and 400 for false, as the protocol says.
 from __future__ import annotations
 
 import time
-from importlib import metadata
 
 from fastapi import APIRouter, Request
 from fastapi.responses import Response
 
-from server.errors import ModelNotFound, NotReady
 from server.http.errors import ERROR_RESPONSES
 from server.http.schemas import InferResponse, ModelMetadata, ServerMetadata
 from server.http.tensors import HEADER_LENGTH, decode_request, encode_response
 from server.http.wire import json_response, read_body
-from server.model_store import LoadState, ModelVersion
+from server.version import SERVER_NAME, server_version
 
 router = APIRouter(tags=["kserve-v2"])
 
-SERVER_NAME = "interact-forecast"
 EXTENSIONS = ["binary_tensor_data", "model_configuration", "statistics"]
 TRITON_TYPES = {"FP32": "TYPE_FP32", "FP64": "TYPE_FP64", "INT32": "TYPE_INT32", "INT64": "TYPE_INT64"}
 
-
-def _server_version() -> str:
-    try:
-        return metadata.version(SERVER_NAME)
-    except metadata.PackageNotFoundError:
-        return "0.1.0"
 
 
 def _flag(value: bool, name: str = "ready") -> Response:
     """A health answer: the status code is the answer (200 true, 400 false); the body repeats it."""
     return json_response({name: value}, status_code=200 if value else 400)
-
-
-def _described(service, name: str, version: str | None) -> ModelVersion:
-    """The version whose card answers metadata: the one named, else the latest ready, else the latest."""
-    try:
-        return service.store.get(name, version)
-    except ModelNotFound:
-        entry = service.store.get(name, version, ready_only=False)
-    if entry.card is None:
-        if entry.state is LoadState.FAILED:
-            raise ModelNotFound(f"model {name!r} version {entry.version} failed to load: {entry.reason}")
-        raise NotReady(f"model {name!r} version {entry.version} is {entry.state.value}")
-    return entry
 
 
 # --- health and metadata -------------------------------------------------------------------------------
@@ -67,11 +45,11 @@ async def ready(request: Request) -> Response:
 
 @router.get("/v2", summary="Server metadata", response_model=ServerMetadata)
 async def server_metadata() -> Response:
-    return json_response({"name": SERVER_NAME, "version": _server_version(), "extensions": EXTENSIONS})
+    return json_response({"name": SERVER_NAME, "version": server_version(), "extensions": EXTENSIONS})
 
 
 def _model_metadata(service, name: str, version: str | None) -> Response:
-    entry = _described(service, name, version)
+    entry = service.resolve(name, version, serving=False)
     card = entry.card
     versions = [str(e.version) for e in service.store.versions(name) if e.ready]
     return json_response(
@@ -120,7 +98,7 @@ async def model_version_ready(name: str, version: str, request: Request) -> Resp
 
 
 def _model_config(service, name: str, version: str | None) -> Response:
-    entry = _described(service, name, version)
+    entry = service.resolve(name, version, serving=False)
     card = entry.card
 
     def dims(spec):

@@ -1,7 +1,7 @@
 """What a unary gRPC forecast costs on top of the model itself.
 
     python -m server --grpc-port 50051 &            # a running server
-    python -m server.grpc_api.bench --target 127.0.0.1:50051 --candidates 8 --calls 200
+    python benchmarks/grpc_unary.py --target 127.0.0.1:50051 --candidates 8 --calls 200
 
 Sends ``--calls`` sequential `Forecast` calls (after a warm-up), each followed by one run of the same
 graph in this process with ONNX Runtime directly (the server's thread settings), and prints
@@ -11,6 +11,7 @@ percentiles of both and of the server's own timing fields.
 from __future__ import annotations
 
 import argparse
+import sys
 import time
 from pathlib import Path
 
@@ -18,23 +19,12 @@ import grpc
 import numpy as np
 import onnxruntime as ort
 
-from server.config import REPO_ROOT
-from server.grpc_api.gen.interact.v1 import forecast_pb2 as pb
-from server.grpc_api.gen.interact.v1 import forecast_pb2_grpc as pb_grpc
-from server.model_store import session_options
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-
-def scene(k: int, seed: int = 0) -> dict[str, np.ndarray]:
-    rng = np.random.default_rng(seed)
-    human = np.array([1.0, 0.0, 1.2]) + 0.01 * np.cumsum(rng.standard_normal((15, 9, 3)), axis=0)
-    robot = np.array([0.4, 0.0, 1.0]) + 0.01 * np.cumsum(rng.standard_normal((15, 2, 3)), axis=0)
-    goals = robot[-1] + 0.2 * rng.standard_normal((k, 2, 3))
-    return {"human_history": human, "robot_history": robot, "candidates": goals}
-
-
-def tensor(array: np.ndarray) -> pb.Tensor:
-    array = np.asarray(array, dtype=np.float32)
-    return pb.Tensor(shape=array.shape, data=array.ravel().tolist())
+from benchmarks import payloads  # noqa: E402
+from server.config import REPO_ROOT  # noqa: E402
+from server.grpc_api.gen.interact.v1 import forecast_pb2_grpc as pb_grpc  # noqa: E402
+from server.model_store import session_options  # noqa: E402
 
 
 def percentiles(samples_s: list[float]) -> str:
@@ -53,16 +43,11 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--intra-threads", type=int, default=1, help="as the server's ort_intra_threads")
     args = parser.parse_args(argv)
 
-    arrays = scene(args.candidates)
-    request = pb.ForecastRequest(
-        model=args.model,
-        human_history=tensor(arrays["human_history"]),
-        robot_history=pb.RobotHistory(keypoints=tensor(arrays["robot_history"])),
-        candidates=[pb.Candidate(id=f"c{i}", keypoints=tensor(g)) for i, g in enumerate(arrays["candidates"])],
-    )
+    request = payloads.grpc_request(args.candidates)
+    request.model = args.model
     session = ort.InferenceSession(str(args.graph), session_options(args.intra_threads, 1), providers=["CPUExecutionProvider"])
     names = {node.name for node in session.get_inputs()}
-    feeds = {name: value[None].astype(np.float32) for name, value in arrays.items() if name in names}
+    feeds = {name: value for name, value in payloads.feeds(args.candidates).items() if name in names}
     # The two are interleaved call by call, so that load from elsewhere on the machine hits both alike.
     wall, compute, total, raw = [], [], [], []
     with grpc.insecure_channel(args.target) as channel:

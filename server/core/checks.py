@@ -1,0 +1,174 @@
+"""The one validator of forecast requests: given values in, checked float32 arrays out.
+
+Every check raises ``InvalidInput`` with the path of the first offending value, the way a client
+indexes its own request (``candidates[1].joint_positions[3]``); ``field`` arguments let a stream put
+its candidates under ``candidate_set.candidates``. Pure: nothing here changes state.
+"""
+
+from __future__ import annotations
+
+from typing import Callable, Sequence
+
+import numpy as np
+
+from server import validation as v
+from server.config import Settings
+from server.core.robot import RobotKinematics
+from server.core.types import CANDIDATE_KINDS, CandidateGiven, ForecastQuery, ForecastRequest, PoseGiven, RobotHistoryGiven
+from server.errors import InvalidInput
+from server.model_card import ModelCard
+from server.model_store import ModelVersion
+
+N_ARM_JOINTS = 7
+MAX_DEADLINE_MS = 60_000.0
+COORDINATES = "coordinates (x, y, z)"
+
+
+class RequestChecks:
+    """The checks under one server's limits (coordinate bound, candidate count, default base pose)."""
+
+    def __init__(self, settings: Settings, robot: RobotKinematics):
+        self.bound = settings.max_coordinate_m
+        self.max_candidates = settings.max_candidates
+        self.default_deadline_s = settings.default_deadline_s
+        self.robot = robot
+        self.default_base_pose = None
+        if settings.robot_base_pose is not None:
+            pose = np.asarray(settings.robot_base_pose, dtype=np.float64)
+            self.default_base_pose = (pose[:3], pose[3:])
+
+    def request(self, query: ForecastQuery, model: ModelVersion, received: float) -> ForecastRequest:
+        """A whole forecast request, checked against ``model``'s card."""
+        for name in ("human_history", "robot_history", "candidates"):
+            if getattr(query, name) is None:
+                raise InvalidInput(name, "is required")
+        card = model.card
+        if query.deadline_ms is None:
+            deadline_s = self.default_deadline_s
+        else:
+            deadline_s = v.positive_number(query.deadline_ms, "deadline_ms", maximum=MAX_DEADLINE_MS) / 1000.0
+        human = v.array(
+            query.human_history,
+            (card.history_frames, len(card.human_joints), 3),
+            "human_history",
+            names=("frames", "joints", COORDINATES),
+            bound=self.bound,
+        )
+        base_pose = self.base_pose(query.robot_base_pose)
+        robot = self.robot_history(query.robot_history, card, base_pose)
+        ids, goals = self.candidates(query.candidates, card, base_pose)
+        return ForecastRequest(
+            model=model,
+            human_history=human,
+            robot_history=robot,
+            candidates=goals,
+            candidate_ids=ids,
+            deadline=None if deadline_s is None else received + deadline_s,
+        )
+
+    def base_pose(self, given: PoseGiven | None, field: str = "robot_base_pose"):
+        """(position, quaternion) float64, or the server's default when none is given."""
+        if given is None:
+            return self.default_base_pose
+        return v.pose_arrays(given.position, given.quaternion, field, bound=self.bound)
+
+    def robot_history(self, given: RobotHistoryGiven, card: ModelCard, base_pose) -> np.ndarray:
+        """[T, P, 3] keypoints from keypoints or joint positions."""
+        if given.kind is None:
+            raise InvalidInput("robot_history", "give exactly one of keypoints, joint_positions (got none)")
+        field = f"robot_history.{given.kind}"
+        if given.kind == "keypoints":
+            return v.array(
+                given.values,
+                (card.history_frames, len(card.robot_keypoints), 3),
+                field,
+                names=("frames", "keypoints", COORDINATES),
+                bound=self.bound,
+            )
+        q = v.array(
+            given.values,
+            (card.history_frames, N_ARM_JOINTS),
+            field,
+            names=("frames", "joint positions (rad)"),
+            dtype=np.float64,
+        )
+        return self.robot.from_joints(q, card, base_pose, field)
+
+    def candidates(
+        self,
+        given: Sequence[CandidateGiven],
+        card: ModelCard,
+        base_pose,
+        field: str = "candidates",
+        base_field: str = "robot_base_pose",
+    ) -> tuple[list[str], np.ndarray]:
+        """Candidate ids and their keypoints [K, P, 3] float32; each kind is checked in one batch."""
+        if not given:
+            raise InvalidInput(field, "must hold at least one candidate")
+        if len(given) > self.max_candidates:
+            raise InvalidInput(
+                field, f"holds {len(given)} candidates; this server takes at most {self.max_candidates}"
+            )
+        ids: list[str] = []
+        seen: dict[str, int] = {}
+        groups: dict[str, list[int]] = {kind: [] for kind in CANDIDATE_KINDS}
+        for i, candidate in enumerate(given):
+            cid = v.identifier(candidate.id, f"{field}[{i}].id")
+            if cid in seen:
+                raise InvalidInput(f"{field}[{i}].id", f"duplicate id {cid!r} (also candidates[{seen[cid]}].id)")
+            seen[cid] = i
+            ids.append(cid)
+            if candidate.kind is None:
+                raise InvalidInput(f"{field}[{i}]", f"give exactly one of {', '.join(CANDIDATE_KINDS)} (got none)")
+            groups[candidate.kind].append(i)
+
+        keypoints = len(card.robot_keypoints)
+        out = np.empty((len(given), keypoints, 3), dtype=np.float32)
+        if rows := groups["keypoints"]:
+            out[rows] = _all_or_first_error(
+                lambda: v.array([given[i].value for i in rows], (len(rows), keypoints, 3), "", bound=self.bound),
+                rows,
+                lambda i: v.array(
+                    given[i].value, (keypoints, 3), f"{field}[{i}].keypoints",
+                    names=("keypoints", COORDINATES), bound=self.bound,
+                ),
+            )
+        if rows := groups["joint_positions"]:
+            self.robot.for_card(card, f"{field}[{rows[0]}].joint_positions")
+
+            def one(i: int) -> np.ndarray:
+                where = f"{field}[{i}].joint_positions"
+                q = v.array(given[i].value, (N_ARM_JOINTS,), where, names=("joint positions (rad)",), dtype=np.float64)
+                return self.robot.from_joints(q, card, base_pose, where, base_field)[0]
+
+            def batch() -> np.ndarray:
+                q = v.array([given[i].value for i in rows], (len(rows), N_ARM_JOINTS), "", dtype=np.float64)
+                return self.robot.bounded(self.robot.for_card(card, "").keypoints_from_joints(q, base_pose), "")
+
+            out[rows] = _all_or_first_error(batch, rows, one)
+        if rows := groups["ee_pose"]:
+            self.robot.for_card(card, f"{field}[{rows[0]}].ee_pose")
+            poses = [self._pose_of(given[i], f"{field}[{i}].ee_pose") for i in rows]
+            points = self.robot.from_poses(
+                np.stack([p for p, _ in poses]), np.stack([q for _, q in poses]), card, base_pose,
+                f"{field}.ee_pose", base_field,
+            )
+            for row, i in enumerate(rows):
+                out[i] = self.robot.bounded(points[row], f"{field}[{i}].ee_pose")
+        return ids, out
+
+    def _pose_of(self, candidate: CandidateGiven, field: str):
+        pose = candidate.value
+        if not isinstance(pose, PoseGiven):
+            raise InvalidInput(field, f"must be an object, got {v.describe(pose)}")
+        return v.pose_arrays(pose.position, pose.quaternion, field, bound=self.bound)
+
+
+def _all_or_first_error(batch: Callable[[], np.ndarray], rows: Sequence[int], one: Callable[[int], np.ndarray]):
+    """Check a group of candidates in one vectorised call; on failure, find the first bad one by itself."""
+    try:
+        return batch()
+    except InvalidInput:
+        for i in rows:
+            one(i)
+        raise

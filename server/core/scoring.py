@@ -1,0 +1,64 @@
+"""Scoring: how close each candidate brings the robot to the forecast person, and the ranking."""
+
+from __future__ import annotations
+
+import time
+from typing import Sequence
+
+import numpy as np
+
+from server.core.types import ForecastRequest, ForecastResult, Timing
+
+
+def clearance(
+    human_future: np.ndarray, robot_last: np.ndarray, candidates: np.ndarray, rate_hz: float
+) -> tuple[np.ndarray, np.ndarray]:
+    """Smallest human-robot distance per candidate over the horizon, and when it happens.
+
+    The robot moves linearly from its last observed keypoints ``robot_last`` [P, 3] to each candidate's
+    keypoints [K, P, 3], reaching them at the last forecast frame; frame h (1-based) is h / rate_hz
+    seconds from now. Distances are between every forecast joint and every robot keypoint.
+    Returns (metres [K], seconds [K]).
+    """
+    k, horizon, joints = human_future.shape[:3]
+    # Coordinate-major float32: each step is one pass over a contiguous [K*H, J] array, about twice as
+    # fast as broadcasting over a trailing axis of 3 (float32 is exact to ~1e-7 m at these distances).
+    human = np.ascontiguousarray(np.moveaxis(human_future.astype(np.float32, copy=False), -1, 0))
+    human = human.reshape(3, k * horizon, joints)  # [3, K*H, J]
+    start = robot_last.astype(np.float32)  # [P, 3]
+    step = candidates.astype(np.float32) - start  # [K, P, 3]
+    fraction = np.arange(1, horizon + 1, dtype=np.float32) / horizon  # [H]
+    squared = None
+    for p in range(start.shape[0]):
+        robot = start[p][:, None, None] + step[:, p, :].T[:, :, None] * fraction  # [3, K, H]
+        gaps = human - robot.reshape(3, k * horizon, 1)
+        gaps *= gaps
+        nearest = gaps.sum(axis=0).min(axis=1)  # [K*H]: the closest joint to keypoint p
+        squared = nearest if squared is None else np.minimum(squared, nearest)
+    squared = squared.reshape(k, horizon)
+    frame = squared.argmin(axis=1)
+    return np.sqrt(squared[np.arange(k), frame].astype(np.float64)), (frame + 1) / float(rate_hz)
+
+
+def ranking(ids: Sequence[str], clearance_m: np.ndarray) -> list[str]:
+    """Ids by clearance, largest first; ties keep request order."""
+    order = np.argsort(-clearance_m, kind="stable")
+    return [ids[i] for i in order]
+
+
+def score(request: ForecastRequest, future: np.ndarray, queue_s: float, compute_s: float, received: float) -> ForecastResult:
+    """The result of one request from the model's forecasts ``future`` [K, H, J, 3]."""
+    card = request.model.card
+    distance, when = clearance(future, request.robot_history[-1], request.candidates, card.rate_hz)
+    return ForecastResult(
+        model=request.model.name,
+        version=request.model.version,
+        rate_hz=card.rate_hz,
+        joints=card.human_joints,
+        candidate_ids=request.candidate_ids,
+        human_future=np.ascontiguousarray(future),
+        min_clearance_m=distance,
+        min_clearance_time_s=when,
+        ranking=ranking(request.candidate_ids, distance),
+        timing=Timing(queue_s * 1e3, compute_s * 1e3, (time.monotonic() - received) * 1e3),
+    )

@@ -1,0 +1,111 @@
+"""The core's values: what an adapter decodes a request into, and what the core answers.
+
+Adapters fill the *given* types (``ForecastQuery`` and its parts) from their wire format without
+checking values; ``server.core.checks`` turns them into the checked ``ForecastRequest`` (float32
+arrays in the model card's layout) or raises ``InvalidInput`` naming the field by its request path.
+Array-like fields may hold numpy arrays or nested lists.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from server.model_store import ModelVersion
+
+ROBOT_HISTORY_KINDS = ("keypoints", "joint_positions")
+CANDIDATE_KINDS = ("keypoints", "joint_positions", "ee_pose")
+
+
+@dataclass(frozen=True)
+class PoseGiven:
+    """A pose as sent: position [3] and quaternion [4] (xyzw), not yet checked."""
+
+    position: Any
+    quaternion: Any
+
+
+@dataclass(frozen=True)
+class RobotHistoryGiven:
+    """The robot's last second as sent: ``kind`` is one of ``ROBOT_HISTORY_KINDS`` (None: none given)."""
+
+    kind: str | None
+    values: Any
+
+
+@dataclass(frozen=True)
+class CandidateGiven:
+    """One candidate robot action as sent; ``value`` is an array, or a ``PoseGiven`` for ``ee_pose``."""
+
+    id: Any
+    kind: str | None
+    value: Any
+
+
+@dataclass
+class ForecastQuery:
+    """A forecast request as an adapter decoded it (None: the field was not given)."""
+
+    human_history: Any
+    robot_history: RobotHistoryGiven | None
+    candidates: list[CandidateGiven] | None
+    model: str | None = None
+    version: int | str | None = None
+    robot_base_pose: PoseGiven | None = None
+    deadline_ms: Any = None  # None: the server's default
+
+
+BasePose = tuple  # (position [3], quaternion [4]) float64, checked; None: the world origin
+
+
+@dataclass(frozen=True)
+class CandidateSet:
+    """Checked candidates: ids in request order and where each puts the robot's keypoints."""
+
+    ids: list[str]
+    keypoints: np.ndarray  # [K, P, 3] float32, world frame
+
+
+@dataclass
+class ForecastRequest:
+    """A checked forecast request: world-frame float32 arrays in the model card's layout."""
+
+    model: ModelVersion
+    human_history: np.ndarray  # [T, J, 3]
+    robot_history: np.ndarray  # [T, P, 3] keypoints
+    candidates: np.ndarray  # [K, P, 3] keypoints at t + horizon
+    candidate_ids: list[str]
+    deadline: float | None  # time.monotonic() seconds
+
+    def feeds(self) -> dict[str, np.ndarray]:
+        """The graph's inputs, batch of one."""
+        return {
+            "human_history": self.human_history[None],
+            "robot_history": self.robot_history[None],
+            "candidates": self.candidates[None],
+        }
+
+
+@dataclass
+class Timing:
+    queue_ms: float
+    compute_ms: float
+    total_ms: float
+
+
+@dataclass
+class ForecastResult:
+    """Forecasts per candidate, in request order, with their clearances and the ranking."""
+
+    model: str
+    version: int
+    rate_hz: float
+    joints: list[str]
+    candidate_ids: list[str]
+    human_future: np.ndarray  # [K, H, J, 3] float32
+    min_clearance_m: np.ndarray  # [K]
+    min_clearance_time_s: np.ndarray  # [K]
+    ranking: list[str]  # candidate ids, safest (largest clearance) first
+    timing: Timing = field(default_factory=lambda: Timing(0.0, 0.0, 0.0))

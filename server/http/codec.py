@@ -1,0 +1,117 @@
+"""``/v1/forecast`` JSON <-> the core's types.
+
+Decoding checks the document's structure (objects, their keys, which kind of robot input each part
+gives) and hands the values on unchecked; ``server.core.checks`` checks the values, with the same
+field paths for every protocol. Encoding keeps arrays as numpy (``wire.dumps`` writes them).
+"""
+
+from __future__ import annotations
+
+import time
+from typing import Any, Mapping
+
+from server import validation as v
+from server.core.types import (
+    CANDIDATE_KINDS,
+    ROBOT_HISTORY_KINDS,
+    CandidateGiven,
+    ForecastQuery,
+    ForecastRequest,
+    ForecastResult,
+    PoseGiven,
+    RobotHistoryGiven,
+    Timing,
+)
+from server.errors import InvalidInput
+
+REQUEST_FIELDS = ("model", "version", "human_history", "robot_history", "robot_base_pose", "candidates", "deadline_ms")
+POSE_FIELDS = ("position", "quaternion")
+
+
+def model_of(document: Any) -> tuple[str | None, int | str | None]:
+    """The model name and version a request document names (None: the defaults)."""
+    if not isinstance(document, Mapping):
+        raise InvalidInput("body", f"must be a JSON object, got {v.describe(document)}")
+    name, version = document.get("model"), document.get("version")
+    if name is not None and not isinstance(name, str):
+        raise InvalidInput("model", f"must be a model name (a string), got {v.describe(name)}")
+    if version is not None and not (
+        (isinstance(version, int) and not isinstance(version, bool) and version >= 1)
+        or (isinstance(version, str) and (version.isdigit() or version == "latest"))
+    ):
+        raise InvalidInput("version", f'must be a positive integer or "latest", got {version!r}')
+    return name, version
+
+
+def query_of(document: Any) -> ForecastQuery:
+    """A request document as the core's query; InvalidInput for a wrong structure."""
+    name, version = model_of(document)
+    v.obj(document, "", allowed=REQUEST_FIELDS, required=("human_history", "robot_history", "candidates"))
+    robot = document["robot_history"]
+    v.obj(robot, "robot_history", allowed=ROBOT_HISTORY_KINDS)
+    kind = v.one_of(robot, "robot_history", ROBOT_HISTORY_KINDS)
+    base_pose = document.get("robot_base_pose")
+    return ForecastQuery(
+        human_history=document["human_history"],
+        robot_history=RobotHistoryGiven(kind, robot[kind]),
+        candidates=_candidates(document["candidates"]),
+        model=name,
+        version=version,
+        robot_base_pose=None if base_pose is None else pose_of(base_pose, "robot_base_pose"),
+        deadline_ms=document.get("deadline_ms"),
+    )
+
+
+def checked_request(service, document: Any, received: float | None = None) -> ForecastRequest:
+    """A request document resolved and checked as ``POST /v1/forecast`` does it, without running it."""
+    model = service.resolve(*model_of(document))
+    query = query_of(document)
+    return service.checks.request(query, model, time.monotonic() if received is None else received)
+
+
+def pose_of(value: Any, field: str) -> PoseGiven:
+    v.obj(value, field, allowed=POSE_FIELDS, required=POSE_FIELDS)
+    return PoseGiven(value["position"], value["quaternion"])
+
+
+def _candidates(value: Any) -> list[CandidateGiven]:
+    if not isinstance(value, (list, tuple)):
+        raise InvalidInput("candidates", f"must be a list of candidate objects, got {v.describe(value)}")
+    out = []
+    for i, candidate in enumerate(value):
+        if type(candidate) is dict and len(candidate) == 2 and candidate.get("keypoints") is not None and "id" in candidate:
+            out.append(CandidateGiven(candidate["id"], "keypoints", candidate["keypoints"]))  # the usual shape
+            continue
+        field = f"candidates[{i}]"
+        v.obj(candidate, field, allowed=("id", *CANDIDATE_KINDS), required=("id",))
+        kind = v.one_of(candidate, field, CANDIDATE_KINDS)
+        given = candidate[kind]
+        out.append(CandidateGiven(candidate["id"], kind, pose_of(given, f"{field}.ee_pose") if kind == "ee_pose" else given))
+    return out
+
+
+def timing_document(timing: Timing) -> dict[str, float]:
+    return {"queue": round(timing.queue_ms, 3), "compute": round(timing.compute_ms, 3), "total": round(timing.total_ms, 3)}
+
+
+def result_document(result: ForecastResult) -> dict[str, Any]:
+    """The ``/v1/forecast`` response; arrays stay numpy."""
+    clearance = result.min_clearance_m.tolist()
+    when = result.min_clearance_time_s.tolist()
+    return {
+        "model": result.model,
+        "version": result.version,
+        "rate_hz": result.rate_hz,
+        "joints": result.joints,
+        "forecasts": [
+            {
+                "id": cid,
+                "human_future": result.human_future[k],
+                "min_clearance_m": clearance[k],
+                "min_clearance_time_s": when[k],
+            }
+            for k, cid in enumerate(result.candidate_ids)
+        ],
+        "ranking": result.ranking,
+        "timing_ms": timing_document(result.timing),
+    }
