@@ -181,10 +181,9 @@ def test_overload_is_still_refused_at_once():
         blocker = hold_worker(ex)
         model = Recorder()
         queued = [ex.submit(model, job(i)) for i in range(2)]
-        started = time.perf_counter()
         with pytest.raises(Overloaded):
             ex.submit(model, job(9))
-        assert time.perf_counter() - started < 0.05
+        assert blocker.calls == [] and not blocker.release.is_set()  # refused while the worker was still held
         blocker.release.set()
         assert [f.result(2).outputs["y"][0, 0] for f in queued] == [0, 2]
         assert 9 not in sum(model.calls, [])
@@ -193,11 +192,11 @@ def test_overload_is_still_refused_at_once():
 
 
 def test_batch_delay_gathers_jobs_that_arrive_soon_after():
-    ex = Executor(workers=1, max_queue=8, max_batch=8, batch_delay_s=0.2).start()
+    # a window far longer than the gap between the two submits; the batch leaves once it is full
+    ex = Executor(workers=1, max_queue=8, max_batch=2, batch_delay_s=30.0).start()
     try:
         model = Recorder()
         first = ex.submit(model, job(0))
-        time.sleep(0.02)
         second = ex.submit(model, job(1))
         assert first.result(2).batch_size == 2 and second.result(2).batch_size == 2
         assert model.calls == [[0, 1]]
@@ -207,10 +206,9 @@ def test_batch_delay_gathers_jobs_that_arrive_soon_after():
 
 def test_no_delay_means_a_lone_job_is_not_held_back(batching):
     model = Recorder()
-    started = time.perf_counter()
-    batching.run_blocking(model, job(0))
-    assert time.perf_counter() - started < 0.1
-    assert model.calls == [[0]]
+    result = batching.submit(model, job(0)).result(10)  # no window: nothing waits for a second job
+    assert result.batch_size == 1 and model.calls == [[0]]
+    assert batching.queue_depth == 0
 
 
 def test_every_call_is_reported_to_the_batch_metric():

@@ -202,6 +202,6 @@ def test_retries_stop_at_the_deadline(comad_window):
             started = time.monotonic()
             with pytest.raises((DeadlineExceeded, Unavailable)):
                 client.forecast(w.human_history, w.robot_history, {"goal": w.robot_goal}, deadline_s=0.35)
-            elapsed = time.monotonic() - started
-    assert elapsed < 0.6 and 2 <= len(fake.requests) <= 5
+    assert 2 <= len(fake.requests) <= 5
+    assert all(r["time"] - started <= 0.35 for r in fake.requests)  # no attempt is sent past the deadline
     assert all(0 < r["body"]["deadline_ms"] <= 350 for r in fake.requests)

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import asyncio
-import re
 
 import grpc
 import httpx
@@ -16,7 +15,7 @@ from grpc_reflection.v1alpha.proto_reflection_descriptor_database import (
 
 from server.grpc_api.gen.interact.v1 import forecast_pb2 as pb
 from server.grpc_api.gen.interact.v1 import forecast_pb2_grpc as pb_grpc
-from tests.conftest import run_server
+from tests.conftest import metric, run_server
 
 WORKERS, MAX_QUEUE = 1, 2
 
@@ -67,22 +66,6 @@ def http_document(human, robot, goals) -> dict:
         "robot_history": {"keypoints": robot.tolist()},
         "candidates": [{"id": f"c{i}", "keypoints": g.tolist()} for i, g in enumerate(goals)],
     }
-
-
-def metric(server, name: str, **labels) -> float:
-    """One sample of the server's Prometheus exposition (0 if absent)."""
-    text = httpx.get(server.url + "/metrics", timeout=5).text
-    total = 0.0
-    for line in text.splitlines():
-        if not line.startswith(name):
-            continue
-        match = re.match(r"^([a-zA-Z_:][\w:]*)(\{[^}]*\})? (\S+)$", line)
-        if not match or match.group(1) != name:
-            continue
-        found = dict(re.findall(r'(\w+)="([^"]*)"', match.group(2) or ""))
-        if all(found.get(k) == v for k, v in labels.items()):
-            total += float(match.group(3))
-    return total
 
 
 def test_unary_forecast_equals_http(server, stub, comad_window):

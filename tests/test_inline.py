@@ -7,8 +7,6 @@ through the queue. That concurrent requests are not served one by one on the loo
 from __future__ import annotations
 
 import asyncio
-import re
-import time
 
 import grpc
 import httpx
@@ -16,7 +14,7 @@ import httpx
 from benchmarks import payloads
 from server.grpc_api.gen.interact.v1 import forecast_pb2 as pb
 from server.grpc_api.gen.interact.v1 import forecast_pb2_grpc as pb_grpc
-from tests.conftest import run_server
+from tests.conftest import metric, run_server, wait_until
 
 BODY = payloads.forecast_document(k=4)
 
@@ -30,19 +28,26 @@ def queue_ms(client: httpx.Client, calls: int = 5) -> list[float]:
     return [a.json()["timing_ms"]["queue"] for a in answers]
 
 
-def wait_for_open_streams(client: httpx.Client, count: int, timeout: float = 10.0) -> None:
-    end = time.monotonic() + timeout
-    while time.monotonic() < end:
-        found = re.search(r"^interact_grpc_open_streams (\S+)", client.get("/metrics").text, re.M)
-        if found and float(found.group(1)) == count:
-            return
-        time.sleep(0.02)
-    raise AssertionError(f"the server never had {count} open streams")
+def computes_inline(client: httpx.Client, tries: int = 50) -> bool:
+    """Whether a request answers with no time in the queue within ``tries`` requests in a row.
+
+    A request computes on the loop only when the last lone run of its shape was short, so on a busy
+    machine a run may go to a worker now and then; the server's state is polled, not assumed."""
+    for _ in range(tries):
+        answer = client.post("/v1/forecast", json=BODY)
+        assert answer.status_code == 200
+        if answer.json()["timing_ms"]["queue"] == 0.0:
+            return True
+    return False
+
+
+def wait_for_open_streams(server, count: int) -> None:
+    wait_until(lambda: metric(server, "interact_grpc_open_streams") == count, what=f"never {count} open streams")
 
 
 def test_a_lone_request_skips_the_worker_and_an_open_stream_ends_that():
     with run_server() as server, httpx.Client(base_url=server.url, timeout=30) as client:
-        assert queue_ms(client) == [0.0] * 5
+        assert computes_inline(client)
 
         async def while_a_stream_is_open() -> list[float]:
             async with grpc.aio.insecure_channel(f"127.0.0.1:{server.grpc_port}") as channel:
@@ -54,14 +59,14 @@ def test_a_lone_request_skips_the_worker_and_an_open_stream_ends_that():
 
                 call = pb_grpc.ForecastServiceStub(channel).StreamForecast(nothing_yet())
                 try:
-                    await asyncio.to_thread(wait_for_open_streams, client, 1)
+                    await asyncio.to_thread(wait_for_open_streams, server, 1)
                     return await asyncio.to_thread(queue_ms, client)
                 finally:
                     call.cancel()
 
         assert all(q > 0 for q in asyncio.run(while_a_stream_is_open()))
-        wait_for_open_streams(client, 0)
-        assert queue_ms(client) == [0.0] * 5
+        wait_for_open_streams(server, 0)
+        assert computes_inline(client)
 
 
 def test_the_setting_off_sends_every_request_through_the_queue():

@@ -18,7 +18,7 @@ from benchmarks.payloads import forecast_body, forecast_document, http_request
 from benchmarks.reliability_harness import proc_stats
 from server.grpc_api.gen.interact.v1 import forecast_pb2 as pb
 from server.grpc_api.gen.interact.v1 import forecast_pb2_grpc as pb_grpc
-from tests.conftest import run_server
+from tests.conftest import metric, run_server, wait_until
 
 ENV = {
     "INTERACT_MAX_BODY_BYTES": str(256 * 1024),
@@ -82,7 +82,7 @@ def test_stream_count(server):
             release.wait(10)
 
         open_streams = [stub.StreamForecast(endless(), timeout=10) for _ in range(2)]
-        time.sleep(0.5)
+        wait_until(lambda: metric(server, "interact_grpc_open_streams") == 2, what="the two streams never opened")
         with pytest.raises(grpc.RpcError) as error:
             list(stub.StreamForecast(iter([pb.StreamRequest()]), timeout=10))
         assert error.value.code() == grpc.StatusCode.RESOURCE_EXHAUSTED

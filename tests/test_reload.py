@@ -4,14 +4,13 @@ is watched when ``model_control=poll``, and the admin calls are token-protected 
 from __future__ import annotations
 
 import shutil
-import time
 
 import httpx
 
 from benchmarks import reload_under_load
 from benchmarks.payloads import forecast_document
 from benchmarks.reliability_harness import add_version, copy_store, tamper_graph
-from tests.conftest import run_server
+from tests.conftest import metric, run_server, wait_until
 
 
 def test_versions_go_live_and_leave_under_load_without_a_failed_request():
@@ -32,11 +31,11 @@ def _version(url: str) -> int:
     return response.json()["version"]
 
 
-def _until(predicate, timeout: float = 20.0, what: str = "") -> None:
-    end = time.monotonic() + timeout
-    while not predicate():
-        assert time.monotonic() < end, what
-        time.sleep(0.05)
+def _polls_go_by(url: str, count: int) -> None:
+    """Wait until the watch has looked at the store ``count`` more times (the first may have begun earlier)."""
+    start = metric(url, "interact_model_store_polls_total")
+    wait_until(lambda: metric(url, "interact_model_store_polls_total") >= start + count,
+               what=f"the store was not polled {count} more times")
 
 
 def test_poll_mode_watches_the_store(tmp_path):
@@ -46,21 +45,21 @@ def test_poll_mode_watches_the_store(tmp_path):
         url = server.url
         assert _version(url) == 1
         add_version(store, "interact", 1, 2)
-        _until(lambda: _version(url) == 2, what="version 2 never went live")
+        wait_until(lambda: _version(url) == 2, what="version 2 never went live")
         tamper_graph(store / "interact" / "2")  # broken files under a serving version: it keeps serving
-        _until(lambda: "reload refused" in server.logs() or "new files refused" in server.logs(), what=server.logs())
+        wait_until(lambda: "reload refused" in server.logs() or "new files refused" in server.logs(), what=server.logs())
         assert _version(url) == 2
-        time.sleep(0.6)
+        _polls_go_by(url, 2)
         assert server.logs().count("new files refused") == 1  # the same bad files are not retried every poll
         shutil.rmtree(store / "interact" / "2")
-        _until(lambda: _version(url) == 1, what="version 2 was not unloaded")
+        wait_until(lambda: _version(url) == 1, what="version 2 was not unloaded")
         moved = tmp_path / "elsewhere"
         store.rename(moved)  # the whole store vanishes (a mount that blinked): nothing is unloaded
-        time.sleep(0.6)
+        _polls_go_by(url, 2)
         assert _version(url) == 1 and "missing or empty; keeping every loaded model" in server.logs()
         moved.rename(store)
         shutil.rmtree(store / "interact-marginal")
-        _until(lambda: httpx.post(url + "/v1/forecast", json=forecast_document(2, model="interact-marginal"),
+        wait_until(lambda: httpx.post(url + "/v1/forecast", json=forecast_document(2, model="interact-marginal"),
                                   timeout=10).status_code == 404, what="a removed model stayed")
         assert _version(url) == 1
 
