@@ -26,6 +26,7 @@ COPY deploy/docker/install.sh /usr/local/bin/interact-install
 COPY pyproject.toml README.md ./
 COPY server ./server
 COPY interact ./interact
+COPY clients/python/forecast_proto ./clients/python/forecast_proto
 # Dependencies come from pyproject.toml alone: `pip install .`, no extras.
 RUN sh /usr/local/bin/interact-install /opt/venv /src
 

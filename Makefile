@@ -52,7 +52,7 @@ accuracy: $(VENV)/.all
 	$(PY) -m interact.cli accuracy --out benchmarks/results
 
 proto: $(VENV)/.all
-	$(PY) -m server.grpc_api.generate
+	$(PY) clients/python/scripts/generate_proto.py
 
 clean:
 	rm -rf $(VENV) build *.egg-info .pytest_cache

@@ -118,7 +118,7 @@ def fixed_point_json(array: np.ndarray) -> bytes:
 
 
 def grpc_response_lists(result):
-    from server.grpc_api.gen.interact.v1 import forecast_pb2 as pb
+    from forecast_proto.interact.v1 import forecast_pb2 as pb
 
     future = np.asarray(result.human_future, dtype=np.float32)
     return pb.ForecastResponse(

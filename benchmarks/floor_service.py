@@ -29,8 +29,8 @@ REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
 from server.grpc_api import convert  # noqa: E402  (used once at start, to build the answer)
-from server.grpc_api.gen.interact.v1 import forecast_pb2 as pb  # noqa: E402
-from server.grpc_api.gen.interact.v1 import forecast_pb2_grpc as pb_grpc  # noqa: E402
+from forecast_proto.interact.v1 import forecast_pb2 as pb  # noqa: E402
+from forecast_proto.interact.v1 import forecast_pb2_grpc as pb_grpc  # noqa: E402
 
 K, HORIZON, JOINTS = 8, 15, 9
 

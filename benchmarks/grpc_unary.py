@@ -23,7 +23,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from benchmarks import payloads  # noqa: E402
 from server.config import REPO_ROOT  # noqa: E402
-from server.grpc_api.gen.interact.v1 import forecast_pb2_grpc as pb_grpc  # noqa: E402
+from forecast_proto.interact.v1 import forecast_pb2_grpc as pb_grpc  # noqa: E402
 from server.model_store import session_options  # noqa: E402
 
 

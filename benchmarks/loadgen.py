@@ -144,7 +144,7 @@ async def _run_http(host: str, port: int, request: bytes, concurrency: int, wind
 def _run_grpc_blocking(address: str, request, window: Window) -> None:
     import grpc
 
-    from server.grpc_api.gen.interact.v1 import forecast_pb2_grpc as pb_grpc
+    from forecast_proto.interact.v1 import forecast_pb2_grpc as pb_grpc
 
     with grpc.insecure_channel(address) as channel:
         call = pb_grpc.ForecastServiceStub(channel).Forecast
@@ -167,7 +167,7 @@ def grpc_channel_options(separate: bool) -> list[tuple[str, int]]:
 async def _run_grpc_async(address: str, request, concurrency: int, window: Window, channels: int = 1) -> None:
     import grpc
 
-    from server.grpc_api.gen.interact.v1 import forecast_pb2_grpc as pb_grpc
+    from forecast_proto.interact.v1 import forecast_pb2_grpc as pb_grpc
 
     opened = [grpc.aio.insecure_channel(address, options=grpc_channel_options(channels > 1)) for _ in range(channels)]
     try:

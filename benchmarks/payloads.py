@@ -68,7 +68,7 @@ def kserve_binary_body(k: int, seed: int = 0) -> tuple[bytes, int]:
 
 def grpc_request(k: int, seed: int = 0):
     """The ``interact.v1.ForecastService/Forecast`` request."""
-    from server.grpc_api.gen.interact.v1 import forecast_pb2 as pb
+    from forecast_proto.interact.v1 import forecast_pb2 as pb
 
     s = scene(k, seed)
 

@@ -408,7 +408,7 @@ class GrpcLoad:
     async def _stubs(self):
         import grpc
 
-        from server.grpc_api.gen.interact.v1 import forecast_pb2_grpc as pb_grpc
+        from forecast_proto.interact.v1 import forecast_pb2_grpc as pb_grpc
 
         channels = [grpc.aio.insecure_channel(self.target) for _ in range(self.channels_n)]
         return channels, [pb_grpc.ForecastServiceStub(c) for c in channels]

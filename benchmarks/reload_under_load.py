@@ -68,7 +68,7 @@ async def _http_client(port: int, stop: asyncio.Event, out: dict) -> None:
 async def _grpc_client(target: str, stop: asyncio.Event, out: dict) -> None:
     import grpc
 
-    from server.grpc_api.gen.interact.v1 import forecast_pb2_grpc as pb_grpc
+    from forecast_proto.interact.v1 import forecast_pb2_grpc as pb_grpc
 
     request = grpc_request(8)
     async with grpc.aio.insecure_channel(target) as channel:

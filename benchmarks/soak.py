@@ -109,7 +109,7 @@ class Soak:
     async def _stream(self, stub, end: float, index: int) -> None:
         import grpc
 
-        from server.grpc_api.gen.interact.v1 import forecast_pb2 as pb
+        from forecast_proto.interact.v1 import forecast_pb2 as pb
 
         def tensor(a):
             a = np.asarray(a, np.float32)
@@ -158,7 +158,7 @@ class Soak:
     async def run(self) -> None:
         import grpc
 
-        from server.grpc_api.gen.interact.v1 import forecast_pb2_grpc as pb_grpc
+        from forecast_proto.interact.v1 import forecast_pb2_grpc as pb_grpc
 
         port, scale = self.server.http_port, self.scale
         end = time.perf_counter() + self.duration_s

@@ -39,8 +39,8 @@ async def _run(address: str, streams: int, rate_hz: float, max_rate_hz: float, k
                duration_s: float, warmup_s: float, aligned: bool, channels: int = 1) -> dict:
     import grpc
 
-    from server.grpc_api.gen.interact.v1 import forecast_pb2 as pb
-    from server.grpc_api.gen.interact.v1 import forecast_pb2_grpc as pb_grpc
+    from forecast_proto.interact.v1 import forecast_pb2 as pb
+    from forecast_proto.interact.v1 import forecast_pb2_grpc as pb_grpc
 
     scene = payloads.scene(k)
     candidates = pb.CandidateSet(

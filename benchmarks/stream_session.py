@@ -55,7 +55,7 @@ def measure(number: int = 2000, repeat: int = 5) -> dict:
 
     from server.config import Settings
     from server.core import ForecastService
-    from server.grpc_api.gen.interact.v1 import forecast_pb2 as pb
+    from forecast_proto.interact.v1 import forecast_pb2 as pb
     from server.grpc_api.metrics import StreamMetrics
     from server.grpc_api.stream import StreamSession
 

@@ -42,7 +42,7 @@ KINDS = ("http_half_body", "http_no_wait", "http_nothing", "grpc_unary_cancel", 
 
 
 def _stream_messages():
-    from server.grpc_api.gen.interact.v1 import forecast_pb2 as pb
+    from forecast_proto.interact.v1 import forecast_pb2 as pb
 
     def tensor(a):
         a = np.asarray(a, np.float32)
@@ -61,7 +61,7 @@ class Vanisher:
     def __init__(self, http_port: int, grpc_target: str):
         import grpc
 
-        from server.grpc_api.gen.interact.v1 import forecast_pb2_grpc as pb_grpc
+        from forecast_proto.interact.v1 import forecast_pb2_grpc as pb_grpc
 
         self.grpc = grpc
         self.pb_grpc = pb_grpc

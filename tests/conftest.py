@@ -133,6 +133,17 @@ def run_server(
         os.unlink(log_file.name)
 
 
+def stub_generator():
+    """The one generator of the gRPC stubs (a development script of the client package)."""
+    import importlib.util
+
+    path = REPO / "clients" / "python" / "scripts" / "generate_proto.py"
+    spec = importlib.util.spec_from_file_location("generate_proto", path)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
 # --- polling the server's state ---------------------------------------------------------------------
 
 
@@ -208,7 +219,7 @@ def still_document(ids: Sequence[str] = ("a",), **fields) -> dict:
 
 def still_grpc_request(ids: Sequence[str] = ("a",)):
     """``still_document`` as an ``interact.v1`` ``ForecastRequest``."""
-    from server.grpc_api.gen.interact.v1 import forecast_pb2 as pb
+    from forecast_proto.interact.v1 import forecast_pb2 as pb
 
     def tensor(a) -> pb.Tensor:
         a = np.asarray(a, np.float32)

@@ -18,8 +18,8 @@ from grpc_health.v1 import health_pb2, health_pb2_grpc
 
 from server.auth import OpenPaths, TokenSet, bearer_token, open_grpc_services
 from server.config import Settings
-from server.grpc_api.gen.interact.v1 import forecast_pb2 as pb
-from server.grpc_api.gen.interact.v1 import forecast_pb2_grpc as pb_grpc
+from forecast_proto.interact.v1 import forecast_pb2 as pb
+from forecast_proto.interact.v1 import forecast_pb2_grpc as pb_grpc
 from tests.conftest import run_server, still_document, still_grpc_request
 
 REPO = Path(__file__).resolve().parents[1]

@@ -21,7 +21,7 @@ from interact_client import (  # noqa: E402
     NO_RETRY, AsyncForecastClient, ForecastClient, InvalidRequest, JointCandidate, NotFound, Overloaded,
     RetryPolicy,
 )
-from interact_client._proto.interact.v1 import forecast_pb2 as pb  # noqa: E402
+from forecast_proto.interact.v1 import forecast_pb2 as pb  # noqa: E402
 from interact_client.comad import load_episode  # noqa: E402
 from tests.conftest import free_port, run_server  # noqa: E402
 

@@ -3,7 +3,6 @@ neither the server, the model code, torch nor ONNX Runtime."""
 
 from __future__ import annotations
 
-import importlib.util
 import json
 import subprocess
 import sys
@@ -22,20 +21,14 @@ from interact_client import (  # noqa: E402
 from interact_client.comad import load_episode  # noqa: E402
 from interact_client.errors import Overloaded  # noqa: E402
 from interact_client.http_transport import error_from_response, parse_retry_after  # noqa: E402
+from tests.conftest import stub_generator  # noqa: E402
 
 SNAPSHOT = REPO.parent / "shared" / "data" / "comad_snapshot" / "cabinet" / "HR"
 
 
-def _generator():
-    spec = importlib.util.spec_from_file_location("generate_proto", CLIENT / "scripts" / "generate_proto.py")
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
-
-
 def test_vendored_stubs_match_the_proto(tmp_path):
     pytest.importorskip("grpc_tools")
-    generate = _generator()
+    generate = stub_generator()
     written = generate.generate(tmp_path / "gen")
     fresh = {p.relative_to(tmp_path / "gen") for p in written}
     vendored = {p.relative_to(generate.PACKAGE_DIR) for p in generate.PACKAGE_DIR.rglob("*.py")}
@@ -119,7 +112,7 @@ def test_comad_loader_reads_the_snapshot():
 
 
 def test_stream_state_keeps_a_second_and_hides_what_resending_repeats():
-    from interact_client._proto.interact.v1 import forecast_pb2 as pb
+    from forecast_proto.interact.v1 import forecast_pb2 as pb
     from interact_client.stream import StreamState, observation
 
     state = StreamState(candidates={"a": np.zeros((2, 3))}, max_rate_hz=15, keep_s=1.0)

@@ -18,8 +18,8 @@ from hypothesis import strategies as st  # noqa: E402
 
 from benchmarks.payloads import grpc_request  # noqa: E402
 from benchmarks.reliability_harness import metric_sum, scrape  # noqa: E402
-from server.grpc_api.gen.inference import grpc_predict_v2_pb2 as kpb  # noqa: E402
-from server.grpc_api.gen.interact.v1 import forecast_pb2 as pb  # noqa: E402
+from forecast_proto.inference import grpc_predict_v2_pb2 as kpb  # noqa: E402
+from forecast_proto.interact.v1 import forecast_pb2 as pb  # noqa: E402
 from tests.conftest import run_server  # noqa: E402
 
 MAX_RECEIVE = 256 * 1024

@@ -13,8 +13,8 @@ from grpc_reflection.v1alpha.proto_reflection_descriptor_database import (
     ProtoReflectionDescriptorDatabase,
 )
 
-from server.grpc_api.gen.interact.v1 import forecast_pb2 as pb
-from server.grpc_api.gen.interact.v1 import forecast_pb2_grpc as pb_grpc
+from forecast_proto.interact.v1 import forecast_pb2 as pb
+from forecast_proto.interact.v1 import forecast_pb2_grpc as pb_grpc
 from tests.conftest import metric, run_server
 
 WORKERS, MAX_QUEUE = 1, 2

@@ -11,7 +11,9 @@ service_pb2 = pytest.importorskip("tritonclient.grpc.service_pb2")
 
 from google.protobuf import descriptor_pb2
 
-from server.grpc_api import generate
+from tests.conftest import stub_generator
+
+generate = stub_generator()
 
 
 def our_file(tmp_path) -> descriptor_pb2.FileDescriptorProto:

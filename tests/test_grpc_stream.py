@@ -15,8 +15,8 @@ import httpx
 import numpy as np
 import pytest
 
-from server.grpc_api.gen.interact.v1 import forecast_pb2 as pb
-from server.grpc_api.gen.interact.v1 import forecast_pb2_grpc as pb_grpc
+from forecast_proto.interact.v1 import forecast_pb2 as pb
+from forecast_proto.interact.v1 import forecast_pb2_grpc as pb_grpc
 from tests.conftest import REPO, run_server
 
 SNAPSHOT = REPO.parent / "shared" / "data" / "comad_snapshot" / "cabinet" / "HR" / "data.json"
@@ -310,7 +310,7 @@ def test_cancelled_stream_releases_its_state(server, episode):
 
 CLIENT = """
 import sys, time, grpc, numpy as np
-from server.grpc_api.gen.interact.v1 import forecast_pb2 as pb, forecast_pb2_grpc as pb_grpc
+from forecast_proto.interact.v1 import forecast_pb2 as pb, forecast_pb2_grpc as pb_grpc
 def requests():
     i = 0
     while True:

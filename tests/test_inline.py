@@ -12,8 +12,8 @@ import grpc
 import httpx
 
 from benchmarks import payloads
-from server.grpc_api.gen.interact.v1 import forecast_pb2 as pb
-from server.grpc_api.gen.interact.v1 import forecast_pb2_grpc as pb_grpc
+from forecast_proto.interact.v1 import forecast_pb2 as pb
+from forecast_proto.interact.v1 import forecast_pb2_grpc as pb_grpc
 from tests.conftest import metric, run_server, wait_until
 
 BODY = payloads.forecast_document(k=4)

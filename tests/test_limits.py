@@ -16,8 +16,8 @@ import pytest
 
 from benchmarks.payloads import forecast_body, forecast_document, http_request
 from benchmarks.reliability_harness import proc_stats
-from server.grpc_api.gen.interact.v1 import forecast_pb2 as pb
-from server.grpc_api.gen.interact.v1 import forecast_pb2_grpc as pb_grpc
+from forecast_proto.interact.v1 import forecast_pb2 as pb
+from forecast_proto.interact.v1 import forecast_pb2_grpc as pb_grpc
 from tests.conftest import metric, run_server, wait_until
 
 ENV = {

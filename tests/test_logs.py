@@ -14,8 +14,8 @@ import numpy as np
 import pytest
 
 from server import request_context
-from server.grpc_api.gen.interact.v1 import forecast_pb2 as pb
-from server.grpc_api.gen.interact.v1 import forecast_pb2_grpc as pb_grpc
+from forecast_proto.interact.v1 import forecast_pb2 as pb
+from forecast_proto.interact.v1 import forecast_pb2_grpc as pb_grpc
 from server.logs import JsonFormatter, TextFormatter
 from server.request_context import RequestInfo, accept_request_id
 from tests.conftest import REPO, run_server, still_document, still_grpc_request

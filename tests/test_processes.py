@@ -19,7 +19,7 @@ from prometheus_client.parser import text_string_to_metric_families
 
 from benchmarks import payloads
 from server.config import Settings
-from server.grpc_api.gen.interact.v1 import forecast_pb2_grpc as pb_grpc
+from forecast_proto.interact.v1 import forecast_pb2_grpc as pb_grpc
 from server.processes import merge_expositions
 from tests.conftest import REPO, free_port, run_server
 

@@ -16,7 +16,7 @@ import pytest
 
 from benchmarks.payloads import forecast_body, grpc_request, http_request
 from benchmarks.reliability_harness import HttpError, RawHttp, event_loop_runner
-from server.grpc_api.gen.interact.v1 import forecast_pb2_grpc as pb_grpc
+from forecast_proto.interact.v1 import forecast_pb2_grpc as pb_grpc
 from tests.conftest import run_server
 
 HTTP_CLIENTS, GRPC_CLIENTS = 6, 2

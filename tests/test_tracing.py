@@ -21,8 +21,8 @@ from opentelemetry.sdk.trace.export.in_memory_span_exporter import InMemorySpanE
 from server import tracing  # noqa: E402
 from server.config import Settings  # noqa: E402
 from server.core import ForecastService  # noqa: E402
-from server.grpc_api.gen.interact.v1 import forecast_pb2 as pb  # noqa: E402
-from server.grpc_api.gen.interact.v1 import forecast_pb2_grpc as pb_grpc  # noqa: E402
+from forecast_proto.interact.v1 import forecast_pb2 as pb  # noqa: E402
+from forecast_proto.interact.v1 import forecast_pb2_grpc as pb_grpc  # noqa: E402
 from server.http import create_app  # noqa: E402
 from tests.conftest import REPO, run_server, still_document, still_grpc_request  # noqa: E402
 

@@ -1,10 +1,10 @@
 """The gRPC side: `interact.v1.ForecastService`, KServe v2 `inference.GRPCInferenceService`, health
 and reflection, served by `start_grpc_server(service, settings)` on the runtime's event loop.
 
-The contract is `proto/`; the stubs under `gen/` come only from `python -m server.grpc_api.generate`.
-Our `inference` stubs and tritonclient's define the same protobuf symbols, so the two cannot be
-imported into one process: the server never imports tritonclient, and this package imports the
-servers lazily so that tools (the generator) can be imported next to tritonclient.
+The contract is `proto/`; the stubs are the `forecast_proto` package (clients/python/forecast_proto,
+shipped by both distributions), made only by `make proto`. Our `inference` stubs and tritonclient's
+define the same protobuf symbols, so the two cannot be imported into one process: the server never
+imports tritonclient, and this package imports the servers lazily.
 """
 
 __all__ = ["GrpcServer", "start_grpc_server"]

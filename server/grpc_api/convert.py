@@ -17,7 +17,7 @@ import numpy as np
 
 from server.core.types import CandidateGiven, ForecastQuery, PoseGiven, RobotHistoryGiven
 from server.errors import InvalidInput
-from server.grpc_api.gen.interact.v1 import forecast_pb2 as pb
+from forecast_proto.interact.v1 import forecast_pb2 as pb
 
 MAX_TENSOR_VALUES = 1 << 22  # far above any valid request; refuses absurd shapes before reshaping
 

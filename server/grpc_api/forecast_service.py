@@ -12,8 +12,8 @@ from server.errors import DeadlineExceeded
 from server.core import ForecastService
 from server.core.checks import MAX_DEADLINE_MS
 from server.grpc_api import convert
-from server.grpc_api.gen.interact.v1 import forecast_pb2 as pb
-from server.grpc_api.gen.interact.v1 import forecast_pb2_grpc as pb_grpc
+from forecast_proto.interact.v1 import forecast_pb2 as pb
+from forecast_proto.interact.v1 import forecast_pb2_grpc as pb_grpc
 from server.grpc_api.metrics import StreamMetrics
 from server.grpc_api.status import abort, handle_errors
 from server.grpc_api.stream import StreamSession

@@ -17,8 +17,8 @@ import numpy as np
 from server.core import ForecastService
 from server.errors import DeadlineExceeded, InvalidInput, ModelNotFound, NotReady
 from server.grpc_api.forecast_service import PROTOCOL
-from server.grpc_api.gen.inference import grpc_predict_v2_pb2 as pb
-from server.grpc_api.gen.inference import grpc_predict_v2_pb2_grpc as pb_grpc
+from forecast_proto.inference import grpc_predict_v2_pb2 as pb
+from forecast_proto.inference import grpc_predict_v2_pb2_grpc as pb_grpc
 from server.grpc_api.status import abort, handle_errors
 from server.model_card import DATATYPES
 from server.version import SERVER_NAME, server_version

@@ -25,8 +25,8 @@ from server.auth import TokenSet, open_grpc_services
 from server.config import Settings
 from server.core import ForecastService
 from server.grpc_api.forecast_service import ForecastServicer
-from server.grpc_api.gen.inference import grpc_predict_v2_pb2, grpc_predict_v2_pb2_grpc
-from server.grpc_api.gen.interact.v1 import forecast_pb2, forecast_pb2_grpc
+from forecast_proto.inference import grpc_predict_v2_pb2, grpc_predict_v2_pb2_grpc
+from forecast_proto.interact.v1 import forecast_pb2, forecast_pb2_grpc
 from server.grpc_api.interceptors import AdmissionInterceptor, AuthInterceptor, RequestInterceptor
 from server.grpc_api.kserve import InferenceServicer
 from server.grpc_api.metrics import StreamMetrics

@@ -27,7 +27,7 @@ from server.errors import InvalidInput, ModelNotFound, NotReady, ServiceError
 from server.core import ForecastService
 from server.core.types import CandidateGiven
 from server.grpc_api import convert
-from server.grpc_api.gen.interact.v1 import forecast_pb2 as pb
+from forecast_proto.interact.v1 import forecast_pb2 as pb
 from server.grpc_api.metrics import StreamMetrics
 from server.model_card import ModelCard
 from server.streaming import (

@@ -10,10 +10,10 @@ from __future__ import annotations
 import grpc
 
 from . import wire_proto
-from ._proto.inference import grpc_predict_v2_pb2 as kserve_pb
-from ._proto.inference import grpc_predict_v2_pb2_grpc as kserve_grpc
-from ._proto.interact.v1 import forecast_pb2 as pb
-from ._proto.interact.v1 import forecast_pb2_grpc as pb_grpc
+from forecast_proto.inference import grpc_predict_v2_pb2 as kserve_pb
+from forecast_proto.inference import grpc_predict_v2_pb2_grpc as kserve_grpc
+from forecast_proto.interact.v1 import forecast_pb2 as pb
+from forecast_proto.interact.v1 import forecast_pb2_grpc as pb_grpc
 from .errors import ForecastError, make_error
 from .retry import Deadline
 from .types import ForecastRequest, ForecastResult, Health, ModelInfo

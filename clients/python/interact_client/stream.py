@@ -27,7 +27,7 @@ import grpc
 import numpy as np
 
 from . import wire_proto
-from ._proto.interact.v1 import forecast_pb2 as pb
+from forecast_proto.interact.v1 import forecast_pb2 as pb
 from .errors import ForecastError, make_error
 from .grpc_transport import error_from_rpc
 from .retry import RetryPolicy

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from ._proto.interact.v1 import forecast_pb2 as pb
+from forecast_proto.interact.v1 import forecast_pb2 as pb
 from .types import (
     CandidateForecast, Candidate, ForecastRequest, ForecastResult, JointCandidate, KeypointCandidate,
     ModelInfo, Pose, PoseCandidate, Timing,
