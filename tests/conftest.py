@@ -1,7 +1,8 @@
 """Shared fixtures: a real server in a subprocess (``run_server``), and a CoMaD snapshot window.
 
-``run_server`` starts ``python -m server`` on free loopback ports with a clean ``INTERACT_*``
-environment, waits until it is live or ready, and stops it with SIGTERM afterwards::
+``run_server`` starts ``python -m server`` through ``benchmarks.servers`` (free loopback ports, a
+clean ``INTERACT_*`` environment), waits until it is live or ready, and stops it with SIGTERM
+afterwards::
 
     @pytest.fixture(scope="module")
     def server():
@@ -15,10 +16,7 @@ import contextlib
 import json
 import os
 import re
-import socket
 import subprocess
-import sys
-import tempfile
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -28,7 +26,7 @@ import httpx
 import numpy as np
 import pytest
 
-from benchmarks.servers import stop_process
+from benchmarks.servers import free_port, start_service, stop_process  # noqa: F401  (free_port: for the tests)
 
 # tritonclient's gRPC stubs and ours both define the protobuf package ``inference`` (the KServe v2
 # contract) with different file layouts, and one process's descriptor pool cannot hold both. The
@@ -39,16 +37,12 @@ TRITON_GRPC_PROCESS = "INTERACT_TEST_TRITON_GRPC_PROCESS"
 collect_ignore = [] if os.environ.get(TRITON_GRPC_PROCESS) == "1" else list(TRITON_GRPC_SUITES)
 
 REPO = Path(__file__).resolve().parents[1]
-SNAPSHOT_EPISODE = REPO.parent / "shared" / "data" / "comad_snapshot" / "cabinet" / "HR" / "data.json"
+SNAPSHOT = REPO.parent / "shared" / "data" / "comad_snapshot" / "cabinet" / "HR"
+SNAPSHOT_EPISODE = SNAPSHOT / "data.json"
+needs_snapshot = pytest.mark.skipif(not SNAPSHOT.is_dir(), reason="the CoMaD snapshot is not here")
 HR_HUMAN_INDICES = [0, 1, 2, 3, 4, 5, 6, 9, 10]  # 11 recorded points -> the 9 contract joints
 ROBOT_KEYPOINT_INDICES = [10, 11]
 STRIDE = 8  # 120 Hz -> 15 Hz
-
-
-def free_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as sock:
-        sock.bind(("127.0.0.1", 0))
-        return sock.getsockname()[1]
 
 
 @dataclass
@@ -102,35 +96,24 @@ def run_server(
     scheme: str = "http",
     verify: object = True,
 ) -> Iterator[ServerProcess]:
-    """Start the server; ``wait`` = "ready", "live" or None (return as soon as it is spawned);
-    ``scheme``/``verify`` for a server started with TLS settings."""
-    environment = {k: v for k, v in os.environ.items() if not k.startswith("INTERACT_")}
-    environment["INTERACT_WARMUP_RUNS"] = "1"  # fast starts; callers may override
-    environment.update(env or {})
-    environment["PYTHONPATH"] = os.pathsep.join(filter(None, [str(REPO), environment.get("PYTHONPATH")]))
-    port, grpc_port = free_port(), free_port()
-    log_file = tempfile.NamedTemporaryFile(prefix="interact-server-", suffix=".log", delete=False)
-    command = [
-        sys.executable, "-m", "server",
-        "--http-host", "127.0.0.1", "--http-port", str(port), "--grpc-port", str(grpc_port),
-        *args,
-    ]  # fmt: skip
-    process = subprocess.Popen(
-        command, cwd=REPO, env=environment, stdout=log_file, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL
-    )
-    server = ServerProcess(
-        process=process, port=port, grpc_port=grpc_port, log_path=Path(log_file.name), scheme=scheme, verify=verify
-    )
-    try:
-        if wait == "ready":
-            server.wait_for("/v2/health/ready", timeout)
-        elif wait == "live":
-            server.wait_for("/v2/health/live", timeout)
+    """Start the server (``benchmarks.servers``, the one launcher); ``wait`` = "ready", "live" or None
+    (return as soon as it is spawned); ``scheme``/``verify`` for a server started with TLS settings."""
+    settings = {"INTERACT_WARMUP_RUNS": "1", **(env or {})}  # fast starts; callers may override
+    with start_service(settings, args=args, wait=False) as started:
+        server = ServerProcess(
+            process=started.process, port=started.http_port, grpc_port=started.grpc_port,
+            log_path=started.log_path, scheme=scheme, verify=verify,
+        )
+        if wait is not None:
+            server.wait_for(f"/v2/health/{wait}", timeout)
         yield server
-    finally:
-        server.stop()
-        log_file.close()
-        os.unlink(log_file.name)
+
+
+@pytest.fixture(scope="module")
+def server():
+    """A server with the default settings, one per test module (a module may define its own)."""
+    with run_server() as srv:
+        yield srv
 
 
 def stub_generator():
@@ -142,6 +125,16 @@ def stub_generator():
     module = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(module)
     return module
+
+
+def assert_stubs_current(out: Path) -> None:
+    """The committed stubs are exactly what the generator writes from proto/ now (into ``out``)."""
+    generate = stub_generator()
+    fresh = {p.relative_to(out) for p in generate.generate(out)}
+    committed = {p.relative_to(generate.PACKAGE_DIR) for p in generate.PACKAGE_DIR.rglob("*.py")}
+    assert fresh == committed, "stub files differ: run `make proto`"
+    for rel in sorted(fresh):
+        assert (out / rel).read_text() == (generate.PACKAGE_DIR / rel).read_text(), f"{rel} is stale: run `make proto`"
 
 
 # --- polling the server's state ---------------------------------------------------------------------

@@ -4,20 +4,14 @@ peer, the stream driver, the raw reference, and the report (tables, targets, plo
 from __future__ import annotations
 
 import json
-import time
 
 import pytest
 
 from benchmarks import loadgen, payloads, raw_ort, report, servers, stream_load
-from tests.conftest import run_server
+from tests.conftest import wait_until
+
 
 MODEL = servers.REPO / "model_store" / "interact" / "1" / "model.onnx"
-
-
-@pytest.fixture(scope="module")
-def server():
-    with run_server() as srv:
-        yield srv
 
 
 @pytest.mark.parametrize("target", loadgen.TARGETS)
@@ -201,24 +195,33 @@ def test_http_stages_rebuild_the_forecast_path():
     assert "| E |" in http_stages.markdown(rows)
 
 
-def test_several_processes_share_grpc_clients_on_separate_channels_and_count_their_cpu():
-    """With a channel per client, gRPC calls reach both server processes; the CPU figure covers both."""
+def _by_process(service, name: str, **labels) -> dict[str, float]:
+    """A metric of the merged exposition, summed per server process."""
     from prometheus_client.parser import text_string_to_metric_families
 
+    out: dict[str, float] = {}
+    for family in text_string_to_metric_families(service.get("/metrics").decode()):
+        for sample in family.samples:
+            if sample.name == name and all(sample.labels.get(k) == v for k, v in labels.items()):
+                out[sample.labels["process"]] = out.get(sample.labels["process"], 0) + sample.value
+    return out
+
+
+def test_several_processes_share_grpc_clients_on_separate_channels_and_count_their_cpu():
+    """With a channel per client, gRPC calls reach both server processes; the CPU figure covers both."""
     with servers.start_service({"INTERACT_PROCESSES": "2", "INTERACT_WARMUP_RUNS": "1"}) as service:
+        # /v2/health/ready answers for whichever process takes the connection: wait for both
+        wait_until(lambda: _by_process(service, "interact_server_ready") == {"0": 1.0, "1": 1.0}, 60,
+                   "both server processes ready")
         supervisor_only = servers._cpu_s(service.process.pid)
         result = loadgen.run("grpc", service.grpc, k=8, concurrency=16, duration_s=0.5, warmup_s=0.1, channels=16)
         assert result["errors"] == {} and result["channels"] == 16
         streams = stream_load.run(service.grpc, streams=4, duration_s=0.5, warmup_s=1.2, channels=4)
         assert streams["forecasts"] > 0 and streams["channels"] == 4
         assert service.cpu_s() > supervisor_only + 0.5  # the two server processes did the work
-        time.sleep(1.5)  # the other process's figures are up to a second old
-        text = service.get("/metrics").decode()
-    calls = {}
-    for family in text_string_to_metric_families(text):
-        for sample in family.samples:
-            if sample.name == "interact_requests_total" and sample.labels["protocol"] == "grpc":
-                calls[sample.labels["process"]] = calls.get(sample.labels["process"], 0) + sample.value
+        # the other process's figures reach the merged exposition within about a second
+        wait_until(lambda: len(_by_process(service, "interact_requests_total", protocol="grpc")) == 2, 10)
+        calls = _by_process(service, "interact_requests_total", protocol="grpc")
     assert set(calls) == {"0", "1"} and all(v > 0 for v in calls.values()), calls
 
 

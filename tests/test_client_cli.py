@@ -14,16 +14,7 @@ REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO / "clients" / "python"))
 
 from interact_client.cli import main  # noqa: E402
-from tests.conftest import free_port, run_server  # noqa: E402
-
-SNAPSHOT = REPO.parent / "shared" / "data" / "comad_snapshot" / "cabinet" / "HR"
-needs_snapshot = pytest.mark.skipif(not SNAPSHOT.is_dir(), reason="the CoMaD snapshot is not here")
-
-
-@pytest.fixture(scope="module")
-def server():
-    with run_server() as srv:
-        yield srv
+from tests.conftest import SNAPSHOT, free_port, needs_snapshot  # noqa: E402
 
 
 @pytest.fixture()

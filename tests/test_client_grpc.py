@@ -23,16 +23,7 @@ from interact_client import (  # noqa: E402
 )
 from forecast_proto.interact.v1 import forecast_pb2 as pb  # noqa: E402
 from interact_client.comad import load_episode  # noqa: E402
-from tests.conftest import free_port, run_server  # noqa: E402
-
-SNAPSHOT = REPO.parent / "shared" / "data" / "comad_snapshot" / "cabinet" / "HR"
-needs_snapshot = pytest.mark.skipif(not SNAPSHOT.is_dir(), reason="the CoMaD snapshot is not here")
-
-
-@pytest.fixture(scope="module")
-def server():
-    with run_server() as srv:
-        yield srv
+from tests.conftest import SNAPSHOT, free_port, needs_snapshot, run_server  # noqa: E402
 
 
 @pytest.fixture()

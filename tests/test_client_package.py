@@ -21,22 +21,14 @@ from interact_client import (  # noqa: E402
 from interact_client.comad import load_episode  # noqa: E402
 from interact_client.errors import Overloaded  # noqa: E402
 from interact_client.http_transport import error_from_response, parse_retry_after  # noqa: E402
-from tests.conftest import stub_generator  # noqa: E402
+from tests.conftest import assert_stubs_current  # noqa: E402
 
 SNAPSHOT = REPO.parent / "shared" / "data" / "comad_snapshot" / "cabinet" / "HR"
 
 
 def test_vendored_stubs_match_the_proto(tmp_path):
     pytest.importorskip("grpc_tools")
-    generate = stub_generator()
-    written = generate.generate(tmp_path / "gen")
-    fresh = {p.relative_to(tmp_path / "gen") for p in written}
-    vendored = {p.relative_to(generate.PACKAGE_DIR) for p in generate.PACKAGE_DIR.rglob("*.py")}
-    assert fresh == vendored, "run `python clients/python/scripts/generate_proto.py`"
-    for rel in sorted(fresh):
-        assert (tmp_path / "gen" / rel).read_text() == (generate.PACKAGE_DIR / rel).read_text(), (
-            f"{rel} is stale: run `python clients/python/scripts/generate_proto.py`"
-        )
+    assert_stubs_current(tmp_path / "gen")
 
 
 def test_import_pulls_in_no_server_model_or_runtime():

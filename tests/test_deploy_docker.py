@@ -37,6 +37,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from benchmarks.servers import free_port
 from server.config import ENV_PREFIX, Settings
 
 try:
@@ -273,12 +274,6 @@ def test_build_context_holds_every_copied_file_and_nothing_heavy():
 
 
 # --- the install, replayed -------------------------------------------------------------------------------
-
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 def build_context(target: Path) -> dict[str, Path]:

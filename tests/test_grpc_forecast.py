@@ -3,19 +3,22 @@
 from __future__ import annotations
 
 import asyncio
+import threading
 
 import grpc
 import httpx
 import numpy as np
+import orjson
 import pytest
 from grpc_health.v1 import health_pb2, health_pb2_grpc
 from grpc_reflection.v1alpha.proto_reflection_descriptor_database import (
     ProtoReflectionDescriptorDatabase,
 )
 
+from benchmarks import payloads
 from forecast_proto.interact.v1 import forecast_pb2 as pb
 from forecast_proto.interact.v1 import forecast_pb2_grpc as pb_grpc
-from tests.conftest import metric, run_server
+from tests.conftest import metric, run_server, wait_until
 
 WORKERS, MAX_QUEUE = 1, 2
 
@@ -160,6 +163,26 @@ def test_unknown_model_is_not_found(stub, comad_window):
         assert error.value.code() == grpc.StatusCode.NOT_FOUND, fields
 
 
+def occupy_the_worker(server, jobs: int = 2) -> list[threading.Thread]:
+    """Start ``jobs`` long KServe infer calls (64 scenes at K=256 each, binary in and out) and wait
+    until the executor holds them all, so that what arrives next finds the queue full."""
+    arrays = {name: np.repeat(value, 64, axis=0) for name, value in payloads.feeds(256).items()}
+    inputs = [{"name": name, "shape": list(a.shape), "datatype": "FP32", "parameters": {"binary_data_size": a.nbytes}}
+              for name, a in arrays.items()]
+    header = orjson.dumps({"inputs": inputs, "outputs": [{"name": "human_future", "parameters": {"binary_data": True}}]})
+    body = header + b"".join(a.tobytes() for a in arrays.values())
+    headers = {payloads.HEADER_LENGTH: str(len(header)), "content-type": "application/octet-stream"}
+
+    def infer():
+        httpx.post(server.url + "/v2/models/interact/infer", content=body, headers=headers, timeout=60)
+
+    threads = [threading.Thread(target=infer) for _ in range(jobs)]
+    for thread in threads:
+        thread.start()
+    wait_until(lambda: metric(server, "interact_inflight_requests") >= jobs, what="the long jobs never queued")
+    return threads
+
+
 def test_full_queue_is_resource_exhausted(server, comad_window):
     request = grpc_request(*scene(comad_window, k=256))
     concurrent = 20 * (WORKERS + MAX_QUEUE)
@@ -171,7 +194,10 @@ def test_full_queue_is_resource_exhausted(server, comad_window):
             return await asyncio.gather(*calls, return_exceptions=True)
 
     refused_before = metric(server, "interact_requests_total", protocol="grpc", code="overloaded")
+    holding = occupy_the_worker(server)
     results = asyncio.run(burst())
+    for thread in holding:
+        thread.join(60)
     refused = [r for r in results if isinstance(r, grpc.aio.AioRpcError)]
     assert refused, "no call was refused"
     assert {r.code() for r in refused} == {grpc.StatusCode.RESOURCE_EXHAUSTED}

@@ -8,14 +8,6 @@ import pytest
 grpcclient = pytest.importorskip("tritonclient.grpc")
 from tritonclient.utils import InferenceServerException
 
-from tests.conftest import run_server
-
-
-@pytest.fixture(scope="module")
-def server():
-    with run_server() as srv:
-        yield srv
-
 
 @pytest.fixture(scope="module")
 def client(server):

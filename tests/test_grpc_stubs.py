@@ -6,20 +6,13 @@ import pytest
 
 pytest.importorskip("grpc_tools")
 
-from tests.conftest import stub_generator
+from tests.conftest import assert_stubs_current, stub_generator
 
 generate = stub_generator()
 
 
 def test_regenerated_stubs_match_committed(tmp_path):
-    written = generate.generate(tmp_path / "gen")
-    fresh = {p.relative_to(tmp_path / "gen") for p in written}
-    committed = {p.relative_to(generate.PACKAGE_DIR) for p in generate.PACKAGE_DIR.rglob("*.py")}
-    assert fresh == committed, "stub files differ: run `python clients/python/scripts/generate_proto.py`"
-    for rel in sorted(fresh):
-        assert (tmp_path / "gen" / rel).read_text() == (generate.PACKAGE_DIR / rel).read_text(), (
-            f"{rel} is stale: run `python clients/python/scripts/generate_proto.py`"
-        )
+    assert_stubs_current(tmp_path / "gen")
 
 
 def test_stubs_import_under_the_server_package_only():

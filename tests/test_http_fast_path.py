@@ -9,7 +9,6 @@ import pytest
 from benchmarks import payloads
 from server.http.fast_path import handler_for
 from server.http.routers import forecast
-from tests.conftest import run_server
 
 
 @pytest.mark.parametrize("path", ["/v1/forecast", "/v2/models/interact/infer", "/v2/models/interact/versions/1/infer",
@@ -27,12 +26,6 @@ def test_other_paths_go_to_the_app(path):
 
 def test_forecast_path_is_the_route_handler():
     assert handler_for("/v1/forecast") is forecast.forecast
-
-
-@pytest.fixture(scope="module")
-def server():
-    with run_server() as srv:
-        yield srv
 
 
 def test_fast_path_answers_and_the_app_still_refuses_the_rest(server):

@@ -9,13 +9,7 @@ import pytest
 import tritonclient.http as triton
 from tritonclient.utils import InferenceServerException
 
-from tests.conftest import REPO, run_server
-
-
-@pytest.fixture(scope="module")
-def server():
-    with run_server() as srv:
-        yield srv
+from tests.conftest import REPO
 
 
 @pytest.fixture(scope="module")

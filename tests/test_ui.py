@@ -26,12 +26,6 @@ CANDIDATES = 6  # recorded, hold, toward, away, left, right
 HISTORY, EXAMPLE_FRAMES = 15, 45  # the page's history length; frames in the bundled example episode
 
 
-@pytest.fixture(scope="module")
-def server():
-    with run_server() as srv:
-        yield srv
-
-
 def test_page_and_examples_are_served(server):
     page = httpx.get(server.url + "/ui", follow_redirects=True)
     assert page.status_code == 200 and "text/html" in page.headers["content-type"]
