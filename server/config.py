@@ -9,13 +9,37 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import functools
 import os
+import typing
 from dataclasses import dataclass, field, fields
 from pathlib import Path
 from typing import Mapping, Sequence
 
 REPO_ROOT = Path(__file__).resolve().parents[1]
 ENV_PREFIX = "INTERACT_"
+
+
+# Every setting in one group: ``--help`` lists them so, and the README's settings table follows it.
+GROUPS = {
+    "server": (
+        "http_host", "http_port", "grpc_host", "grpc_port", "processes", "workers", "ort_intra_threads",
+        "ort_inter_threads", "batch_max_rows", "batch_max_delay_us", "inline_when_alone", "warmup_runs",
+        "warmup_delay_s", "shutdown_grace_s", "robot", "robot_base_pose",
+    ),
+    "limits": (
+        "max_candidates", "max_batch", "max_queue", "max_inflight", "max_streams", "stream_max_gap_s",
+        "max_body_bytes", "max_coordinate_m", "default_deadline_ms", "retry_after_s", "grpc_max_receive_bytes",
+        "grpc_max_concurrent_rpcs", "http_max_header_bytes", "http_header_timeout_s", "http_body_timeout_s",
+        "http_max_concurrency",
+    ),
+    "model store": ("model_store", "default_model", "model_control", "model_poll_s"),
+    "security": (
+        "auth_tokens", "auth_token_file", "auth_open_paths", "auth_open_grpc", "tls_cert_file", "tls_key_file",
+        "tls_client_ca",
+    ),
+    "telemetry": ("log_level", "access_log", "log_format", "otel", "stats_window_s", "stats_window_requests"),
+}  # fmt: skip
 
 
 def _parse_pose(text: str) -> tuple[float, ...] | None:
@@ -36,10 +60,6 @@ def _parse_bool(text: str) -> bool:
     if lowered in ("0", "false", "no", "off", ""):
         return False
     raise ValueError(f"not a boolean: {text!r}")
-
-
-def _optional_float(text: str) -> float | None:
-    return None if text.strip().lower() in ("", "none") else float(text)
 
 
 @dataclass
@@ -270,9 +290,12 @@ class Settings:
             prog="interact-server", description="InteRACT forecasting server (HTTP, and gRPC when enabled)"
         )
         aliases = {"http_host": ["--host"], "http_port": ["--port"]}
+        sections = {}
+        for group, names in GROUPS.items():
+            sections.update(dict.fromkeys(names, parser.add_argument_group(group)))
         for f in fields(cls):
             flag = "--" + f.name.replace("_", "-")
-            parser.add_argument(
+            sections[f.name].add_argument(
                 flag,
                 *aliases.get(f.name, []),
                 dest=f.name,
@@ -292,27 +315,32 @@ def _shown(settings: Settings, f: dataclasses.Field) -> str:
     return repr(value)
 
 
-def _optional(convert, text: str):
-    return None if text.strip().lower() in ("", "none") else convert(text)
+_PARSERS = {
+    bool: _parse_bool,
+    int: int,
+    float: float,
+    str: str,
+    Path: lambda text: Path(text).expanduser(),
+    tuple: _parse_pose,  # the only tuple setting is a pose; it reads "none" itself
+}
+
+
+@functools.cache
+def _field_types() -> dict[str, tuple[type, bool]]:
+    """Each setting's type, and whether "none" (or empty) means None, from its annotation."""
+    out = {}
+    for name, hint in typing.get_type_hints(Settings).items():
+        arguments = typing.get_args(hint)
+        optional = type(None) in arguments
+        if optional:
+            hint = next(a for a in arguments if a is not type(None))
+        out[name] = (typing.get_origin(hint) or hint, optional)
+    return out
 
 
 def _convert(f: dataclasses.Field, text: str):
     """One setting from its text form, by the field's declared type."""
-    kind = f.type if isinstance(f.type, str) else getattr(f.type, "__name__", str(f.type))
-    if kind == "bool":
-        return _parse_bool(text)
-    if kind == "int":
-        return int(text)
-    if kind == "float":
-        return float(text)
-    if kind == "float | None":
-        return _optional_float(text)
-    if kind == "Path":
-        return Path(text).expanduser()
-    if kind == "Path | None":
-        return _optional(lambda t: Path(t).expanduser(), text)
-    if kind == "int | None":
-        return _optional(int, text)
-    if kind == "tuple[float, ...] | None":
-        return _parse_pose(text)
-    return text
+    kind, optional = _field_types()[f.name]
+    if optional and kind is not tuple and text.strip().lower() in ("", "none"):
+        return None
+    return _PARSERS[kind](text)

@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from server.streaming import (
+from server.grpc_api.history import (
     DUPLICATE_TIMESTAMP,
     INVALID_ARGUMENT,
     OUT_OF_ORDER,

@@ -3,7 +3,7 @@
 The model wants a fixed window: 15 frames at 15 Hz, oldest first, ending at the newest observation.
 Sensors run at 10-1000 Hz with jitter, so each stream keeps a short, time-stamped history and
 resamples it by linear interpolation at ``t_now - k/15 s`` (k = 14..0) whenever a forecast is due.
-Protocol-free and pure numpy: the gRPC layer maps the rejections below onto its status messages.
+Pure numpy; a rejection's code is the name of the stream status it is answered with.
 """
 
 from __future__ import annotations

@@ -30,9 +30,7 @@ from server.grpc_api import convert
 from forecast_proto.interact.v1 import forecast_pb2 as pb
 from server.grpc_api.metrics import StreamMetrics
 from server.model_card import ModelCard
-from server.streaming import (
-    DUPLICATE_TIMESTAMP,
-    OUT_OF_ORDER,
+from server.grpc_api.history import (
     History,
     InsufficientHistory,
     LatestSlot,
@@ -48,7 +46,6 @@ MAX_GAP_LIMIT_S = 10.0
 OUTBOX_LIMIT = 256  # statuses waiting for the client; past it the reader waits (back-pressure)
 CANDIDATES_FIELD = "candidate_set.candidates"
 ROBOT_KINDS = {"robot_keypoints": "keypoints", "robot_joint_positions": "joint_positions"}
-_REJECTIONS = {OUT_OF_ORDER: Code.STREAM_STATUS_OUT_OF_ORDER, DUPLICATE_TIMESTAMP: Code.STREAM_STATUS_DUPLICATE_TIMESTAMP}
 STATUS_LABELS = {value: name.removeprefix("STREAM_STATUS_").lower() for name, value in Code.items()}
 
 
@@ -142,7 +139,7 @@ class StreamSession:
                 # _observation checked the arrays against the card this history is made for
                 reset = history.check_time(observation[0], observation[3], prefix="observation", max_gap_s=config.max_gap_s)
         except Rejected as rejected:
-            self._status(_REJECTIONS.get(rejected.code, Code.STREAM_STATUS_INVALID_ARGUMENT),
+            self._status(Code.Value(f"STREAM_STATUS_{rejected.code}"),
                          rejected.field, rejected.message, index, t)
             return
         except (InvalidInput, ModelNotFound, NotReady) as error:
