@@ -29,7 +29,8 @@ def test_load_generator_counts_errors(server):
 
 def test_stream_driver_gets_forecasts(server):
     result = stream_load.run(f"127.0.0.1:{server.grpc_port}", streams=2, duration_s=0.6, warmup_s=1.2)
-    assert result["forecasts"] > 0 and result["skipped"] >= 0 and result["p99_ms"] > 0
+    assert result["forecasts"] > 0 and result["p99_ms"] > 0
+    assert result["skipped"] < result["forecasts"]  # two slow streams: most due forecasts are answered
 
 
 def test_the_peer_answers_the_same_body():

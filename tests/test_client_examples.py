@@ -37,7 +37,9 @@ def test_planner_compares_the_conditional_and_marginal_picks(tmp_path, capsys):
     assert "the conditional model changed the pick at" in text
     report = json.loads(out.read_text())
     summary = report["summary"]
-    assert summary["steps"] == 8 and 0 <= summary["changed"] <= 8
+    assert summary["steps"] == len(report["steps"]) == 8
+    differ = sum(step["picks"]["interact"] != step["picks"]["interact-marginal"] for step in report["steps"])
+    assert summary["changed"] == differ  # the summary counts the steps whose picks differ, no more, no less
     assert set(summary["models"]) == {"interact", "interact-marginal"}
     for step in report["steps"]:
         assert set(step["picks"]) == {"interact", "interact-marginal", "hindsight"}
