@@ -14,7 +14,7 @@ import numpy as np
 from server import validation as v
 from server.config import Settings
 from server.core.robot import RobotKinematics
-from server.core.types import CANDIDATE_KINDS, CandidateGiven, ForecastQuery, ForecastRequest, PoseGiven, RobotHistoryGiven
+from server.core.types import CANDIDATE_KINDS, CandidatesGiven, ForecastQuery, ForecastRequest, PoseGiven, RobotHistoryGiven
 from server.errors import InvalidInput
 from server.model_card import ModelCard
 from server.model_store import ModelVersion
@@ -96,40 +96,37 @@ class RequestChecks:
 
     def candidates(
         self,
-        given: Sequence[CandidateGiven],
+        given: CandidatesGiven,
         card: ModelCard,
         base_pose,
         field: str = "candidates",
         base_field: str = "robot_base_pose",
     ) -> tuple[list[str], np.ndarray]:
         """Candidate ids and their keypoints [K, P, 3] float32; each kind is checked in one batch."""
-        if not given:
+        ids, kinds, values = given
+        count = len(ids)
+        if not count:
             raise InvalidInput(field, "must hold at least one candidate")
-        if len(given) > self.max_candidates:
-            raise InvalidInput(
-                field, f"holds {len(given)} candidates; this server takes at most {self.max_candidates}"
-            )
-        ids: list[str] = []
-        seen: dict[str, int] = {}
-        groups: dict[str, list[int]] = {kind: [] for kind in CANDIDATE_KINDS}
-        for i, candidate in enumerate(given):
-            cid = v.identifier(candidate.id, f"{field}[{i}].id")
-            if cid in seen:
-                raise InvalidInput(f"{field}[{i}].id", f"duplicate id {cid!r} (also candidates[{seen[cid]}].id)")
-            seen[cid] = i
-            ids.append(cid)
-            if candidate.kind is None:
-                raise InvalidInput(f"{field}[{i}]", f"give exactly one of {', '.join(CANDIDATE_KINDS)} (got none)")
-            groups[candidate.kind].append(i)
+        if count > self.max_candidates:
+            raise InvalidInput(field, f"holds {count} candidates; this server takes at most {self.max_candidates}")
+        usual = all(type(c) is str and 0 < len(c) <= v.MAX_ID_LENGTH for c in ids)
+        if not (usual and len(set(ids)) == count and None not in kinds):
+            _first_bad_candidate(given, field)
+        if kinds.count("keypoints") == count:
+            groups = {"keypoints": list(range(count)), "joint_positions": [], "ee_pose": []}
+        else:
+            groups = {kind: [] for kind in CANDIDATE_KINDS}
+            for i, kind in enumerate(kinds):
+                groups[kind].append(i)
 
         keypoints = len(card.robot_keypoints)
-        out = np.empty((len(given), keypoints, 3), dtype=np.float32)
+        out = np.empty((count, keypoints, 3), dtype=np.float32)
         if rows := groups["keypoints"]:
             out[rows] = _all_or_first_error(
-                lambda: v.array([given[i].value for i in rows], (len(rows), keypoints, 3), "", bound=self.bound),
+                lambda: v.array([values[i] for i in rows], (len(rows), keypoints, 3), "", bound=self.bound),
                 rows,
                 lambda i: v.array(
-                    given[i].value, (keypoints, 3), f"{field}[{i}].keypoints",
+                    values[i], (keypoints, 3), f"{field}[{i}].keypoints",
                     names=("keypoints", COORDINATES), bound=self.bound,
                 ),
             )
@@ -138,30 +135,41 @@ class RequestChecks:
 
             def one(i: int) -> np.ndarray:
                 where = f"{field}[{i}].joint_positions"
-                q = v.array(given[i].value, (N_ARM_JOINTS,), where, names=("joint positions (rad)",), dtype=np.float64)
+                q = v.array(values[i], (N_ARM_JOINTS,), where, names=("joint positions (rad)",), dtype=np.float64)
                 return self.robot.from_joints(q, card, base_pose, where, base_field)[0]
 
             def batch() -> np.ndarray:
-                q = v.array([given[i].value for i in rows], (len(rows), N_ARM_JOINTS), "", dtype=np.float64)
+                q = v.array([values[i] for i in rows], (len(rows), N_ARM_JOINTS), "", dtype=np.float64)
                 return self.robot.bounded(self.robot.for_card(card, "").keypoints_from_joints(q, base_pose), "")
 
             out[rows] = _all_or_first_error(batch, rows, one)
         if rows := groups["ee_pose"]:
             self.robot.for_card(card, f"{field}[{rows[0]}].ee_pose")
-            poses = [self._pose_of(given[i], f"{field}[{i}].ee_pose") for i in rows]
+            poses = [self._pose_of(values[i], f"{field}[{i}].ee_pose") for i in rows]
             points = self.robot.from_poses(
                 np.stack([p for p, _ in poses]), np.stack([q for _, q in poses]), card, base_pose,
                 f"{field}.ee_pose", base_field,
             )
             for row, i in enumerate(rows):
                 out[i] = self.robot.bounded(points[row], f"{field}[{i}].ee_pose")
-        return ids, out
+        return list(ids), out
 
-    def _pose_of(self, candidate: CandidateGiven, field: str):
-        pose = candidate.value
+    def _pose_of(self, pose, field: str):
         if not isinstance(pose, PoseGiven):
             raise InvalidInput(field, f"must be an object, got {v.describe(pose)}")
         return v.pose_arrays(pose.position, pose.quaternion, field, bound=self.bound)
+
+
+def _first_bad_candidate(given: CandidatesGiven, field: str) -> None:
+    """The error of the first candidate whose id is bad or repeated, or which gives no action."""
+    seen: dict[str, int] = {}
+    for i, (cid, kind) in enumerate(zip(given.ids, given.kinds)):
+        cid = v.identifier(cid, f"{field}[{i}].id")
+        if cid in seen:
+            raise InvalidInput(f"{field}[{i}].id", f"duplicate id {cid!r} (also candidates[{seen[cid]}].id)")
+        seen[cid] = i
+        if kind is None:
+            raise InvalidInput(f"{field}[{i}]", f"give exactly one of {', '.join(CANDIDATE_KINDS)} (got none)")
 
 
 def _all_or_first_error(batch: Callable[[], np.ndarray], rows: Sequence[int], one: Callable[[int], np.ndarray]):

@@ -9,7 +9,7 @@ Array-like fields may hold numpy arrays or nested lists.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, NamedTuple
 
 import numpy as np
 
@@ -19,29 +19,28 @@ ROBOT_HISTORY_KINDS = ("keypoints", "joint_positions")
 CANDIDATE_KINDS = ("keypoints", "joint_positions", "ee_pose")
 
 
-@dataclass(frozen=True)
-class PoseGiven:
+class PoseGiven(NamedTuple):
     """A pose as sent: position [3] and quaternion [4] (xyzw), not yet checked."""
 
     position: Any
     quaternion: Any
 
 
-@dataclass(frozen=True)
-class RobotHistoryGiven:
+class RobotHistoryGiven(NamedTuple):
     """The robot's last second as sent: ``kind`` is one of ``ROBOT_HISTORY_KINDS`` (None: none given)."""
 
     kind: str | None
     values: Any
 
 
-@dataclass(frozen=True)
-class CandidateGiven:
-    """One candidate robot action as sent; ``value`` is an array, or a ``PoseGiven`` for ``ee_pose``."""
+class CandidatesGiven(NamedTuple):
+    """The candidate robot actions as sent, as parallel lists with one entry per candidate: ``ids``,
+    ``kinds`` (one of ``CANDIDATE_KINDS``; None: none given) and ``values`` (an array, or a
+    ``PoseGiven`` for ``ee_pose``). Columns, so that decoding builds no object per candidate."""
 
-    id: Any
-    kind: str | None
-    value: Any
+    ids: list
+    kinds: list
+    values: list
 
 
 @dataclass
@@ -50,7 +49,7 @@ class ForecastQuery:
 
     human_history: Any
     robot_history: RobotHistoryGiven | None
-    candidates: list[CandidateGiven] | None
+    candidates: CandidatesGiven | None
     model: str | None = None
     version: int | str | None = None
     robot_base_pose: PoseGiven | None = None

@@ -15,7 +15,7 @@ from __future__ import annotations
 import math
 import numpy as np
 
-from server.core.types import CandidateGiven, ForecastQuery, PoseGiven, RobotHistoryGiven
+from server.core.types import CandidatesGiven, ForecastQuery, PoseGiven, RobotHistoryGiven
 from server.errors import InvalidInput
 from forecast_proto.interact.v1 import forecast_pb2 as pb
 
@@ -93,16 +93,18 @@ def pose_given(pose: pb.Pose) -> PoseGiven:
     return PoseGiven(list(pose.position), list(pose.quaternion))
 
 
-def candidates_given(candidates, field: str = "candidates") -> list[CandidateGiven]:
-    out = []
+def candidates_given(candidates, field: str = "candidates") -> CandidatesGiven:
+    ids, kinds, values = [], [], []
     for i, candidate in enumerate(candidates):
         kind = candidate.WhichOneof("action")
         if kind == "ee_pose":
             value = pose_given(candidate.ee_pose)
         else:
             value = None if kind is None else tensor_to_array(getattr(candidate, kind), f"{field}[{i}].{kind}")
-        out.append(CandidateGiven(candidate.id, kind, value))
-    return out
+        ids.append(candidate.id)
+        kinds.append(kind)
+        values.append(value)
+    return CandidatesGiven(ids, kinds, values)
 
 
 def version_of(version: int, field: str = "version") -> int | None:

@@ -25,7 +25,7 @@ import numpy as np
 from server import validation as v
 from server.errors import InvalidInput, ModelNotFound, NotReady, ServiceError
 from server.core import ForecastService
-from server.core.types import CandidateGiven
+from server.core.types import CandidatesGiven
 from server.grpc_api import convert
 from forecast_proto.interact.v1 import forecast_pb2 as pb
 from server.grpc_api.metrics import StreamMetrics
@@ -65,7 +65,7 @@ class StreamConfig:
 class CandidateSet:
     """The candidates as sent (to check them again under new settings), and as the model takes them."""
 
-    given: list[CandidateGiven]
+    given: CandidatesGiven
     ids: list[str]
     keypoints: np.ndarray  # [K, P, 3] float32, world frame
 
@@ -195,7 +195,7 @@ class StreamSession:
                 raise
             raise InvalidInput(error.field, f"{error.reason} under these settings; send a candidate set with them") from None
 
-    def _checked(self, given: list[CandidateGiven], config: StreamConfig) -> CandidateSet:
+    def _checked(self, given: CandidatesGiven, config: StreamConfig) -> CandidateSet:
         """Candidates checked once, on arrival, by the unary request's own checks (same reasons)."""
         base_pose = self.service.checks.base_pose(None) if config.base_pose is None else config.base_pose
         ids, keypoints = self.service.checks.candidates(

@@ -14,7 +14,7 @@ from server import validation as v
 from server.core.types import (
     CANDIDATE_KINDS,
     ROBOT_HISTORY_KINDS,
-    CandidateGiven,
+    CandidatesGiven,
     ForecastQuery,
     ForecastRequest,
     ForecastResult,
@@ -74,20 +74,22 @@ def pose_of(value: Any, field: str) -> PoseGiven:
     return PoseGiven(value["position"], value["quaternion"])
 
 
-def _candidates(value: Any) -> list[CandidateGiven]:
+def _candidates(value: Any) -> CandidatesGiven:
     if not isinstance(value, (list, tuple)):
         raise InvalidInput("candidates", f"must be a list of candidate objects, got {v.describe(value)}")
-    out = []
+    ids, kinds, values = [], [], []
     for i, candidate in enumerate(value):
-        if type(candidate) is dict and len(candidate) == 2 and candidate.get("keypoints") is not None and "id" in candidate:
-            out.append(CandidateGiven(candidate["id"], "keypoints", candidate["keypoints"]))  # the usual shape
-            continue
-        field = f"candidates[{i}]"
-        v.obj(candidate, field, allowed=("id", *CANDIDATE_KINDS), required=("id",))
-        kind = v.one_of(candidate, field, CANDIDATE_KINDS)
-        given = candidate[kind]
-        out.append(CandidateGiven(candidate["id"], kind, pose_of(given, f"{field}.ee_pose") if kind == "ee_pose" else given))
-    return out
+        if type(candidate) is dict and len(candidate) == 2 and "id" in candidate and candidate.get("keypoints") is not None:
+            kind, given = "keypoints", candidate["keypoints"]  # the usual shape: nothing more to look at
+        else:
+            field = f"candidates[{i}]"
+            v.obj(candidate, field, allowed=("id", *CANDIDATE_KINDS), required=("id",))
+            kind = v.one_of(candidate, field, CANDIDATE_KINDS)
+            given = pose_of(candidate[kind], f"{field}.ee_pose") if kind == "ee_pose" else candidate[kind]
+        ids.append(candidate["id"])
+        kinds.append(kind)
+        values.append(given)
+    return CandidatesGiven(ids, kinds, values)
 
 
 def timing_document(timing: Timing) -> dict[str, float]:
