@@ -13,7 +13,7 @@ import httpx
 import numpy as np
 import pytest
 
-from tests.conftest import run_server
+from tests.conftest import run_server, wait_until
 
 WARMUP_DELAY_S = 1.5
 
@@ -120,7 +120,7 @@ def test_sigterm_finishes_in_flight_work_and_exits_cleanly(comad_window):
         threads = [threading.Thread(target=hammer) for _ in range(4)]
         for t in threads:
             t.start()
-        time.sleep(0.3)
+        wait_until(lambda: len(statuses) >= 4, 30, "no answers before the signal")  # the clients are in full flow
         srv.process.send_signal(signal.SIGTERM)
         code = srv.process.wait(15)
         stop.set()
