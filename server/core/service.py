@@ -137,13 +137,17 @@ class ForecastService:
 
     # --- model versions --------------------------------------------------------------------------------
 
-    def resolve(self, name: str | None = None, version: int | str | None = None, *, serving: bool = True) -> ModelVersion:
+    def resolve(
+        self, name: str | None = None, version: int | str | None = None, *, serving: bool = True,
+        failed_card: bool = False,
+    ) -> ModelVersion:
         """The model version a request names (default model, latest ready version when omitted).
 
         ``serving``: a version that takes requests now (NotReady while loading, warming or shutting
         down). Otherwise the version whose card describes the model (metadata): the one named, else
         the latest ready, else the latest; NotReady only until its card is read.
-        Unknown names and versions, and versions that failed to load: ModelNotFound.
+        Unknown names and versions, and versions that failed to load: ModelNotFound; with
+        ``failed_card`` (KServe metadata), a failed version whose card was read is described.
         """
         name = name or self.settings.default_model
         if serving:
@@ -152,7 +156,7 @@ class ForecastService:
             if not self._loaded.is_set() and not any(e.ready for e in self.store.versions(name)):
                 raise NotReady(f"model {name!r} is still loading")
         entry = self.store.get(name, version, ready_only=False)
-        if entry.state is LoadState.FAILED and (serving or entry.card is None):
+        if entry.state is LoadState.FAILED and (serving or not failed_card or entry.card is None):
             raise ModelNotFound(f"model {name!r} version {entry.version} failed to load: {entry.reason}")
         if (serving and entry.state in (LoadState.LOADING, LoadState.WARMING)) or entry.card is None:
             raise NotReady(f"model {name!r} version {entry.version} is {entry.state.value}")

@@ -49,7 +49,7 @@ async def server_metadata() -> Response:
 
 
 def _model_metadata(service, name: str, version: str | None) -> Response:
-    entry = service.resolve(name, version, serving=False)
+    entry = service.resolve(name, version, serving=False, failed_card=True)
     card = entry.card
     versions = [str(e.version) for e in service.store.versions(name) if e.ready]
     return json_response(
@@ -98,7 +98,7 @@ async def model_version_ready(name: str, version: str, request: Request) -> Resp
 
 
 def _model_config(service, name: str, version: str | None) -> Response:
-    entry = service.resolve(name, version, serving=False)
+    entry = service.resolve(name, version, serving=False, failed_card=True)
     card = entry.card
 
     def dims(spec):
