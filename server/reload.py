@@ -26,8 +26,9 @@ import threading
 import time
 from typing import Any
 
-from server.errors import InvalidInput, ModelNotFound
-from server.forecast import ForecastService, warmup_feeds
+from server.errors import ModelNotFound, ServiceError
+from server.core import ForecastService
+from server.core.warmup import warm_up
 from server.model_store import LoadState, ModelVersion, fingerprint, valid_model_name
 
 log = logging.getLogger("server.reload")
@@ -42,20 +43,20 @@ INDEX_STATES = {
 }
 
 
-class ModelControlDisabled(Exception):
-    """Load and unload calls are off (``model_control=none``): HTTP 403."""
-
-    code = "model_control_disabled"
+class ModelControlDisabled(ServiceError, code="model_control_disabled", http=403, grpc="PERMISSION_DENIED"):
+    """Load and unload calls are off (``model_control=none``)."""
 
 
-class LoadFailed(Exception):
-    """Some versions of the model did not load (the others serve): HTTP 400, like Triton."""
+class LoadFailed(ServiceError, code="load_failed", http=400, grpc="FAILED_PRECONDITION"):
+    """Some versions of the model did not load (the others serve): 400, as Triton answers."""
 
-    code = "load_failed"
-
-    def __init__(self, message: str, versions: list[dict[str, Any]]):
+    def __init__(self, name: str, message: str, versions: list[dict[str, Any]]):
         super().__init__(message)
+        self.name = name
         self.versions = versions
+
+    def details(self) -> dict:
+        return {"name": self.name, "versions": self.versions}
 
 
 class ModelReloader:
@@ -120,7 +121,7 @@ class ModelReloader:
         failed = [r for r in results if r["result"] == "failed"]
         if failed:
             detail = "; ".join(f"version {r['version']}: {r['reason']}" for r in failed)
-            raise LoadFailed(f"model {name!r}: {detail}", results)
+            raise LoadFailed(name, f"model {name!r}: {detail}", results)
         return results
 
     def unload_blocking(self, name: str) -> list[dict[str, Any]]:
@@ -177,19 +178,8 @@ class ModelReloader:
         return {**row, "result": "loading", "state": entry.state.value}
 
     def _warm_up(self, entry: ModelVersion) -> None:
-        """The start-up warm-up (K=1 and K=max), so the first requests on the new version are fast."""
-        try:
-            for k in sorted({1, self.settings.max_candidates}):
-                feeds = warmup_feeds(entry.card, k)
-                for _ in range(max(1, self.settings.warmup_runs)):
-                    entry.run(feeds)
-        except Exception as error:
-            entry.set_state(LoadState.FAILED, f"warm-up failed: {error}")
-            return
-        try:
-            self.service.kinematics(entry.card, "robot_history")
-        except InvalidInput as error:
-            log.warning("joint and pose inputs unavailable for %s: %s", entry.name, error.reason)
+        """The start-up warm-up, so the first requests on the new version are fast."""
+        warm_up(entry, self.settings.max_candidates, max(1, self.settings.warmup_runs), self.service.robot)
 
     # --- watching the store ----------------------------------------------------------------------
 
@@ -235,6 +225,8 @@ class ModelReloader:
             except Exception:
                 log.exception("model store poll failed")
                 continue
+            finally:
+                self.service.metrics.store_polls.inc()
             changed = [r for r in results if r.get("result") not in ("unchanged", "loading")]
             if changed:
                 log.info("model store poll: %s", ", ".join(f"{r['name']}/{r['version']} {r['result']}" for r in changed))

@@ -20,10 +20,6 @@ MAX_ID_LENGTH = 128
 _FLOAT_MAX = float(np.finfo(np.float64).max)
 
 
-class MalformedBody(InvalidInput):
-    """The body is not a JSON document at all (HTTP 400 rather than 422)."""
-
-
 def index_path(field: str, index: Sequence[int]) -> str:
     return field + "".join(f"[{int(i)}]" for i in index)
 
@@ -190,11 +186,14 @@ def positive_number(value: Any, field: str, *, maximum: float | None = None) -> 
 def pose(value: Any, field: str, *, bound: float | None) -> tuple[np.ndarray, np.ndarray]:
     """``{"position": [x, y, z], "quaternion": [x, y, z, w]}`` as float64 arrays (quaternion unnormalised)."""
     obj(value, field, allowed=("position", "quaternion"), required=("position", "quaternion"))
-    position = array(
-        value["position"], (3,), f"{field}.position", names=("coordinates",), bound=bound, dtype=np.float64
-    )
+    return pose_arrays(value["position"], value["quaternion"], field, bound=bound)
+
+
+def pose_arrays(position: Any, quaternion: Any, field: str, *, bound: float | None) -> tuple[np.ndarray, np.ndarray]:
+    """A position [3] and a quaternion [4] (xyzw) as float64 arrays; the quaternion must not be zero."""
+    position = array(position, (3,), f"{field}.position", names=("coordinates",), bound=bound, dtype=np.float64)
     quaternion = array(
-        value["quaternion"], (4,), f"{field}.quaternion", names=("components (x, y, z, w)",), dtype=np.float64
+        quaternion, (4,), f"{field}.quaternion", names=("components (x, y, z, w)",), dtype=np.float64
     )
     quaternion = quaternion / overflow_scale(quaternion)
     if np.linalg.norm(quaternion) < 1e-6:

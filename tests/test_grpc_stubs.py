@@ -6,18 +6,13 @@ import pytest
 
 pytest.importorskip("grpc_tools")
 
-from server.grpc_api import generate
+from tests.conftest import assert_stubs_current, stub_generator
+
+generate = stub_generator()
 
 
 def test_regenerated_stubs_match_committed(tmp_path):
-    written = generate.generate(tmp_path / "gen")
-    fresh = {p.relative_to(tmp_path / "gen") for p in written}
-    committed = {p.relative_to(generate.PACKAGE_DIR) for p in generate.PACKAGE_DIR.rglob("*.py")}
-    assert fresh == committed, "stub files differ: run `python -m server.grpc_api.generate`"
-    for rel in sorted(fresh):
-        assert (tmp_path / "gen" / rel).read_text() == (generate.PACKAGE_DIR / rel).read_text(), (
-            f"{rel} is stale: run `python -m server.grpc_api.generate`"
-        )
+    assert_stubs_current(tmp_path / "gen")
 
 
 def test_stubs_import_under_the_server_package_only():

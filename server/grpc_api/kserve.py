@@ -4,38 +4,29 @@ Standard clients (``tritonclient.grpc``, KServe tooling, probes) get health, met
 inference. Tensors arrive as ``raw_input_contents`` (what tritonclient sends by default: flattened
 row-major little-endian bytes, one entry per input) or as typed ``contents``; outputs always go back
 as ``raw_output_contents``. The checks on the tensors are the HTTP infer route's
-(``ForecastService.check_tensors``).
+(``server.core.tensors``).
 """
 
 from __future__ import annotations
 
-import logging
 import time
-from importlib import metadata
 
 import grpc
 import numpy as np
 
+from server.core import ForecastService
 from server.errors import DeadlineExceeded, InvalidInput, ModelNotFound, NotReady
-from server.forecast import ForecastService
 from server.grpc_api.forecast_service import PROTOCOL
-from server.grpc_api.gen.inference import grpc_predict_v2_pb2 as pb
-from server.grpc_api.gen.inference import grpc_predict_v2_pb2_grpc as pb_grpc
-from server.grpc_api.status import handle_errors, status_of
-from server.model_store import DATATYPES
+from forecast_proto.inference import grpc_predict_v2_pb2 as pb
+from forecast_proto.inference import grpc_predict_v2_pb2_grpc as pb_grpc
+from server.grpc_api.status import abort, handle_errors
+from server.model_card import DATATYPES
+from server.version import SERVER_NAME, server_version
 
-log = logging.getLogger("server.grpc")
 
-SERVER_NAME = "interact-forecast"
 # The typed `contents` field that carries each datatype.
 CONTENTS_FIELD = {"FP32": "fp32_contents", "FP64": "fp64_contents", "INT32": "int_contents", "INT64": "int64_contents"}
 
-
-def _server_version() -> str:
-    try:
-        return metadata.version(SERVER_NAME)
-    except metadata.PackageNotFoundError:
-        return "0+unknown"
 
 
 def decode_inputs(request: pb.ModelInferRequest) -> dict[str, np.ndarray]:
@@ -102,7 +93,7 @@ class InferenceServicer(pb_grpc.GRPCInferenceServiceServicer):
         return pb.ModelReadyResponse(ready=True)
 
     async def ServerMetadata(self, request, context) -> pb.ServerMetadataResponse:
-        return pb.ServerMetadataResponse(name=SERVER_NAME, version=_server_version(), extensions=[])
+        return pb.ServerMetadataResponse(name=SERVER_NAME, version=server_version(), extensions=[])
 
     @handle_errors
     async def ModelMetadata(self, request: pb.ModelMetadataRequest, context) -> pb.ModelMetadataResponse:
@@ -138,7 +129,7 @@ class InferenceServicer(pb_grpc.GRPCInferenceServiceServicer):
                     raise InvalidInput(f"outputs.{name}", f"unknown output; the model gives {', '.join(specs)}")
         except Exception as error:  # counted like any failed request, then answered by its status
             self.service.record_failure(error, PROTOCOL, received)
-            await context.abort(*status_of(error))
+            await abort(context, error)
         try:
             model, outputs, _ = await self.service.infer(
                 request.model_name or None,
@@ -149,10 +140,7 @@ class InferenceServicer(pb_grpc.GRPCInferenceServiceServicer):
                 received=received,
             )
         except Exception as error:  # recorded by the service
-            code, details, trailing = status_of(error)
-            if code is grpc.StatusCode.INTERNAL:
-                log.exception("ModelInfer failed")
-            await context.abort(code, details, trailing)
+            await abort(context, error, "ModelInfer")
         response = pb.ModelInferResponse(model_name=model.name, model_version=str(model.version), id=request.id)
         for name in names:
             array = np.ascontiguousarray(outputs[name], dtype=specs[name].dtype.newbyteorder("<"))
