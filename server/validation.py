@@ -17,6 +17,10 @@ import numpy as np
 from server.errors import InvalidInput
 
 MAX_ID_LENGTH = 128
+# Far above any model input (rank 4, well under a million values), far below what numpy refuses
+# (64 axes, sizes past 64 bits): a client's shape is checked against these before any array is made.
+MAX_TENSOR_RANK = 16
+MAX_TENSOR_VALUES = 1 << 22
 _FLOAT_MAX = float(np.finfo(np.float64).max)
 
 
@@ -36,6 +40,20 @@ def describe(value: Any) -> str:
     if isinstance(value, (list, tuple)):
         return f"a list of {len(value)}"
     return type(value).__name__
+
+
+def tensor_size(shape: Sequence[int], field: str) -> int:
+    """The number of values a client's tensor ``shape`` declares (exact, never wrapping at 64 bits);
+    InvalidInput naming ``field`` for a negative axis, more than MAX_TENSOR_RANK axes, or an axis or
+    a size past MAX_TENSOR_VALUES."""
+    if len(shape) > MAX_TENSOR_RANK:
+        raise InvalidInput(field, f"has {len(shape)} axes; at most {MAX_TENSOR_RANK}")
+    if shape and min(shape) < 0:
+        raise InvalidInput(field, f"must not be negative, got {list(shape)}")
+    size = math.prod(shape)  # exact Python ints; np.prod costs ~3 us a call
+    if size > MAX_TENSOR_VALUES or (shape and max(shape) > MAX_TENSOR_VALUES):
+        raise InvalidInput(field, f"{list(shape)} is too large: at most {MAX_TENSOR_VALUES} values")
+    return size
 
 
 def _explain_layout(value: Any, shape: Sequence[int], field: str, names: Sequence[str]) -> InvalidInput:

@@ -17,9 +17,8 @@ import numpy as np
 
 from server.core.types import CandidateGiven, ForecastQuery, PoseGiven, RobotHistoryGiven
 from server.errors import InvalidInput
+from server.validation import tensor_size
 from forecast_proto.interact.v1 import forecast_pb2 as pb
-
-MAX_TENSOR_VALUES = 1 << 22  # far above any valid request; refuses absurd shapes before reshaping
 
 
 _DATA_TAG = b"\x12"  # field 2 (data), wire type 2 (length-delimited: packed floats)
@@ -77,10 +76,8 @@ def tensor_to_array(tensor: pb.Tensor, field: str) -> np.ndarray:
     shape = tuple(tensor.shape)
     if not shape:
         return data
-    if any(n < 0 for n in shape):
-        raise InvalidInput(f"{field}.shape", f"must not be negative, got {list(shape)}")
-    size = math.prod(shape)  # exact Python ints; np.prod costs ~3 us a call
-    if size > MAX_TENSOR_VALUES or size != data.size:
+    size = tensor_size(shape, f"{field}.shape")
+    if size != data.size:
         raise InvalidInput(f"{field}.data", f"holds {data.size} values; shape {list(shape)} needs {size}")
     return data.reshape(shape)
 

@@ -21,6 +21,7 @@ from forecast_proto.inference import grpc_predict_v2_pb2 as pb
 from forecast_proto.inference import grpc_predict_v2_pb2_grpc as pb_grpc
 from server.grpc_api.status import abort, handle_errors
 from server.model_card import DATATYPES
+from server.validation import tensor_size
 from server.version import SERVER_NAME, server_version
 
 
@@ -48,10 +49,8 @@ def decode_inputs(request: pb.ModelInferRequest) -> dict[str, np.ndarray]:
                 f"{field}.datatype", f"{tensor.datatype!r} is not supported; use one of {', '.join(DATATYPES)}"
             )
         shape = tuple(tensor.shape)
-        if any(n < 0 for n in shape):
-            raise InvalidInput(f"{field}.shape", f"must not be negative, got {list(shape)}")
+        count = tensor_size(shape, f"{field}.shape")
         dtype = np.dtype(DATATYPES[tensor.datatype][0]).newbyteorder("<")
-        count = int(np.prod(shape, dtype=np.int64))
         if raw:
             if tensor.HasField("contents"):
                 raise InvalidInput(f"{field}.contents", "must be empty when raw_input_contents is used")

@@ -145,6 +145,10 @@ class StreamSession:
         except (InvalidInput, ModelNotFound, NotReady) as error:
             self._error_status(error, index, t)
             return
+        except Exception:  # a fault of the server's, not the client's: this message only, not the stream
+            log.exception("stream message %d failed", index)
+            self._status(Code.STREAM_STATUS_INTERNAL, "", "internal error", index, t)
+            return
 
         if config is not self.config:
             self.config = config

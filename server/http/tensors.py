@@ -9,7 +9,6 @@ header as bytes. ``tritonclient.http`` uses binary data by default.
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 from typing import Any, Mapping
 
@@ -19,7 +18,7 @@ from server.errors import InvalidInput, MalformedBody
 from server.http.wire import dumps, parse_json
 from server.model_card import DATATYPES
 from server.model_store import ModelVersion
-from server.validation import describe, obj
+from server.validation import describe, obj, tensor_size
 
 HEADER_LENGTH = "Inference-Header-Content-Length"
 INPUT_FIELDS = ("name", "shape", "datatype", "parameters", "data")
@@ -80,10 +79,10 @@ def decode_request(body: bytes, header_length: str | None) -> InferCall:
         ):
             raise InvalidInput(f"{field}.shape", f"must be a list of non-negative integers, got {shape!r}")
         datatype = entry["datatype"]
-        if datatype not in DATATYPES:
+        if not isinstance(datatype, str) or datatype not in DATATYPES:
             raise InvalidInput(f"{field}.datatype", f"{datatype!r} is not supported; use one of {', '.join(DATATYPES)}")
         dtype = np.dtype(DATATYPES[datatype][0])
-        count = math.prod(shape)
+        count = tensor_size(shape, f"{field}.shape")
         tensor_parameters = _parameters(entry.get("parameters"), f"{field}.parameters")
         binary_size = tensor_parameters.get("binary_data_size")
         if binary_size is not None:

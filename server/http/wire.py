@@ -10,9 +10,11 @@ from __future__ import annotations
 import json
 import logging
 import math
+import re
 import zlib
 from typing import Any, Mapping
 
+import numpy as np
 import orjson
 from fastapi import Request
 from fastapi.responses import Response
@@ -24,6 +26,19 @@ log = logging.getLogger("server.http")
 
 JSON = "application/json"
 _DUMPS_OPTIONS = orjson.OPT_SERIALIZE_NUMPY
+
+# The deepest nesting of arrays and objects a body may have. The deepest valid request is a KServe
+# tensor nested by its axes inside ``inputs`` (7 levels for [B, 15, 9, 3]); 32 leaves room and keeps
+# every walk over a document (repr in an error, numpy's reading of nested lists) far from Python's
+# recursion limit.
+MAX_JSON_DEPTH = 32
+# A JSON string, or an unterminated one up to the end: always matches at a quote, so one pass over
+# the body, never a retry at each later quote. Possessive: no backtracking.
+_STRING = re.compile(rb'"[^"\\]*+(?:\\.[^"\\]*+)*+(?:"|\\?\Z)', re.DOTALL)
+_NOT_BRACKETS = bytes(sorted(set(range(256)) - set(b"[]{}")))
+_NOT_STRUCTURE = bytes(sorted(set(range(256)) - set(b'[]{}"')))
+_OPEN_CLOSE = bytes.maketrans(b"[{]}", b"(())")
+_ESCAPED_SURROGATE = re.compile(r"\\u[dD][89a-fA-F]")
 
 
 # --- reading -------------------------------------------------------------------------------------------
@@ -77,17 +92,85 @@ def _decompress(body: bytes, encoding: str, limit: int) -> bytes:
 
 
 def parse_json(body: bytes, field: str = "body") -> Any:
-    """A JSON document. NaN and Infinity (not JSON, but emitted by common encoders) are decoded so the
-    validators can name the field that holds them; anything else unparseable is MalformedBody."""
+    """A JSON document, nested at most ``MAX_JSON_DEPTH`` deep. NaN and Infinity (not JSON, but emitted
+    by common encoders) are decoded so the validators can name the field that holds them; anything
+    else unparseable is MalformedBody naming ``field``."""
     if not body:
         raise MalformedBody(field, "is empty; expected a JSON object")
     try:
-        return orjson.loads(body)
+        document = orjson.loads(body)
     except orjson.JSONDecodeError as error:
-        try:
-            return json.loads(body)
-        except (ValueError, UnicodeDecodeError):
-            raise MalformedBody(field, f"is not valid JSON: {error}") from None
+        return _parse_lenient(body, field, error)
+    if _parsed_deeper_than(body, MAX_JSON_DEPTH):
+        raise _too_deep(field)
+    return document
+
+
+def _too_deep(field: str) -> MalformedBody:
+    return MalformedBody(field, f"nests arrays and objects more than {MAX_JSON_DEPTH} levels deep")
+
+
+def _brackets(body: bytes) -> bytes:
+    """The body's brackets outside strings, "[" and "{" as "(", "]" and "}" as ")"."""
+    if b"\\" in body:
+        return _STRING.sub(b"", body).translate(_OPEN_CLOSE, _NOT_BRACKETS)
+    # No backslash, so no escaped quote: every other piece between quotes is a string. Only brackets
+    # and quotes matter for that, so the rest goes first.
+    kept = body.translate(_OPEN_CLOSE, _NOT_STRUCTURE)
+    return b"".join(kept.split(b'"')[::2])
+
+
+def _nesting_depth(brackets: bytes) -> int:
+    """How deep ``_brackets`` nest (for unbalanced ones, the deepest prefix): linear, no recursion."""
+    if not brackets:
+        return 0
+    steps = np.frombuffer(brackets, np.uint8)
+    return int(np.cumsum(np.where(steps == 0x28, 1, -1)).max())
+
+
+def _parsed_deeper_than(body: bytes, limit: int) -> bool:
+    """For a body orjson parsed (its brackets balanced): each pass that removes the innermost pairs
+    lowers the depth by one, which for the few hundred brackets of a request is cheaper than numpy."""
+    brackets = _brackets(body)
+    if len(brackets) > 4096:
+        return _nesting_depth(brackets) > limit
+    for _ in range(limit):
+        if not brackets:
+            return False
+        brackets = brackets.replace(b"()", b"")
+    return bool(brackets)
+
+
+def _parse_lenient(body: bytes, field: str, error: orjson.JSONDecodeError) -> Any:
+    """What orjson refused, read by the standard library for NaN and Infinity; the depth is already
+    bounded, and strings must still be valid Unicode (the answer may echo them)."""
+    if _nesting_depth(_brackets(body)) > MAX_JSON_DEPTH:
+        raise _too_deep(field)
+    try:
+        text = body.decode("utf-8")
+        document = json.loads(text)
+    except (ValueError, UnicodeDecodeError):
+        raise MalformedBody(field, f"is not valid JSON: {error}") from None
+    if _ESCAPED_SURROGATE.search(text) and _holds_lone_surrogate(document):
+        raise MalformedBody(field, "holds a \\u escape of a lone UTF-16 surrogate, which is not valid Unicode")
+    return document
+
+
+def _holds_lone_surrogate(document: Any) -> bool:
+    stack = [document]
+    while stack:
+        node = stack.pop()
+        if isinstance(node, str):
+            try:
+                node.encode("utf-8")
+            except UnicodeEncodeError:
+                return True
+        elif isinstance(node, dict):
+            stack.extend(node.keys())
+            stack.extend(node.values())
+        elif isinstance(node, list):
+            stack.extend(node)
+    return False
 
 
 # --- writing -------------------------------------------------------------------------------------------
