@@ -116,6 +116,15 @@ def server():
         yield srv
 
 
+@pytest.fixture(scope="module")
+def channel(server):
+    """A plaintext gRPC channel to the module's ``server``."""
+    import grpc
+
+    with grpc.insecure_channel(f"127.0.0.1:{server.grpc_port}") as ch:
+        yield ch
+
+
 def stub_generator():
     """The one generator of the gRPC stubs (a development script of the client package)."""
     import importlib.util

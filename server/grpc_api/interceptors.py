@@ -8,7 +8,8 @@ every call that failed on the server's side), opens a trace span when tracing is
 things grpc would otherwise answer badly:
 
 - a request that is not a valid protobuf message is INVALID_ARGUMENT ("request is not a valid
-  ForecastRequest message"), not UNKNOWN with the parser's exception text;
+  ForecastRequest message"), not UNKNOWN with the parser's exception text; in a StreamForecast
+  call it reaches the stream, which answers it with a status and goes on;
 - an exception a servicer let escape is INTERNAL "internal error", logged with the request id,
   not UNKNOWN with the exception's text;
 - metadata a servicer sends back is made valid: a value that came from the client (the path of a
@@ -47,7 +48,7 @@ log = logging.getLogger("server.grpc")
 SERVER_FAULTS = frozenset({grpc.StatusCode.INTERNAL, grpc.StatusCode.UNKNOWN, grpc.StatusCode.DATA_LOSS})
 
 
-class _Malformed:
+class MalformedMessage:
     """What the guarded deserializer returns for bytes that do not parse."""
 
     __slots__ = ("error",)
@@ -64,7 +65,7 @@ def _guarded(deserialize: Callable[[bytes], Any] | None) -> Callable[[bytes], An
         try:
             return deserialize(data)
         except Exception as error:  # protobuf's DecodeError, or anything a parser raises
-            return _Malformed(error)
+            return MalformedMessage(error)
 
     return parse
 
@@ -158,7 +159,7 @@ class RequestInterceptor(grpc.aio.ServerInterceptor):
             async def wrapped(request, context):
                 info, token, span = await begin(method, details, context, streaming=False)
                 try:
-                    if isinstance(request, _Malformed):
+                    if isinstance(request, MalformedMessage):
                         await reject(context)
                     if kind == "stream_unary":
                         request = _checked_stream(request, context, reject)
@@ -175,10 +176,10 @@ class RequestInterceptor(grpc.aio.ServerInterceptor):
             async def wrapped(request, context):
                 info, token, span = await begin(method, details, context, streaming=True)
                 try:
-                    if isinstance(request, _Malformed):
+                    if isinstance(request, MalformedMessage):
                         await reject(context)
                     if kind == "stream_stream":
-                        request = _checked_stream(request, context, reject)
+                        request = _checked_stream(request, context, reject, method in TOLERANT_STREAMS)
                     result = behavior(request, _SafeContext(context))
                     if inspect.isasyncgen(result):
                         async for response in result:
@@ -252,10 +253,15 @@ async def _internal_unless_handled(error: BaseException, context, info: RequestI
         raise grpc.aio.AbortError() from None
 
 
-async def _checked_stream(requests, context, reject):
-    """A client stream whose malformed messages end the call with INVALID_ARGUMENT."""
+# Streams whose servicer answers a malformed message with a status of its own and goes on.
+TOLERANT_STREAMS = {"interact.v1.ForecastService/StreamForecast"}
+
+
+async def _checked_stream(requests, context, reject, tolerant: bool = False):
+    """A client stream whose malformed messages end the call with INVALID_ARGUMENT, or (``tolerant``)
+    reach the servicer as ``MalformedMessage``."""
     async for request in requests:
-        if isinstance(request, _Malformed):
+        if isinstance(request, MalformedMessage) and not tolerant:
             await reject(context)
         yield request
 

@@ -7,7 +7,8 @@ job in the slot. A job that arrives while a forecast is computing replaces any j
 (latest wins, counted in ``skipped``), so a stream never queues stale work and one slow stream
 never holds up another: each forecast is one await on the shared executor.
 
-Bad messages get a status response and change nothing; the stream goes on.
+Bad messages (bytes that are not a StreamRequest too) get a status response and change nothing;
+the stream goes on.
 """
 
 from __future__ import annotations
@@ -27,6 +28,7 @@ from server.errors import InvalidInput, ModelNotFound, NotReady, ServiceError
 from server.core import ForecastService
 from server.core.types import CandidateGiven
 from server.grpc_api import convert
+from server.grpc_api.interceptors import MalformedMessage
 from forecast_proto.interact.v1 import forecast_pb2 as pb
 from server.grpc_api.metrics import StreamMetrics
 from server.model_card import ModelCard
@@ -124,6 +126,10 @@ class StreamSession:
 
     def handle(self, index: int, request: pb.StreamRequest) -> None:
         """Check every part of one message, then apply them all, or none and answer with a status."""
+        if isinstance(request, MalformedMessage):
+            self._status(Code.STREAM_STATUS_INVALID_ARGUMENT, "", "not a valid StreamRequest message; ignored",
+                         index, 0.0)
+            return
         t = request.observation.t if request.HasField("observation") else 0.0
         try:
             config = self._settings(request.settings) if request.HasField("settings") else self.config
