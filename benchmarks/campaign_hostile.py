@@ -702,10 +702,10 @@ def _send_framed(sock: socket.socket, case: dict, headers: dict) -> None:
         headers["Transfer-Encoding"] = "chunked"
         sock.sendall(_head("POST", case["path"], headers))
         pieces = [body[i:i + 4096] for i in range(0, len(body), 4096)]
-        for piece in pieces:
-            size = b"%x" % len(piece) if framing == "chunked" else b"zz" if len(piece) % 2 else b"%x" % (
-                len(piece) + 7)
-            sock.sendall(size + b"\r\n" + piece + b"\r\n")
+        for i, piece in enumerate(pieces):
+            # bad chunks: sizes that are not hex, negative, past 64 bits, or one short of the data
+            bad = (b"zz", b"-1", b"f" * 20, b"%x" % max(0, len(piece) - 1))[i % 4]
+            sock.sendall((b"%x" % len(piece) if framing == "chunked" else bad) + b"\r\n" + piece + b"\r\n")
         sock.sendall(b"0\r\n\r\n")
     elif framing == "truncated":
         headers["Content-Length"] = str(len(body) + 100)
