@@ -1,6 +1,6 @@
 """Hostile input on every surface: property-based campaigns (hypothesis) against a real server.
 
-    python benchmarks/campaign_hostile.py --examples 2000 --seed 1     # the campaign in RELIABILITY.md
+    python benchmarks/campaign_hostile.py --examples 2000 --seed 1 --rounds 3   # the run in RELIABILITY.md
 
 Three surfaces, each a hypothesis property whose cases are counted by the status they got:
 
@@ -103,8 +103,8 @@ class Tally:
                 "statuses": dict(sorted(self.statuses.get(surface, {}).items())),
                 "5xx_or_internal": sum(n for s, n in self.statuses.get(surface, {}).items() if _is_server_fault(s)),
             }
-            for surface in sorted(self.cases)
-        } | {"failures": self.failures[:20], "failure_count": len(self.failures), "slowest case": self.slow}
+            for surface in sorted(self.statuses)
+        } | {"stream messages sent": self.cases["stream messages sent"]} | {"failures": self.failures[:20], "failure_count": len(self.failures), "slowest case": self.slow}
 
 
 def _is_server_fault(status: str) -> bool:
@@ -551,6 +551,8 @@ def run_stream(channel, tally: Tally, messages: list, ending: str, last_t: float
         if ending == "cancel":
             release.wait(10)
 
+    with tally.lock:
+        tally.cases["stream messages sent"] += len(plan)
     call = stream(requests(), timeout=60)
     got_forecast_after = False
     try:
@@ -860,6 +862,7 @@ def main(argv=None) -> int:
     parser.add_argument("--examples", type=int, default=300, help="cases per surface (streams: a tenth)")
     parser.add_argument("--seed", type=int, default=1)
     parser.add_argument("--surfaces", default="grpc,stream,http")
+    parser.add_argument("--rounds", type=int, default=1, help="the campaign again on the same server (seed + round)")
     args = parser.parse_args(argv)
     from benchmarks.reliability_harness import start_server
 
@@ -871,16 +874,20 @@ def main(argv=None) -> int:
         reference_answers(url, channel)  # warm: lazily made threads exist before counting
         before = baseline(server.process.pid, url, channel)
         surfaces = args.surfaces.split(",")
-        if "grpc" in surfaces:
-            campaign_grpc(channel, tally, args.examples, args.seed)
-        if "stream" in surfaces:
-            campaign_streams(channel, tally, max(1, args.examples // 10), args.seed)
-        if "http" in surfaces:
-            campaign_http(server.http_port, tally, args.examples, args.seed)
+        rss_mb = []
+        for round_ in range(args.rounds):
+            seed = args.seed + round_
+            if "grpc" in surfaces:
+                campaign_grpc(channel, tally, args.examples, seed)
+            if "stream" in surfaces:
+                campaign_streams(channel, tally, max(1, args.examples // 10), seed)
+            if "http" in surfaces:
+                campaign_http(server.http_port, tally, args.examples, seed)
+            rss_mb.append(round(proc_stats(server.process.pid)["rss_kb"] / 1024, 1))
         left = settle(server.process.pid, url, channel, before)
         logs = server.log_path.read_text(errors="replace")
     after = left.pop("_after")
-    summary = tally.summary() | {"after": after, "not back to baseline": left,
+    summary = tally.summary() | {"after": after, "rss_mb after each round": rss_mb, "not back to baseline": left,
                                  "tracebacks in the log": logs.count("Traceback"),
                                  "seconds": round(time.monotonic() - started, 1)}
     print(json.dumps(summary, indent=1))
