@@ -51,7 +51,7 @@ from hypothesis import seed as hypothesis_seed  # noqa: E402
 from hypothesis import strategies as st  # noqa: E402
 from google.protobuf.descriptor import FieldDescriptor as FD  # noqa: E402
 
-from benchmarks.payloads import forecast_body, grpc_request, http_request, kserve_binary_body, scene  # noqa: E402
+from benchmarks.payloads import forecast_body, grpc_request, kserve_binary_body, scene  # noqa: E402
 from benchmarks.reliability_harness import metric_sum, proc_stats, scrape  # noqa: E402
 from forecast_proto.inference import grpc_predict_v2_pb2 as kpb  # noqa: E402
 from forecast_proto.interact.v1 import forecast_pb2 as pb  # noqa: E402
@@ -68,7 +68,7 @@ GRPC_FINE = {
 HTTP_FINE = {200, 400, 403, 404, 405, 408, 411, 413, 415, 422, 431, 503, 504}
 STREAM_BAD = {pb.STREAM_STATUS_INTERNAL}
 
-HUMAN, ROBOT, KEYPOINTS, JOINTS = (9, 3), (2, 3), (2, 3), (7,)
+HUMAN, KEYPOINTS = (9, 3), (2, 3)
 MODELS = ("interact", "interact-marginal")
 
 
@@ -145,23 +145,27 @@ def floats(width: int = 64):
 
 def scalar(fd):
     """A strategy for one value of a scalar field, from its declared type."""
-    if fd.type == FD.TYPE_FLOAT:
-        return floats(32)
-    if fd.type == FD.TYPE_DOUBLE:
-        return floats(64)
-    if fd.type in _INT_RANGE:
-        lo, hi = _INT_RANGE[fd.type]
-        return st.one_of(st.sampled_from(_INT_EDGES[fd.type]), st.integers(lo, hi), st.integers(-3, 70).filter(
-            lambda n: lo <= n <= hi))
-    if fd.type == FD.TYPE_BOOL:
-        return st.booleans()
-    if fd.type == FD.TYPE_STRING:
-        return st.one_of(st.sampled_from(_WORDS), st.text(max_size=40))
-    if fd.type == FD.TYPE_BYTES:
-        return st.one_of(st.binary(max_size=64), st.integers(0, 200).map(lambda n: bytes(4 * n)))
     if fd.type == FD.TYPE_ENUM:
         return st.one_of(st.sampled_from([v.number for v in fd.enum_type.values]), st.integers(-2**31, 2**31 - 1))
-    raise TypeError(fd.type)
+    return typed(fd.type)
+
+
+def typed(kind: int):
+    """A strategy for values of a protobuf scalar type (``FieldDescriptor.TYPE_*``, not enums)."""
+    if kind == FD.TYPE_FLOAT:
+        return floats(32)
+    if kind == FD.TYPE_DOUBLE:
+        return floats(64)
+    if kind in _INT_RANGE:
+        lo, hi = _INT_RANGE[kind]
+        return st.one_of(st.sampled_from(_INT_EDGES[kind]), st.integers(lo, hi), st.integers(max(lo, -3), 70))
+    if kind == FD.TYPE_BOOL:
+        return st.booleans()
+    if kind == FD.TYPE_STRING:
+        return st.one_of(st.sampled_from(_WORDS), st.text(max_size=40))
+    if kind == FD.TYPE_BYTES:
+        return st.one_of(st.binary(max_size=64), st.integers(0, 200).map(lambda n: bytes(4 * n)))
+    raise TypeError(kind)
 
 
 _SHAPES = [(15, 9, 3), (15, 2, 3), (15, 7), (2, 3), (9, 3), (7,), (1, 15, 9, 3), (1, 15, 2, 3), (1, 4, 2, 3),
@@ -186,14 +190,8 @@ def tensor_values(draw, shape):
 
 @st.composite
 def interact_tensor(draw):
-    shape = draw(st.one_of(st.sampled_from(_SHAPES), st.lists(scalar_of(FD.TYPE_INT32), max_size=5).map(tuple)))
+    shape = draw(st.one_of(st.sampled_from(_SHAPES), st.lists(typed(FD.TYPE_INT32), max_size=5).map(tuple)))
     return pb.Tensor(shape=shape, data=draw(tensor_values(shape)))
-
-
-def scalar_of(kind):
-    class _Fake:
-        type = kind
-    return scalar(_Fake)
 
 
 _DTYPES = {"FP32": ("fp32_contents", np.float32), "FP64": ("fp64_contents", np.float64),
@@ -205,7 +203,7 @@ def infer_input(draw):
     """A KServe input tensor with raw contents of a drawn size, or typed contents."""
     name = draw(st.sampled_from(["human_history", "robot_history", "candidates", "extra", "", "human_history"]))
     datatype = draw(st.sampled_from(["FP32"] * 4 + ["FP64", "INT32", "INT64", "BOOL", "BYTES", "", "fp32"]))
-    shape = draw(st.one_of(st.sampled_from(_SHAPES), st.lists(scalar_of(FD.TYPE_INT64), max_size=5).map(tuple)))
+    shape = draw(st.one_of(st.sampled_from(_SHAPES), st.lists(typed(FD.TYPE_INT64), max_size=5).map(tuple)))
     tensor = kpb.ModelInferRequest.InferInputTensor(name=name, datatype=datatype, shape=shape)
     size = math.prod(shape) if shape and min(shape) >= 0 else 0
     itemsize = np.dtype(_DTYPES.get(datatype, ("", np.float32))[1]).itemsize

@@ -44,6 +44,7 @@ def before(server, channel):
 
 # --- gRPC ---------------------------------------------------------------------------------------------
 
+
 def test_messages_for_every_rpc_get_a_proper_status(before, channel):
     tally = campaign.Tally()
     campaign.campaign_grpc(channel, tally, examples=400 * SCALE, seed=None)
