@@ -115,9 +115,9 @@ def _brackets(body: bytes) -> bytes:
     if b"\\" in body:
         return _STRING.sub(b"", body).translate(_OPEN_CLOSE, _NOT_BRACKETS)
     # No backslash, so no escaped quote: every other piece between quotes is a string. Only brackets
-    # and quotes matter for that, so the rest goes first.
-    kept = body.translate(_OPEN_CLOSE, _NOT_STRUCTURE)
-    return b"".join(kept.split(b'"')[::2])
+    # and quotes matter for that, so the rest goes first; strings without brackets are then "".
+    kept = body.translate(_OPEN_CLOSE, _NOT_STRUCTURE).replace(b'""', b"")
+    return kept if b'"' not in kept else b"".join(kept.split(b'"')[::2])
 
 
 def _nesting_depth(brackets: bytes) -> int:
