@@ -37,7 +37,7 @@ ROWS = [
      {"pretrain_mocap_pairs": 0, "mocap_rehearsal": 0}, {"mirror_augment": False, "stall_augment": 0.0}, {"gate": False}, False),
     ("+ recorded mocap in pre-training and rehearsal", {}, {"mirror_augment": False, "stall_augment": 0.0}, {"gate": False}, False),
     ("+ mirror and stall augmentation", {}, {}, {"gate": False}, False),
-    ("+ learned gate (the bundled recipe)", {}, {}, {}, False),
+    ("+ learned gate", {}, {}, {}, False),
     ("+ shrink factors fitted on the selection clip", {}, {}, {}, True),
 ]
 BUDGET = {"epochs": 3, "max_windows": 6000, "pretrain_max_windows": 10000}
