@@ -147,7 +147,7 @@ def evaluate_all(finals, raw: dict) -> tuple[dict, dict]:
 # error on the recorded selection clip, with its shrink factors then fitted on that clip
 BUNDLED = {"InteRACT, bundled": ("interact", ("hr_align", "hr", "hr_only")),
            "Marginal, bundled": ("marginal", ("hr", "hr_only"))}
-# the steps of the bundled conditional model, each measured on recorded motion (the ablation table)
+# the paper's recipe for the conditional model, step by step, each measured on recorded motion
 STEPS = [("pre-training (generated + recorded pairs)", "interact", "pretrain"), ("+ H-H fine-tuning", "interact", "hh"),
          ("+ H-R transfer with alignment", "interact", "hr_align")]
 

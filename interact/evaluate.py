@@ -17,11 +17,10 @@ import torch
 
 from interact import contract as C
 from interact.checkpoint import load_checkpoint
-from interact.metrics import constant_velocity, per_window_errors, summarise, zero_velocity
+from interact.metrics import MOVE_M, constant_velocity, per_window_errors, summarise, zero_velocity
 from interact.model import InteRACT
 
 T = C.HISTORY_FRAMES
-MOVE_M = 0.10
 
 
 @torch.inference_mode()

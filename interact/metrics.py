@@ -10,6 +10,10 @@ import numpy as np
 
 from interact import contract as C
 
+# a person "moves" in a window when a wrist or hand travels more than this over the horizon; the
+# partner "acts" when its keypoints do
+MOVE_M = 0.10
+
 
 def per_window_errors(pred: np.ndarray, truth: np.ndarray) -> dict[str, np.ndarray]:
     """pred, truth [N, F, 9, 3] in metres -> per-window errors [N] in millimetres."""

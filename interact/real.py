@@ -27,13 +27,12 @@ import numpy as np
 
 from interact import contract as C
 from interact.data import amass, comad, windows as W
-from interact.metrics import constant_velocity, per_window_errors, zero_velocity
+from interact.metrics import MOVE_M, constant_velocity, per_window_errors, zero_velocity
 
 REPO = Path(__file__).resolve().parents[1]
 SNAPSHOT = REPO.parent / "shared" / "data" / "comad_snapshot" / "cabinet" / "HR"
 T = C.HISTORY_FRAMES
-MOVE_M = 0.1  # a person "moves" when a wrist or hand travels more than this over the horizon
-ROBOT_MOVES_M = 0.1  # the conditioning gain is measured where the robot travels more than this
+ROBOT_MOVES_M = MOVE_M  # the conditioning gain is measured where the robot travels more than this
 
 # which holosoma clip serves which purpose (by name prefix)
 MOCAP_ROLES = {
