@@ -41,6 +41,9 @@ class DataOptions:
     # recorded people move: this many windows of the same clips (paired with a person for H-H, with a
     # robot that stands still for H-R)
     mocap_rehearsal: int = 0
+    # every training episode also played at these speeds (windows.time_scaled): generated people move
+    # about half as far in a second as recorded ones (accuracy.md, "generated vs recorded motion")
+    time_scales: tuple[float, ...] = ()
     generator_seed: int = 0
     generator: dict = field(default_factory=dict)  # overrides of interact.data.generate.Options
     hh_tasks: tuple[str, ...] = ()  # empty: all
@@ -161,6 +164,8 @@ def build_sources(data: dict | DataOptions, needed: set[str], seed: int = 0) -> 
             raise ValueError(f"unknown data source {name!r}")
         split = split or "train"
         eps = _episodes(opts, kind.upper(), split)
+        if split == "train":
+            eps = eps + [W.time_scaled(ep, speed) for speed in opts.time_scales for ep in eps]
         phases = opts.train_phases if split == "train" else 1
         out[name] = _windows(eps, phases, role_swap=(kind == "hh" and split == "train"))
         if split == "train" and opts.mocap_rehearsal:

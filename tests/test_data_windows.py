@@ -1,4 +1,4 @@
-"""Windows: counts, missing-marker rejection, phases, role swap, splits."""
+"""Windows: counts, missing-marker rejection, phases, role swap, time scaling, splits."""
 
 from __future__ import annotations
 
@@ -17,6 +17,7 @@ from interact.data.windows import (
     role_swap,
     split_counts,
     split_episodes,
+    time_scaled,
 )
 
 REPO = Path(__file__).resolve().parents[1]
@@ -163,3 +164,24 @@ def test_torch_view():
     assert batch["human_history"].shape == (2, 15, 9, 3) and batch["human_future"].shape == (2, 15, 9, 3)
     assert batch["other_future"].shape == (2, 15, 2, 3) and batch["has_teleop"].all()
     assert torch.equal(batch["human_future"][0], torch.from_numpy(w.human[0, 15:]))
+
+
+def test_time_scaled_plays_every_agent_faster_and_keeps_gaps():
+    ep = _episode(n=241, kind="HR", task="cabinet")
+    ep.human[100:102, 3] = 0.0  # a marker gap of 2 capture frames
+    fast = time_scaled(ep, 2.0)
+    assert len(fast.human) == 121 and fast.rate_hz == ep.rate_hz and fast.name != ep.name
+    # frame k of the fast episode is frame 2k of the recording, for the person, the robot and the tele-operator
+    np.testing.assert_allclose(fast.human[10], ep.human[20])
+    np.testing.assert_allclose(fast.other[60], ep.other[120])
+    np.testing.assert_allclose(fast.teleop[7], ep.teleop[14])
+    # the same motion in half the time: twice the speed per frame
+    step = np.linalg.norm(fast.human[1:, 0] - fast.human[:-1, 0], axis=-1).mean()
+    assert step == pytest.approx(2 * np.linalg.norm(ep.human[1:, 0] - ep.human[:-1, 0], axis=-1).mean(), rel=1e-4)
+    assert np.all(fast.human[50, 3] == 0) and np.all(fast.human[51, 3] != 0)
+    slow = time_scaled(ep, 0.75)  # slower: frames between recorded ones are interpolated
+    np.testing.assert_allclose(slow.human[1, 0], 0.25 * ep.human[0, 0] + 0.75 * ep.human[1, 0], rtol=1e-6)
+    # read between a recorded frame and a missing one (99.75), a point is missing, not half-way to the origin
+    assert np.all(slow.human[133, 3] == 0) and np.all(slow.human[132, 3] != 0)
+    with pytest.raises(ValueError, match="speed"):
+        time_scaled(ep, 0.0)

@@ -121,6 +121,31 @@ def downsample(episode: Episode, phase: int = 0, rate_hz: float = RATE_HZ) -> Ep
     )
 
 
+def _resample_points(points: np.ndarray, at: np.ndarray) -> np.ndarray:
+    """``points`` [T, J, 3] read at fractional frames ``at`` by linear interpolation; a point is
+    missing (all zero) where a frame it is read from is missing."""
+    lo = np.floor(at).astype(np.int64)
+    hi = np.minimum(lo + 1, len(points) - 1)
+    w = (at - lo).astype(np.float32)[:, None, None]
+    out = (1.0 - w) * points[lo] + w * points[hi]
+    gone = np.all(points == 0, axis=-1)  # [T, J]
+    out[gone[lo] | (gone[hi] & (w[:, :, 0] > 0))] = 0.0
+    return out.astype(np.float32)
+
+
+def time_scaled(episode: Episode, speed: float) -> Episode:
+    """The episode played ``speed`` times as fast (or slow, below 1), at its own rate: every agent
+    alike, so who moves when stays as recorded. Recorded people do the same things at many tempos;
+    generated ones move at the tempo their planner was given."""
+    if speed <= 0:
+        raise ValueError(f"speed must be positive, got {speed}")
+    n = int(np.floor((len(episode.human) - 1) / speed)) + 1
+    at = np.arange(n) * speed
+    scale = lambda a: None if a is None else _resample_points(a, at)  # noqa: E731
+    return replace(episode, human=scale(episode.human), other=scale(episode.other), teleop=scale(episode.teleop),
+                   partner_human=scale(episode.partner_human), name=f"{episode.name}~x{speed:g}", markers=None)
+
+
 def role_swap(episode: Episode) -> Episode:
     """The HH episode seen from the partner: Person_2 is forecast, Person_1's hands are the other agent."""
     if episode.kind != "HH" or episode.partner_human is None:
