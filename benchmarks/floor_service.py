@@ -115,12 +115,14 @@ class Floor(pb_grpc.ForecastServiceServicer):
             yield pb.StreamResponse(status=ok, message_index=index, observation_t=t, forecast=self.response)
 
 
-async def serve(host: str, port: int, grpc_port: int) -> None:
+async def serve_both(app, servicer, host: str, port: int, grpc_port: int) -> None:
+    """``app`` on uvicorn (httptools, this loop, no access log) and ``servicer`` on grpc.aio, in one
+    process, until SIGTERM or SIGINT."""
     server = grpc.aio.server()
-    pb_grpc.add_ForecastServiceServicer_to_server(Floor(), server)
+    pb_grpc.add_ForecastServiceServicer_to_server(servicer, server)
     server.add_insecure_port(f"{host}:{grpc_port}")
     await server.start()
-    http = uvicorn.Server(uvicorn.Config(asgi_app(http_body()), host=host, port=port, http="httptools",
+    http = uvicorn.Server(uvicorn.Config(app, host=host, port=port, http="httptools",
                                          loop="none", lifespan="off", access_log=False, log_level="warning"))
     loop = asyncio.get_running_loop()
     for sig in (signal.SIGTERM, signal.SIGINT):
@@ -130,6 +132,10 @@ async def serve(host: str, port: int, grpc_port: int) -> None:
         await http.serve()
     finally:
         await server.stop(0)
+
+
+async def serve(host: str, port: int, grpc_port: int) -> None:
+    await serve_both(asgi_app(http_body()), Floor(), host, port, grpc_port)
 
 
 def main() -> int:

@@ -19,6 +19,9 @@ One command, one machine, every figure side by side:
    server process per core beside one process (``INTERACT_PROCESSES``; the one-process figures are
    section 4's where the clients are the same).
 6. The peer (``peer_service.py``: FastAPI + torch eager, a pass per candidate), same load.
+7. The strong peers (``strong_peers.py``: a tuned FastAPI and a plain grpc.aio servicer on the same
+   graph), the service and the transport floor, each with the cheapest client and with the clients
+   people use (httpx; the generated stub and grpc.aio), at c = 1 and 16, one after the other.
 
 Writes ``<out>.md``, ``<out>.json`` and ``<out>.png``. Every server listens on 127.0.0.1 on free
 ports and is stopped before the next starts.
@@ -39,7 +42,7 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from benchmarks import codecs, model_latency, payloads, quantized, raw_ort, report, servers  # noqa: E402
+from benchmarks import codecs, loadgen, model_latency, payloads, quantized, raw_ort, report, servers  # noqa: E402
 
 REPO = Path(__file__).resolve().parents[1]
 MODEL = REPO / "model_store" / "interact" / "1" / "model.onnx"
@@ -80,19 +83,20 @@ class Bench:
         return json.loads(done.stdout.strip().splitlines()[-1])
 
     def load(self, server: servers.Server, target: str, k: int, concurrency: int,
-             duration_s: float | None = None, channels: int = 1) -> dict:
+             duration_s: float | None = None, channels: int = 1, client: str | None = None) -> dict:
         """One closed-loop run, with the server's CPU time per answered request."""
         duration = self.duration_s if duration_s is None else duration_s
         address = server.grpc if target == "grpc" else server.http
         cpu_before = server.cpu_s()
         result = self._child("loadgen.py", ["--target", target, "--address", address, "-k", str(k),
                                             "-c", str(concurrency), "--duration", str(duration),
-                                            "--warmup", str(self.warmup_s), "--channels", str(channels)],
+                                            "--warmup", str(self.warmup_s), "--channels", str(channels),
+                                            *(["--client", client] if client else [])],
                              timeout=duration + 120)
         cpu = server.cpu_s() - cpu_before
         result["server_cpu_us_per_request"] = cpu / result["answered"] * 1e6 if result["answered"] else None
         result["server"] = server.name
-        log(f"{server.name} {target} K={k} c={concurrency}: p50 {result.get('p50_ms', 0):.3f} ms, "
+        log(f"{server.name} {target} {result['client']} K={k} c={concurrency}: p50 {result.get('p50_ms', 0):.3f} ms, "
             f"p99 {result.get('p99_ms', 0):.3f} ms, {result['throughput_rps']:.0f}/s, errors {result['errors']}")
         return result
 
@@ -121,6 +125,16 @@ def spread_load(bench: Bench, server: servers.Server, streams: int, processes: i
     rows.append(bench.streams(server, streams, channels=streams))
     for row in rows:
         row["processes"] = processes
+    return rows
+
+
+def clients_section(bench: Bench, duration_s: float) -> list[dict]:
+    """K = 8 at c = 1 and 16 with every client, on the service, the strong peers and the floor."""
+    rows = []
+    for start in (servers.start_service, servers.start_strong_peers, servers.start_floor):
+        with start() as server:
+            for target, client in loadgen.CLIENT_RUNS:
+                rows += [bench.load(server, target, 8, c, duration_s, client=client) for c in (1, 16)]
     return rows
 
 
@@ -236,6 +250,11 @@ def run(args: argparse.Namespace) -> dict:
             runs = [bench.load(peer, "http-v1", 8, c, args.peer_duration) for c in args.concurrency]
             runs += [bench.load(peer, "http-v1", k, 1, args.peer_duration) for k in args.ks if k not in (8,)]
             results["peer"] = runs
+
+    # 7. The strong peers, the service and the floor, with the cheapest clients and the usual ones
+    if not args.skip_peer:
+        log("strong peers, with the clients people use")
+        results["clients"] = clients_section(bench, args.peer_duration)
 
     results["load_average_end"] = load_average()
     results["finished"] = time.strftime("%Y-%m-%d %H:%M:%S")

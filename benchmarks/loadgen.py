@@ -14,7 +14,12 @@ little as possible per call, so that the figures are the server's and not the cl
   the clients spread over N channels, each its own connection, as N robots would be), or at
   concurrency 1 the blocking stub, which is the lower-latency client for sequential calls.
 
-Latency is from the request's first byte written to its last byte read. Only calls that start after
+``--client`` picks the clients people use instead, to see the service as they do: ``httpx`` (one
+keep-alive ``httpx.Client`` per client thread) for HTTP; for gRPC ``stub`` (the generated blocking
+stub, one thread per client) or ``aio`` (``grpc.aio``, one channel).
+
+Latency is from the request's first byte written to its last byte read (for ``--client`` clients:
+from the call to its return). Only calls that start after
 the warm-up and end before the measurement window closes are counted.
 """
 
@@ -35,18 +40,28 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from benchmarks import payloads  # noqa: E402
 
 TARGETS = ("http-v1", "http-kserve-json", "http-kserve-binary", "grpc")
+CLIENTS = ("raw", "httpx", "stub", "aio")  # raw: the prebuilt-bytes HTTP loop; stub/aio: gRPC
+# every (target, client) pair the benchmark compares servers with
+CLIENT_RUNS = (("http-v1", "raw"), ("http-v1", "httpx"), ("grpc", "stub"), ("grpc", "aio"))
 
 
 class Window:
     """The measurement window and the samples inside it."""
 
     def __init__(self, warmup_s: float, duration_s: float):
-        now = time.perf_counter()
+        self.created = now = time.perf_counter()
         self.start = now + warmup_s
         self.end = self.start + duration_s
         self.latencies: list[float] = []
         self.errors: dict[str, int] = {}
         self.answered = 0  # every answer, warm-up included (what the server spent its CPU on)
+
+    def restart(self) -> None:
+        """Start the warm-up and the measured seconds now (after the clients' own set-up)."""
+        warmup_s, duration_s = self.start - self.created, self.end - self.start
+        self.created = time.perf_counter()
+        self.start = self.created + warmup_s
+        self.end = self.start + duration_s
 
     def record(self, started: float, finished: float, error: str | None = None) -> None:
         self.answered += 1
@@ -141,21 +156,63 @@ async def _run_http(host: str, port: int, request: bytes, concurrency: int, wind
 # --- gRPC -----------------------------------------------------------------------------------------
 
 
-def _run_grpc_blocking(address: str, request, window: Window) -> None:
+def _run_httpx(url: str, request: bytes, concurrency: int, window: Window) -> None:
+    """``concurrency`` threads, each with its own keep-alive ``httpx.Client``; the request's head and
+    body are those of the prebuilt bytes."""
+    import httpx
+
+    head, body = request.split(b"\r\n\r\n", 1)
+    lines = head.decode().split("\r\n")
+    path = lines[0].split(" ")[1]
+    headers = dict(line.split(": ", 1) for line in lines[1:] if not line.lower().startswith(("host:", "content-length:")))
+
+    # made before the clock starts: a client's set-up costs tens of milliseconds
+    opened = [httpx.Client(base_url=url, timeout=10.0) for _ in range(concurrency)]
+    window.restart()
+
+    def client() -> None:
+        http = opened.pop()
+        with http:
+            while not window.over:
+                started = time.perf_counter()
+                try:
+                    answer = http.post(path, content=body, headers=headers)
+                    error = None if answer.status_code == 200 else f"http_{answer.status_code}"
+                except httpx.HTTPError as failure:
+                    error = type(failure).__name__
+                window.record(started, time.perf_counter(), error)
+
+    _in_threads(client, concurrency)
+
+
+def _in_threads(client, concurrency: int) -> None:
+    threads = [threading.Thread(target=client) for _ in range(concurrency)]
+    for thread in threads:
+        thread.start()
+    for thread in threads:
+        thread.join()
+
+
+def _run_grpc_blocking(address: str, request, window: Window, concurrency: int = 1) -> None:
+    """``concurrency`` threads calling the generated blocking stub on one channel."""
     import grpc
 
     from forecast_proto.interact.v1 import forecast_pb2_grpc as pb_grpc
 
     with grpc.insecure_channel(address) as channel:
         call = pb_grpc.ForecastServiceStub(channel).Forecast
-        while not window.over:
-            started = time.perf_counter()
-            try:
-                call(request, timeout=10)
-                error = None
-            except grpc.RpcError as failure:
-                error = f"grpc_{failure.code().name.lower()}"
-            window.record(started, time.perf_counter(), error)
+
+        def client() -> None:
+            while not window.over:
+                started = time.perf_counter()
+                try:
+                    call(request, timeout=10)
+                    error = None
+                except grpc.RpcError as failure:
+                    error = f"grpc_{failure.code().name.lower()}"
+                window.record(started, time.perf_counter(), error)
+
+        _in_threads(client, concurrency)
 
 
 def grpc_channel_options(separate: bool) -> list[tuple[str, int]]:
@@ -206,22 +263,30 @@ def http_request_for(target: str, k: int, model: str = "interact") -> bytes:
 
 
 def run(target: str, address: str, k: int, concurrency: int, duration_s: float, warmup_s: float,
-        channels: int = 1) -> dict:
-    """One closed-loop run; the summary dict that ``main`` prints."""
+        channels: int = 1, client: str | None = None) -> dict:
+    """One closed-loop run; the summary dict that ``main`` prints. ``client`` None: the cheapest
+    client (raw bytes for HTTP; for gRPC the blocking stub at concurrency 1, else grpc.aio)."""
     host, port = address.rsplit(":", 1)
     window = Window(warmup_s, duration_s)
     if target == "grpc":
+        client = client or ("stub" if concurrency == 1 else "aio")
+        if client not in ("stub", "aio"):
+            raise ValueError(f"gRPC clients are stub and aio, not {client}")
         request = payloads.grpc_request(k)
-        if concurrency == 1:
-            thread = threading.Thread(target=_run_grpc_blocking, args=(address, request, window))
-            thread.start()
-            thread.join()
+        if client == "stub":
+            _run_grpc_blocking(address, request, window, concurrency)
         else:
             _event_loop(_run_grpc_async(address, request, concurrency, window, channels))
     else:
-        _event_loop(_run_http(host, int(port), http_request_for(target, k), concurrency, window))
-    out = {"target": target, "k": k, "concurrency": concurrency, **window.summary()}
-    if target == "grpc" and concurrency > 1:
+        client = client or "raw"
+        if client not in ("raw", "httpx"):
+            raise ValueError(f"HTTP clients are raw and httpx, not {client}")
+        if client == "httpx":
+            _run_httpx(f"http://{address}", http_request_for(target, k), concurrency, window)
+        else:
+            _event_loop(_run_http(host, int(port), http_request_for(target, k), concurrency, window))
+    out = {"target": target, "k": k, "concurrency": concurrency, "client": client, **window.summary()}
+    if client == "aio":
         out["channels"] = channels
     return out
 
@@ -245,9 +310,10 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--duration", type=float, default=5.0, help="measured seconds")
     parser.add_argument("--warmup", type=float, default=1.0, help="seconds before measuring")
     parser.add_argument("--channels", type=int, default=1, help="gRPC channels (connections) the clients share")
+    parser.add_argument("--client", choices=CLIENTS, help="default: the cheapest (raw for HTTP, stub or aio for gRPC)")
     args = parser.parse_args(argv)
     result = run(args.target, args.address, args.candidates, args.concurrency, args.duration, args.warmup,
-                 args.channels)
+                 args.channels, args.client)
     print(json.dumps(result))
     return 0
 

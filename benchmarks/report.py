@@ -7,7 +7,7 @@ import json
 import re
 from pathlib import Path
 
-from benchmarks import model_latency
+from benchmarks import loadgen, model_latency
 
 INTERFACES = {
     "http-v1": "HTTP /v1/forecast",
@@ -148,6 +148,7 @@ def targets(results: dict) -> list[dict]:
         add("32 streams, 120 Hz in / 15 Hz out: p99 and forecasts skipped",
             f"p99 {s.get('p99_ms', float('nan')):.2f} ms, skipped {s['skipped']} of {s['forecasts'] + s['skipped']} "
             f"({_setup(s)})", "< 10 ms, 0 skipped", stream_ok(s), "; ".join(others))
+    out += client_targets(results)
     peer = results.get("peer")
     if peer:
         ours = max((r for r in service if r["k"] == 8 and r["target"] == "http-v1"), key=lambda r: r["throughput_rps"])
@@ -284,6 +285,7 @@ def markdown(results: dict, png_name: str) -> str:
 
     lines += processes_section(results)
     lines += floor_section(results)
+    lines += clients_section(results)
     lines += stalls_section(results)
     lines += [""] + model_latency.markdown(results["model_level"], "## Model level (batch 1, one scene)")
     lines += [
@@ -420,6 +422,90 @@ def floor_section(results: dict) -> list[str]:
             lines.append(
                 f"| {r['streams']} | {r['forecasts']} / {r['expected_forecasts']} | {_ms(r.get('p50_ms'))} | "
                 f"{_ms(r.get('p90_ms'))} | {_ms(r.get('p99_ms'))} | {_ms(s and s.get('p99_ms'))} |"
+            )
+    return lines
+
+
+SERVERS = {"service": "this service", "strong-peers": "strong peer", "floor": "transport floor"}
+CLIENT_NAMES = {"raw": "raw-socket loop", "httpx": "httpx", "stub": "generated stub", "aio": "grpc.aio"}
+
+
+def client_targets(results: dict) -> list[dict]:
+    """The targets measured against the strong peers and the floors, each with the same client."""
+    rows = results.get("clients") or []
+    if not rows:
+        return []
+    raw8 = results["raw"]["8"]["p50_ms"]
+    out = []
+
+    def at(server, target, client, c):
+        return _find(rows, server=server, target=target, client=client, concurrency=c)
+
+    for client in ("raw", "httpx"):
+        ours, floor = at("service", "http-v1", client, 1), at("floor", "http-v1", client, 1)
+        if ours and floor:
+            over = ours["p50_ms"] - floor["p50_ms"] - raw8
+            out.append({"target": f"HTTP /v1/forecast, K=8, c=1, {CLIENT_NAMES[client]}: p50 over the floor + raw ORT",
+                        "measured": f"{over:+.3f} ms ({ours['p50_ms']:.3f} vs floor {floor['p50_ms']:.3f} + raw {raw8:.3f})",
+                        "goal": "<= 0.5 ms", "met": over <= 0.5, "detail": ""})
+    ours, peer = at("service", "http-v1", "httpx", 16), at("strong-peers", "http-v1", "httpx", 16)
+    if ours and peer and peer["throughput_rps"] > 0:
+        ratio = ours["throughput_rps"] / peer["throughput_rps"]
+        out.append({"target": "HTTP /v1/forecast, K=8, c=16, httpx: throughput / the strong peer's",
+                    "measured": f"{ratio:.2f}x ({ours['throughput_rps']:.0f}/s vs {peer['throughput_rps']:.0f}/s)",
+                    "goal": ">= 1.5x", "met": ratio >= 1.5, "detail": ""})
+        cpu, peer_cpu = ours.get("server_cpu_us_per_request"), peer.get("server_cpu_us_per_request")
+        if cpu and peer_cpu:
+            out.append({"target": "HTTP /v1/forecast, K=8, c=16, httpx: server CPU per request / the strong peer's",
+                        "measured": f"{cpu / peer_cpu:.2f} ({cpu:.0f} vs {peer_cpu:.0f} us)", "goal": "<= 0.5",
+                        "met": cpu / peer_cpu <= 0.5, "detail": ""})
+    ours, floor, peer = at("service", "grpc", "aio", 1), at("floor", "grpc", "aio", 1), at("strong-peers", "grpc", "aio", 1)
+    if ours and floor:
+        over = ours["p50_ms"] - floor["p50_ms"] - raw8
+        beaten = peer is not None and ours["p50_ms"] < peer["p50_ms"]
+        out.append({"target": "gRPC Forecast, K=8, c=1, grpc.aio: p50 over the floor + raw ORT, and below the plain peer",
+                    "measured": f"{over:+.3f} ms ({ours['p50_ms']:.3f} vs floor {floor['p50_ms']:.3f} + raw {raw8:.3f}; "
+                                f"peer {_ms(peer and peer['p50_ms'])})",
+                    "goal": "<= 0.3 ms, below the peer", "met": over <= 0.3 and beaten, "detail": ""})
+    return out
+
+
+def clients_section(results: dict) -> list[str]:
+    """The service beside the strong peers and the floor, with every client, K = 8."""
+    rows = results.get("clients") or []
+    if not rows:
+        return []
+    raw8 = results["raw"]["8"]["p50_ms"]
+    lines = [
+        "",
+        "## Against the strong peers, with the clients people use",
+        "",
+        "`benchmarks/strong_peers.py`: the service a careful engineer writes in an afternoon on the same graph "
+        "(FastAPI on uvicorn with uvloop and httptools, no access log: raw body -> orjson -> numpy -> "
+        "`session.run` in the thread pool -> orjson; and a plain grpc.aio servicer: protobuf -> numpy -> "
+        "`session.run` in the default executor -> protobuf). Neither validates, computes clearance or ranks. "
+        "Each server is measured with the raw-socket loop and httpx (one keep-alive client per thread), and "
+        "for gRPC with the generated blocking stub (a thread per client) and grpc.aio (one channel), one "
+        f"server after the other. *over floor + raw*: p50 minus the floor's with the same client minus the raw "
+        f"ORT call ({raw8:.3f} ms).",
+        "",
+        "| server | interface | client | c=1 p50 | c=1 p99 | over floor + raw (c=1) | c=16 per s | c=16 p99 | "
+        "CPU per request at c=16 (us) |",
+        "|---|---|---|---|---|---|---|---|---|",
+    ]
+    for server in SERVERS:
+        for target, client in loadgen.CLIENT_RUNS:
+            one = _find(rows, server=server, target=target, client=client, concurrency=1)
+            many = _find(rows, server=server, target=target, client=client, concurrency=16)
+            floor = _find(rows, server="floor", target=target, client=client, concurrency=1)
+            if not one and not many:
+                continue
+            over = one["p50_ms"] - floor["p50_ms"] - raw8 if one and floor and server != "floor" else None
+            lines.append(
+                f"| {SERVERS[server]} | {INTERFACES[target]} | {CLIENT_NAMES[client]} | {_ms(one and one.get('p50_ms'))} | "
+                f"{_ms(one and one.get('p99_ms'))} | {'-' if over is None else f'{over:+.3f}'} | "
+                f"{_rps(many and many['throughput_rps'])} | {_ms(many and many.get('p99_ms'))} | "
+                f"{_rps(many and many.get('server_cpu_us_per_request'))} |"
             )
     return lines
 

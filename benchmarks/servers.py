@@ -181,3 +181,11 @@ def start_floor(env: Mapping[str, str] | None = None, timeout: float = 60.0):
     command = [sys.executable, str(REPO / "benchmarks" / "floor_service.py"), "--host", HOST,
                "--port", str(http_port), "--grpc-port", str(grpc_port)]
     return _process("floor", command, _environment(env), http_port, grpc_port, "/health", timeout)
+
+
+def start_strong_peers(env: Mapping[str, str] | None = None, timeout: float = 60.0):
+    """The strong peers (``benchmarks/strong_peers.py``): tuned FastAPI and plain grpc.aio on the service's graph."""
+    http_port, grpc_port = free_port(), free_port()
+    command = [sys.executable, str(REPO / "benchmarks" / "strong_peers.py"), "--host", HOST,
+               "--port", str(http_port), "--grpc-port", str(grpc_port)]
+    return _process("strong-peers", command, _environment(env), http_port, grpc_port, "/health", timeout)

@@ -59,6 +59,41 @@ def test_transport_floor_answers_like_the_service(server):
         assert len(json.dumps(theirs)) == pytest.approx(len(json.dumps(ours)), rel=0.25)
 
 
+def test_strong_peers_forecast_what_the_service_forecasts(server):
+    """The strong peers run the service's graph: for the same body, the same futures, over HTTP and gRPC."""
+    import urllib.request
+
+    import numpy as np
+
+    from forecast_proto.interact.v1 import forecast_pb2_grpc as pb_grpc
+
+    import grpc
+
+    body = payloads.forecast_body(3)
+
+    def answer(port):
+        request = urllib.request.Request(f"http://127.0.0.1:{port}/v1/forecast", data=body,
+                                         headers={"Content-Type": "application/json"})
+        return json.loads(urllib.request.urlopen(request, timeout=5).read())
+
+    with servers.start_strong_peers() as peers:
+        ours, theirs = answer(server.port), answer(peers.http_port)
+        for a, b in zip(ours["forecasts"], theirs["forecasts"], strict=True):
+            assert a["id"] == b["id"]
+            np.testing.assert_allclose(a["human_future"], b["human_future"], atol=1e-5)
+        with grpc.insecure_channel(peers.grpc) as channel:
+            reply = pb_grpc.ForecastServiceStub(channel).Forecast(payloads.grpc_request(3), timeout=5)
+        future = np.asarray(reply.forecasts[0].human_future.data).reshape(15, 9, 3)
+        np.testing.assert_allclose(future, ours["forecasts"][0]["human_future"], atol=1e-5)
+
+
+@pytest.mark.parametrize(("target", "client"), loadgen.CLIENT_RUNS)
+def test_every_client_drives_the_service(server, target, client):
+    address = f"127.0.0.1:{server.grpc_port if target == 'grpc' else server.port}"
+    result = loadgen.run(target, address, k=8, concurrency=2, duration_s=0.3, warmup_s=0.1, client=client)
+    assert result["client"] == client and result["errors"] == {} and result["requests"] > 0
+
+
 def test_raw_reference():
     latency = raw_ort.latency(MODEL, 8, repeats=10, warmup=2)
     assert 0 < latency["p50_ms"] <= latency["p99_ms"]
@@ -231,7 +266,7 @@ def test_stream_session_costs_are_measured():
     one that answers with statuses instead)."""
     from benchmarks import stream_session
 
-    figures = stream_session.measure(number=40, repeat=1)
+    figures = stream_session.measure(number=40, repeat=5)  # the best of 5: a burst of load elsewhere hits one
     assert set(figures) == {"observation_us", "due_observation_us", "forecast_us", "forecast_wall_us"}
     assert all(value > 0 for value in figures.values())
     assert figures["due_observation_us"] > figures["observation_us"]  # a due one also resamples the window
