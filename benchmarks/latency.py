@@ -11,7 +11,7 @@ One command, one machine, every figure side by side:
    of two callers; latency when called at 15 Hz, as a stream calls it).
 3. Ways there: server settings (micro-batching, its delay, thread layout) swept, each on a fresh
    server, so the chosen defaults are measured choices; the int8 graph and the codecs in process.
-4. Service level, K = 8: HTTP ``/v1/forecast``, KServe JSON and binary, gRPC ``Forecast``, at
+4. Service level, K = 8 (and first one request's steps in process, ``request_steps.py``): HTTP ``/v1/forecast``, KServe JSON and binary, gRPC ``Forecast``, at
    several concurrencies, from a load generator in its own process (``loadgen.py``); K swept at
    concurrency 1; the HTTP figures cross-checked with ``wrk``.
 5. Streams: N ``StreamForecast`` streams at 120 Hz in, 15 Hz out (``stream_load.py``); the same
@@ -214,6 +214,10 @@ def run(args: argparse.Namespace) -> dict:
                     metrics = server.get("/metrics").decode()
                 sweep[name]["rounds"].append({"runs": rows, "mean_batch": report.mean_batch(metrics)})
         results["sweep"] = list(sweep.values())
+
+    # 4a. One request taken apart, in process: what each step costs
+    log("request steps")
+    results["request_steps"] = bench._child("request_steps.py", [], timeout=300)
 
     # 4. + 5. Service level and streams, with the shipped defaults
     with servers.start_service() as server:

@@ -286,6 +286,7 @@ def markdown(results: dict, png_name: str) -> str:
     lines += processes_section(results)
     lines += floor_section(results)
     lines += clients_section(results)
+    lines += steps_section(results)
     lines += stalls_section(results)
     lines += [""] + model_latency.markdown(results["model_level"], "## Model level (batch 1, one scene)")
     lines += [
@@ -507,6 +508,33 @@ def clients_section(results: dict) -> list[str]:
                 f"{_rps(many and many['throughput_rps'])} | {_ms(many and many.get('p99_ms'))} | "
                 f"{_rps(many and many.get('server_cpu_us_per_request'))} |"
             )
+    return lines
+
+
+STEP_NAMES = {
+    "parse": "parse the body (orjson, depth check)", "resolve": "resolve the model version",
+    "decode": "decode into the core's query", "check": "check the arrays (and kinematics)",
+    "feeds": "the graph's inputs", "model": "the model, through the executor (inline, as a lone request)",
+    "score": "clearances and ranking", "record": "metrics and statistics", "encode": "the answer's JSON",
+}
+
+
+def steps_section(results: dict) -> list[str]:
+    """``benchmarks/request_steps.py``: one K = 8 request's steps, each timed alone in process."""
+    steps = results.get("request_steps")
+    if not steps:
+        return []
+    total = steps["http_sum_us"]
+    lines = ["", "## Where one request's time goes", "",
+             "`python benchmarks/request_steps.py`: the functions a `POST /v1/forecast` calls, one step at a time "
+             "in process, K = 8, each the best of five rounds (microseconds). The raw `session.run` on the same "
+             f"feeds: {steps['raw_model_us']:.0f} us. gRPC decodes protobuf in {steps['grpc_us']['decode']:.0f} us "
+             f"and encodes its answer in {steps['grpc_us']['encode']:.0f} us instead of the JSON steps; the core's "
+             "steps are the same.", "",
+             "| step | us | share |", "|---|---:|---:|"]
+    for key, us in steps["http_us"].items():
+        lines.append(f"| {STEP_NAMES.get(key, key)} | {us:.0f} | {us / total:.0%} |")
+    lines.append(f"| all steps | {total:.0f} | 100% |")
     return lines
 
 

@@ -61,6 +61,25 @@ def row_config(raw: dict, data: dict, run_over: dict, model: dict, quick: bool):
     return cfg
 
 
+def write_table(report: dict, names: list[str], sets: dict, subsets: tuple[str, ...], lines: list[str],
+                out: Path, stem: str) -> None:
+    """Append one row per model (FDE and its ratio to zero velocity per subset and set, then the
+    conditioning gain on the first set) to ``lines``; write ``<stem>.md`` and ``<stem>.json`` in ``out``."""
+    first = next(iter(sets))
+    for name in names:
+        cells = []
+        for sub in subsets:
+            for s in sets:
+                r = report[s]["methods"][name][sub]
+                cells.append(f"{r['fde_mm']['mean']:.1f} ({r['ratio_to_zero_velocity']:.2f}x)")
+        g = report[first]["conditioning_gain_mm"].get(name)
+        cells.append(f"{g['mean']:+.1f} ± {g['se']:.1f}" if g else "–")
+        lines.append(f"| {name} | " + " | ".join(cells) + " |")
+    (out / f"{stem}.md").write_text("\n".join(lines) + "\n")
+    (out / f"{stem}.json").write_text(json.dumps(report, indent=1) + "\n")
+    print(out / f"{stem}.md")
+
+
 def main() -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--config", default=str(REPO / "configs" / "accuracy.toml"))
@@ -91,21 +110,8 @@ def main() -> int:
              "brackets, and the conditioning gain on the cabinet windows where the robot moves.", "",
              "| model | " + " | ".join(f"{s}, all" for s in sets) + " | " + " | ".join(f"{s}, moving" for s in sets) +
              " | conditioning gain (cabinet) |", "|---|" + "---:|" * (2 * len(sets) + 1)]
-    cabinet = next(iter(sets))
-    for name in ["zero velocity"] + list(models):
-        cells = []
-        for sub in ("all", "moving"):
-            for s in sets:
-                r = report[s]["methods"][name][sub]
-                cells.append(f"{r['fde_mm']['mean']:.1f} ({r['ratio_to_zero_velocity']:.2f}x)")
-        g = report[cabinet]["conditioning_gain_mm"].get(name)
-        cells.append(f"{g['mean']:+.1f} ± {g['se']:.1f}" if g else "–")
-        lines.append(f"| {name} | " + " | ".join(cells) + " |")
-    out = Path(args.out)
-    stem = "sim_to_real-quick" if args.quick else "sim_to_real"
-    (out / f"{stem}.md").write_text("\n".join(lines) + "\n")
-    (out / f"{stem}.json").write_text(json.dumps(report, indent=1) + "\n")
-    print(out / f"{stem}.md")
+    write_table(report, ["zero velocity"] + list(models), sets, ("all", "moving"), lines, Path(args.out),
+                "sim_to_real-quick" if args.quick else "sim_to_real")
     return 0
 
 

@@ -270,3 +270,12 @@ def test_stream_session_costs_are_measured():
     assert set(figures) == {"observation_us", "due_observation_us", "forecast_us", "forecast_wall_us"}
     assert all(value > 0 for value in figures.values())
     assert figures["due_observation_us"] > figures["observation_us"]  # a due one also resamples the window
+
+
+def test_request_steps_time_every_step_of_a_forecast():
+    from benchmarks import request_steps
+
+    figures = request_steps.measure(number=5, repeat=1)
+    assert set(figures["http_us"]) == set(report.STEP_NAMES)
+    assert all(us > 0 for us in figures["http_us"].values()) and all(us > 0 for us in figures["grpc_us"].values())
+    assert figures["http_sum_us"] == pytest.approx(sum(figures["http_us"].values()), abs=1.0)
