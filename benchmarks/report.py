@@ -381,6 +381,11 @@ def stalls_section(results: dict) -> list[str]:
     ]
 
 
+def _section(title: str, text: str, header: list[str]) -> list[str]:
+    """A section's heading, its paragraph and a table's header row and rule."""
+    return ["", f"## {title}", "", text, "", "| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
+
+
 def floor_section(results: dict) -> list[str]:
     """The transport alone (``benchmarks/floor_service.py``) beside the service, K = 8."""
     floor = results.get("floor")
@@ -477,10 +482,8 @@ def clients_section(results: dict) -> list[str]:
     if not rows:
         return []
     raw8 = results["raw"]["8"]["p50_ms"]
-    lines = [
-        "",
-        "## Against the strong peers, with the clients people use",
-        "",
+    lines = _section(
+        "Against the strong peers, with the clients people use",
         "`benchmarks/strong_peers.py`: the service a careful engineer writes in an afternoon on the same graph "
         "(FastAPI on uvicorn with uvloop and httptools, no access log: raw body -> orjson -> numpy -> "
         "`session.run` in the thread pool -> orjson; and a plain grpc.aio servicer: protobuf -> numpy -> "
@@ -489,11 +492,8 @@ def clients_section(results: dict) -> list[str]:
         "for gRPC with the generated blocking stub (a thread per client) and grpc.aio (one channel), one "
         f"server after the other. *over floor + raw*: p50 minus the floor's with the same client minus the raw "
         f"ORT call ({raw8:.3f} ms).",
-        "",
-        "| server | interface | client | c=1 p50 | c=1 p99 | over floor + raw (c=1) | c=16 per s | c=16 p99 | "
-        "CPU per request at c=16 (us) |",
-        "|---|---|---|---|---|---|---|---|---|",
-    ]
+        ["server", "interface", "client", "c=1 p50", "c=1 p99", "over floor + raw (c=1)", "c=16 per s", "c=16 p99",
+         "CPU per request at c=16 (us)"])
     for server in SERVERS:
         for target, client in loadgen.CLIENT_RUNS:
             one = _find(rows, server=server, target=target, client=client, concurrency=1)
@@ -525,13 +525,13 @@ def steps_section(results: dict) -> list[str]:
     if not steps:
         return []
     total = steps["http_sum_us"]
-    lines = ["", "## Where one request's time goes", "",
-             "`python benchmarks/request_steps.py`: the functions a `POST /v1/forecast` calls, one step at a time "
-             "in process, K = 8, each the best of five rounds (microseconds). The raw `session.run` on the same "
-             f"feeds: {steps['raw_model_us']:.0f} us. gRPC decodes protobuf in {steps['grpc_us']['decode']:.0f} us "
-             f"and encodes its answer in {steps['grpc_us']['encode']:.0f} us instead of the JSON steps; the core's "
-             "steps are the same.", "",
-             "| step | us | share |", "|---|---:|---:|"]
+    lines = _section(
+        "Where one request's time goes",
+        "`python benchmarks/request_steps.py`: the functions a `POST /v1/forecast` calls, one step at a time "
+        "in process, K = 8, each the best of five rounds (microseconds). The raw `session.run` on the same "
+        f"feeds: {steps['raw_model_us']:.0f} us. gRPC decodes protobuf in {steps['grpc_us']['decode']:.0f} us "
+        f"and encodes its answer in {steps['grpc_us']['encode']:.0f} us instead of the JSON steps; the core's "
+        "steps are the same.", ["step", "us", "share"])
     for key, us in steps["http_us"].items():
         lines.append(f"| {STEP_NAMES.get(key, key)} | {us:.0f} | {us / total:.0%} |")
     lines.append(f"| all steps | {total:.0f} | 100% |")

@@ -61,10 +61,16 @@ def row_config(raw: dict, data: dict, run_over: dict, model: dict, quick: bool):
     return cfg
 
 
-def write_table(report: dict, names: list[str], sets: dict, subsets: tuple[str, ...], lines: list[str],
-                out: Path, stem: str) -> None:
-    """Append one row per model (FDE and its ratio to zero velocity per subset and set, then the
-    conditioning gain on the first set) to ``lines``; write ``<stem>.md`` and ``<stem>.json`` in ``out``."""
+def write_table(report: dict, names: list[str], sets: dict, subsets: tuple[str, ...], first_column: str,
+                title: str, script: str, quick: bool, minutes: float, text: str, out: Path) -> None:
+    """``<script>.md`` (or ``<script>-quick.md``) and its ``.json`` in ``out``: one row per model, the FDE
+    and its ratio to zero velocity per subset and set, then the conditioning gain on the first set."""
+    stem = f"{script}-quick" if quick else script
+    columns = [f"{s}, {sub}" if len(subsets) > 1 else s for sub in subsets for s in sets]
+    lines = [f"# {title}", "", f"Command: `python benchmarks/{script}.py{' --quick' if quick else ''}` "
+             f"(2-core CPU, {minutes:.0f} min). {text}", "",
+             f"| {first_column} | " + " | ".join(columns) + " | conditioning gain (cabinet) |",
+             "|---|" + "---:|" * (len(columns) + 1)]
     first = next(iter(sets))
     for name in names:
         cells = []
@@ -102,16 +108,13 @@ def main() -> int:
             real.calibrate_shrink(model, selection)
         models[label] = real.torch_forecaster(model)
     report = real.evaluate(models, sets, conditional=set(models))
-    lines = ["# From generated to recorded motion: which change moved the error", "",
-             f"Command: `python benchmarks/sim_to_real.py{' --quick' if args.quick else ''}` (2-core CPU, "
-             f"{(time.perf_counter() - t0) / 60:.0f} min). Each row trains pre-training -> H-H -> H-R with alignment "
-             f"at {json.dumps(QUICK if args.quick else BUDGET)} (smaller than `make accuracy`), one change more than the "
-             "row above; FDE at 1 s in mm on recorded motion (`interact/real.py`), the ratio to zero velocity in "
-             "brackets, and the conditioning gain on the cabinet windows where the robot moves.", "",
-             "| model | " + " | ".join(f"{s}, all" for s in sets) + " | " + " | ".join(f"{s}, moving" for s in sets) +
-             " | conditioning gain (cabinet) |", "|---|" + "---:|" * (2 * len(sets) + 1)]
-    write_table(report, ["zero velocity"] + list(models), sets, ("all", "moving"), lines, Path(args.out),
-                "sim_to_real-quick" if args.quick else "sim_to_real")
+    write_table(report, ["zero velocity"] + list(models), sets, ("all", "moving"), "model",
+                "From generated to recorded motion: which change moved the error", "sim_to_real", args.quick,
+                (time.perf_counter() - t0) / 60,
+                f"Each row trains pre-training -> H-H -> H-R with alignment at {json.dumps(QUICK if args.quick else BUDGET)} "
+                "(smaller than `make accuracy`), one change more than the row above; FDE at 1 s in mm on recorded motion "
+                "(`interact/real.py`), the ratio to zero velocity in brackets, and the conditioning gain on the cabinet "
+                "windows where the robot moves.", Path(args.out))
     return 0
 
 

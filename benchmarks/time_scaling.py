@@ -30,6 +30,11 @@ from benchmarks.sim_to_real import write_table  # noqa: E402
 ROWS = [("no time scaling (the bundled recipe)", []), ("+ every episode also at 1.25x", [1.25]),
         ("+ every episode also at 1.5x", [1.5])]
 SELECTION = "selection clip (mocap_climb_seq_3)"
+TITLE = "Time scaling: generated episodes played faster, measured on recorded motion"
+TEXT = ("Each row trains InteRACT's `hr_only` stage at the `make accuracy` budget with the training episodes also "
+        "played at the speeds named, fits the shrink factors on the selection clip, and is measured on recorded "
+        "motion: FDE at 1 s in mm, the ratio to zero velocity in brackets; the conditioning gain on the cabinet "
+        "windows where the robot moves.")
 
 
 def main() -> int:
@@ -56,16 +61,8 @@ def main() -> int:
         real.calibrate_shrink(model, selection)
         models[label] = real.torch_forecaster(model)
     report = real.evaluate(models, sets, conditional=set(models))
-    lines = ["# Time scaling: generated episodes played faster, measured on recorded motion", "",
-             f"Command: `python benchmarks/time_scaling.py{' --quick' if args.quick else ''}` (2-core CPU, "
-             f"{(time.perf_counter() - t0) / 60:.0f} min). Each row trains InteRACT's `hr_only` stage at the "
-             "`make accuracy` budget with the training episodes also played at the speeds named, fits the shrink "
-             "factors on the selection clip, and is measured on recorded motion: FDE at 1 s in mm, the ratio to "
-             "zero velocity in brackets; the conditioning gain on the cabinet windows where the robot moves.", "",
-             "| training data | " + " | ".join(sets) + " | conditioning gain (cabinet) |",
-             "|---|" + "---:|" * (len(sets) + 1)]
-    write_table(report, ["zero velocity"] + list(models), sets, ("all",), lines, Path(args.out),
-                "time_scaling-quick" if args.quick else "time_scaling")
+    write_table(report, ["zero velocity"] + list(models), sets, ("all",), "training data", TITLE, "time_scaling",
+                args.quick, (time.perf_counter() - t0) / 60, TEXT, Path(args.out))
     return 0
 
 
