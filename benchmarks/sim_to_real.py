@@ -62,12 +62,14 @@ def row_config(raw: dict, data: dict, run_over: dict, model: dict, quick: bool):
 
 
 def write_table(report: dict, names: list[str], sets: dict, subsets: tuple[str, ...], first_column: str,
-                title: str, script: str, quick: bool, minutes: float, text: str, out: Path) -> None:
-    """``<script>.md`` (or ``<script>-quick.md``) and its ``.json`` in ``out``: one row per model, the FDE
-    and its ratio to zero velocity per subset and set, then the conditioning gain on the first set."""
-    stem = f"{script}-quick" if quick else script
+                title: str, stem: str, quick: bool, minutes: float, text: str, out: Path, command: str = "") -> None:
+    """``<stem>.md`` (or ``<stem>-quick.md``) and its ``.json`` in ``out``: one row per model, the FDE and
+    its ratio to zero velocity per subset and set, then the conditioning gain on the first set.
+    ``command``: what made it, after ``python benchmarks/`` (default ``<stem>.py``)."""
+    command = command or f"{stem}.py"
+    stem = f"{stem}-quick" if quick else stem
     columns = [f"{s}, {sub}" if len(subsets) > 1 else s for sub in subsets for s in sets]
-    lines = [f"# {title}", "", f"Command: `python benchmarks/{script}.py{' --quick' if quick else ''}` "
+    lines = [f"# {title}", "", f"Command: `python benchmarks/{command}{' --quick' if quick else ''}` "
              f"(2-core CPU, {minutes:.0f} min). {text}", "",
              f"| {first_column} | " + " | ".join(columns) + " | conditioning gain (cabinet) |",
              "|---|" + "---:|" * (len(columns) + 1)]

@@ -1,0 +1,88 @@
+"""The bundled conditional model's recipe, varied one way at a time and measured on recorded motion.
+
+    python benchmarks/hr_recipe.py time_scaling   # ~15 min on 2 cores; writes benchmarks/results/time_scaling.{md,json}
+    python benchmarks/hr_recipe.py seeds          # ~15 min; writes benchmarks/results/seeds.{md,json}
+
+Each row trains InteRACT's ``hr_only`` stage (H-R data and the rehearsed mocap clips, the ``make
+accuracy`` budget; the stage the bundled model comes from), fits the shrink factors on the selection
+clip as ``make accuracy`` does, and measures it on the recorded motion of ``interact.real``: the report
+sets, and the selection clip itself (named as such: it chose the epoch and the shrink factors, so it
+flatters every row alike).
+
+- ``time_scaling``: the training episodes also played faster (``[data] time_scales``,
+  ``interact.data.windows.time_scaled``), since generated H-R people travel about half as far in a
+  second as recorded ones (``accuracy.md``, "generated vs recorded motion");
+- ``seeds``: the same recipe with other training seeds (initial weights, batches, augmentation,
+  rehearsal draw; the generated episodes stay the same): how much of a figure is the recipe and how
+  much the draw.
+"""
+
+from __future__ import annotations
+
+import argparse
+import copy
+import sys
+import time
+from pathlib import Path
+
+REPO = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(REPO))
+
+from interact import accuracy as A, real  # noqa: E402
+from interact.checkpoint import load_checkpoint  # noqa: E402
+from interact.train import run  # noqa: E402
+from benchmarks.sim_to_real import write_table  # noqa: E402
+
+SELECTION = "selection clip (mocap_climb_seq_3)"
+TEXT = ("Each row trains InteRACT's `hr_only` stage at the `make accuracy` budget ({what}), fits the shrink factors on "
+        "the selection clip, and is measured on recorded motion: FDE at 1 s in mm, the ratio to zero velocity in "
+        "brackets; the conditioning gain on the cabinet windows where the robot moves.")
+# name -> (title, what varies, first column, rows of (label, [data] overrides, seed))
+STUDIES = {
+    "time_scaling": ("Time scaling: generated episodes played faster, measured on recorded motion",
+                     "with the training episodes also played at the speeds named", "training data",
+                     [("no time scaling (the bundled recipe)", {}, 0),
+                      ("+ every episode also at 1.25x", {"time_scales": [1.25]}, 0),
+                      ("+ every episode also at 1.5x", {"time_scales": [1.5]}, 0)]),
+    "seeds": ("The bundled recipe with other seeds, measured on recorded motion",
+              "the bundled recipe; seed 0 is the bundled model's", "training seed",
+              [(f"seed {seed}", {}, seed) for seed in (0, 1, 2)]),
+}
+
+
+def main() -> int:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("study", choices=sorted(STUDIES))
+    p.add_argument("--config", default=str(REPO / "configs" / "accuracy.toml"))
+    p.add_argument("--out", default=str(REPO / "benchmarks" / "results"))
+    p.add_argument("--runs", default=str(REPO / "runs" / "hr_recipe"))
+    p.add_argument("--quick", action="store_true", help="a smoke run: tiny budget, meaningless numbers")
+    args = p.parse_args()
+    raw = A.load_config(Path(args.config))
+    if args.quick:
+        raw["budget"].update(raw["quick"]["budget"])
+        raw["data"].update(raw["quick"]["data"], mocap_rehearsal=256, pretrain_mocap_pairs=256)
+    selection = real.sequence_windows(real.mocap_clips("select"))
+    sets = {**real.real_sets(), SELECTION: selection}
+    t0 = time.perf_counter()
+    models = {}
+    title, what, first_column, rows = STUDIES[args.study]
+    for label, data, seed in rows:
+        row = copy.deepcopy(raw)
+        row["data"].update(data)
+        row["seed"] = seed
+        cfg = A.variant_config(row, "interact")
+        cfg.stages = [s for s in cfg.stages if s.name == "hr_only"]
+        folder = Path(args.runs) / ("-".join(f"{k}{v}" for k, v in sorted(data.items())) or "recipe") / f"seed{seed}"
+        model, _ = load_checkpoint(run(cfg, folder, progress=False)["hr_only"])
+        real.calibrate_shrink(model, selection)
+        models[label] = real.torch_forecaster(model)
+    report = real.evaluate(models, sets, conditional=set(models))
+    write_table(report, ["zero velocity"] + list(models), sets, ("all",), first_column, title, args.study,
+                args.quick, (time.perf_counter() - t0) / 60, TEXT.format(what=what), Path(args.out),
+                command=f"hr_recipe.py {args.study}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
