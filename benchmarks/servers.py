@@ -129,11 +129,11 @@ def _wait_ready(server: Server, path: str, timeout: float) -> None:
 @contextlib.contextmanager
 def _process(
     name: str, command: Sequence[str], env: Mapping[str, str], http_port: int, grpc_port: int | None,
-    ready_path: str | None, timeout: float,
+    ready_path: str | None, timeout: float, root: Path = REPO,
 ) -> Iterator[Server]:
     log_file = tempfile.NamedTemporaryFile(prefix=f"bench-{name}-", suffix=".log", delete=False)
     process = subprocess.Popen(
-        list(command), cwd=REPO, env=dict(env), stdout=log_file, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL
+        list(command), cwd=root, env=dict(env), stdout=log_file, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL
     )
     server = Server(name, process, http_port, grpc_port, Path(log_file.name))
     try:
@@ -147,25 +147,27 @@ def _process(
             os.unlink(log_file.name)
 
 
-def _environment(env: Mapping[str, str] | None) -> dict[str, str]:
-    """This environment without any server setting or tracing exporter, plus ``env``."""
+def _environment(env: Mapping[str, str] | None, root: Path = REPO) -> dict[str, str]:
+    """This environment without any server setting or tracing exporter, plus ``env`` (``root``: the
+    source tree the server is imported from)."""
     environment = {k: v for k, v in os.environ.items() if not k.startswith(("INTERACT_", "OTEL_"))}
-    environment["PYTHONPATH"] = os.pathsep.join(filter(None, [str(REPO), environment.get("PYTHONPATH")]))
+    environment["PYTHONPATH"] = os.pathsep.join(filter(None, [str(root), environment.get("PYTHONPATH")]))
     environment.update(env or {})
     return environment
 
 
 def start_service(env: Mapping[str, str] | None = None, timeout: float = 90.0, args: Sequence[str] = (),
-                  wait: bool = True):
+                  wait: bool = True, root: Path = REPO, name: str = "service"):
     """The forecasting service (``python -m server``): HTTP and gRPC in one process (``args``: more flags;
-    ``wait=False``: return as soon as it is started, not once it is ready)."""
+    ``wait=False``: return as soon as it is started, not once it is ready; ``root``: another checkout
+    of this project to run the server of, with its own model store)."""
     http_port, grpc_port = free_port(), free_port()
     command = [
         sys.executable, "-m", "server", "--http-host", HOST, "--http-port", str(http_port),
         "--grpc-host", HOST, "--grpc-port", str(grpc_port), *args,
     ]  # fmt: skip
     ready = "/v2/health/ready" if wait else None
-    return _process("service", command, _environment(env), http_port, grpc_port, ready, timeout)
+    return _process(name, command, _environment(env, Path(root)), http_port, grpc_port, ready, timeout, Path(root))
 
 
 def start_peer(env: Mapping[str, str] | None = None, timeout: float = 90.0):

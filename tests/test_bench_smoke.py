@@ -279,3 +279,20 @@ def test_request_steps_time_every_step_of_a_forecast():
     assert set(figures["http_us"]) == set(report.STEP_NAMES)
     assert all(us > 0 for us in figures["http_us"].values()) and all(us > 0 for us in figures["grpc_us"].values())
     assert figures["http_sum_us"] == pytest.approx(sum(figures["http_us"].values()), abs=1.0)
+
+
+def test_two_checkouts_are_compared_under_the_same_load(tmp_path):
+    """Both servers answer every call and stream run, and the figures name the commits compared."""
+    from benchmarks import compare_trees
+
+    out = tmp_path / "ab.json"
+    compare_trees.main(["--base", str(servers.REPO), "--calls", "20", "--streams", "1", "--duration", "0.5",
+                        "--rounds", "1", "--out", str(out)])
+    figures = json.loads(out.read_text())
+    assert figures["base"] == figures["head"] != "unknown"
+    for interface in ("grpc", "http"):
+        for side in ("base", "head"):
+            row = figures["unary"][interface][side]
+            assert row["calls"] == 20 and 0 < row["p50_ms"] <= row["p99_ms"]
+    assert all(len(figures["streams"][side]) == 1 and figures["streams"][side][0]["forecasts"] > 0
+               for side in ("base", "head"))
