@@ -226,3 +226,17 @@ def test_async_stream_forecasts_and_reconnects():
     assert before is not None and before.forecast.futures().shape == (1, 15, 9, 3)
     assert after is not None and float(episode.times[131]) <= after.observation_t <= float(episode.times[140])
     assert reconnects >= 1
+
+
+def test_a_forecast_without_a_shape_takes_its_frames_from_the_answers_joints():
+    """The answer's joints, not a constant, give the shape of a forecast tensor sent without one."""
+    from interact_client import wire_proto
+
+    joints = [f"j{i}" for i in range(4)]
+    values = np.arange(5 * len(joints) * 3, dtype=np.float32)
+    answer = pb.ForecastResponse(model="m", version=1, rate_hz=10.0, joints=joints, forecasts=[
+        pb.CandidateForecast(id="a", human_future=pb.Tensor(data=values))
+    ])
+    (forecast,) = wire_proto.forecast_result(answer).forecasts
+    assert forecast.human_future.shape == (5, 4, 3)
+    np.testing.assert_array_equal(forecast.human_future.ravel(), values)

@@ -1,8 +1,13 @@
 """The stream history: resampling to the model's 15 Hz window, ordering rules, gaps, rate, latest wins."""
 
+import json
+
 import numpy as np
 import pytest
 
+from server.config import REPO_ROOT
+from server.kinematics.franka import N_ARM_JOINTS
+from server.model_card import parse_card
 from server.grpc_api.history import (
     DUPLICATE_TIMESTAMP,
     INVALID_ARGUMENT,
@@ -14,6 +19,18 @@ from server.grpc_api.history import (
     Rejected,
     window_times,
 )
+
+# The bundled model's card: the window (15 frames at 15 Hz) these tests are written for.
+CARD = parse_card(json.loads((REPO_ROOT / "model_store" / "interact" / "1" / "model.json").read_text()),
+                  folder_name="interact", folder_version=1)
+
+
+def card_history(**settings) -> History:
+    return History.for_card(CARD, N_ARM_JOINTS, **settings)
+
+
+def card_window_times(t_now: float) -> np.ndarray:
+    return window_times(t_now, CARD.history_frames, CARD.rate_hz)
 
 
 def linear_pose(t, shape, seed=0):
@@ -33,7 +50,7 @@ def test_regular_120hz_window_is_every_eighth_frame():
     rng = np.random.default_rng(3)
     human = rng.normal(size=(200, 9, 3))
     robot = rng.normal(size=(200, 2, 3))
-    h = History()
+    h = card_history()
     for i in range(200):
         h.add(i / 120, human[i], robot[i], "keypoints")
     w = h.window()
@@ -45,17 +62,17 @@ def test_regular_120hz_window_is_every_eighth_frame():
 def test_jittered_timestamps_interpolate_linear_motion_exactly():
     rng = np.random.default_rng(4)
     times = np.cumsum(rng.uniform(0.002, 0.03, size=200)) + 1000.0
-    h = History()
+    h = card_history()
     feed(h, times, "joint_positions")
     w = h.window()
-    targets = window_times(times[-1])
+    targets = card_window_times(times[-1])
     np.testing.assert_allclose(w.human, linear_pose(targets[:, None, None], (9, 3)), atol=1e-9)
     np.testing.assert_allclose(w.robot, linear_pose(targets[:, None], (7,), seed=1), atol=1e-9)
     assert w.robot.shape == (15, 7) and w.robot_kind == "joint_positions"
 
 
 def test_window_needs_fourteen_fifteenths_of_a_second():
-    h = History()
+    h = card_history()
     feed(h, np.arange(112) / 120)  # covers 111/120 s < 14/15 s
     with pytest.raises(InsufficientHistory) as e:
         h.window()
@@ -66,17 +83,17 @@ def test_window_needs_fourteen_fifteenths_of_a_second():
 
 @pytest.mark.parametrize("epoch", [0.0, 1000.0, 1.7e9, 1.7e9 + 0.123])
 def test_window_completes_on_time_whatever_the_clock_epoch(epoch):
-    h = History()
+    h = card_history()
     feed(h, epoch + np.arange(112) / 120)
     with pytest.raises(InsufficientHistory):
         h.window()
     feed(h, [epoch + 112 / 120])
-    targets = window_times(epoch + 112 / 120)
+    targets = card_window_times(epoch + 112 / 120)
     np.testing.assert_allclose(h.window().human, linear_pose(targets[:, None, None], (9, 3)), atol=1e-5)
 
 
 def test_out_of_order_and_duplicate_are_rejected_without_changing_state():
-    h = History()
+    h = card_history()
     feed(h, np.arange(130) / 120)
     before = h.window()
     for t, code in [(129 / 120, DUPLICATE_TIMESTAMP), (100 / 120, OUT_OF_ORDER)]:
@@ -89,7 +106,7 @@ def test_out_of_order_and_duplicate_are_rejected_without_changing_state():
 
 
 def test_gap_longer_than_limit_resets_history():
-    h = History(max_gap_s=0.5)
+    h = card_history(max_gap_s=0.5)
     feed(h, np.arange(130) / 120)
     assert h.add(130 / 120 + 0.6, np.zeros((9, 3)), np.zeros((2, 3)), "keypoints") is True
     assert len(h) == 1
@@ -111,7 +128,7 @@ def test_gap_longer_than_limit_resets_history():
     ],
 )
 def test_malformed_observations_name_their_field(human, robot, kind, field):
-    h = History()
+    h = card_history()
     with pytest.raises(Rejected) as e:
         h.add(0.0, human, robot, kind, prefix="observation")
     assert e.value.code == INVALID_ARGUMENT and e.value.field == field
@@ -119,7 +136,7 @@ def test_malformed_observations_name_their_field(human, robot, kind, field):
 
 
 def test_robot_representation_is_fixed_while_history_lasts():
-    h = History()
+    h = card_history()
     feed(h, np.arange(10) / 120)
     with pytest.raises(Rejected) as e:
         h.add(10 / 120, np.zeros((9, 3)), np.zeros(7), "joint_positions", prefix="observation")
@@ -129,12 +146,12 @@ def test_robot_representation_is_fixed_while_history_lasts():
 
 
 def test_memory_stays_bounded_at_high_rates():
-    h = History()
+    h = card_history()
     feed(h, np.arange(20000) / 1000.0)
     assert len(h) <= 14 / 15 * 1000 + 2
     assert len(h._t) <= 4096
     w = h.window()
-    targets = window_times(19.999)
+    targets = card_window_times(19.999)
     np.testing.assert_allclose(w.human, linear_pose(targets[:, None, None], (9, 3)), atol=1e-9)
 
 

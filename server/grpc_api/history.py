@@ -1,8 +1,9 @@
 """Per-stream state for planners that send observations at their own sensor rate.
 
-The model wants a fixed window: 15 frames at 15 Hz, oldest first, ending at the newest observation.
-Sensors run at 10-1000 Hz with jitter, so each stream keeps a short, time-stamped history and
-resamples it by linear interpolation at ``t_now - k/15 s`` (k = 14..0) whenever a forecast is due.
+The model wants a fixed window, as its card says: ``history_frames`` frames at ``rate_hz``, oldest
+first, ending at the newest observation (15 frames at 15 Hz for the bundled models). Sensors run at
+10-1000 Hz with jitter, so each stream keeps a short, time-stamped history and resamples it by
+linear interpolation at ``t_now - k / rate_hz`` (k = frames - 1 .. 0) whenever a forecast is due.
 Pure numpy; a rejection's code is the name of the stream status it is answered with.
 """
 
@@ -14,8 +15,6 @@ from typing import Generic, TypeVar
 
 import numpy as np
 
-RATE_HZ = 15.0
-WINDOW_FRAMES = 15
 DEFAULT_MAX_GAP_S = 0.5
 # Timestamps closer than this count as the same instant (float rounding of client clocks).
 TIME_EPS_S = 1e-9
@@ -50,7 +49,7 @@ class InsufficientHistory(Exception):
         self.need_s = need_s
 
 
-def window_times(t_now: float, frames: int = WINDOW_FRAMES, rate_hz: float = RATE_HZ) -> np.ndarray:
+def window_times(t_now: float, frames: int, rate_hz: float) -> np.ndarray:
     """The model's sample times for a window ending at ``t_now``, oldest first."""
     return t_now - np.arange(frames - 1, -1, -1, dtype=np.float64) / rate_hz
 
@@ -76,8 +75,8 @@ class Window:
     """One resampled model input: what a unary request would carry as its histories."""
 
     t: float
-    human: np.ndarray  # (15, 9, 3)
-    robot: np.ndarray  # (15, 2, 3) keypoints or (15, 7) joint positions
+    human: np.ndarray  # (frames, joints, 3)
+    robot: np.ndarray  # (frames, keypoints, 3) or (frames, arm joints) joint positions
     robot_kind: str
 
 
@@ -91,19 +90,31 @@ class History:
 
     def __init__(
         self,
+        frames: int,
+        rate_hz: float,
+        human_shape: tuple[int, ...],
+        robot_shapes: dict[str, tuple[int, ...]],
         max_gap_s: float = DEFAULT_MAX_GAP_S,
-        frames: int = WINDOW_FRAMES,
-        rate_hz: float = RATE_HZ,
-        human_shape: tuple[int, ...] = (9, 3),
-        robot_shapes: dict[str, tuple[int, ...]] | None = None,
     ):
         self.max_gap_s = float(max_gap_s)
         self.frames = frames
         self.rate_hz = rate_hz
         self.span_s = (frames - 1) / rate_hz
         self.human_shape = tuple(human_shape)
-        self.robot_shapes = robot_shapes or {"keypoints": (2, 3), "joint_positions": (7,)}
+        self.robot_shapes = dict(robot_shapes)
         self.clear()
+
+    @classmethod
+    def for_card(cls, card, arm_joints: int, max_gap_s: float = DEFAULT_MAX_GAP_S) -> "History":
+        """The history of a model card's window (``history_frames`` at ``rate_hz``, its human joints
+        and robot keypoints), for a robot that may send the positions of its ``arm_joints`` joints."""
+        return cls(
+            frames=card.history_frames,
+            rate_hz=card.rate_hz,
+            human_shape=(len(card.human_joints), 3),
+            robot_shapes={"keypoints": (len(card.robot_keypoints), 3), "joint_positions": (arm_joints,)},
+            max_gap_s=max_gap_s,
+        )
 
     def clear(self) -> None:
         self._t = np.empty(0)
@@ -224,7 +235,7 @@ class History:
         self._start += max(0, int(t.searchsorted(oldest, side="right")) - 1)
 
     def window(self) -> Window:
-        """The 15 Hz window ending at the newest observation; `InsufficientHistory` if it is short."""
+        """The model's window ending at the newest observation; `InsufficientHistory` if it is short."""
         if not len(self):
             raise InsufficientHistory(0.0, self.span_s)
         t = self.times

@@ -31,6 +31,7 @@ from server.grpc_api import convert
 from server.grpc_api.interceptors import MalformedMessage
 from forecast_proto.interact.v1 import forecast_pb2 as pb
 from server.grpc_api.metrics import StreamMetrics
+from server.kinematics.franka import N_ARM_JOINTS
 from server.model_card import ModelCard
 from server.grpc_api.history import (
     History,
@@ -234,7 +235,7 @@ class StreamSession:
             robot = v.array(robot, (len(card.robot_keypoints), 3), field,
                             names=("keypoints", "coordinates (x, y, z)"), bound=bound)
         else:
-            robot = v.array(robot, (7,), field, names=("joint positions (rad)",), dtype=np.float64)
+            robot = v.array(robot, (N_ARM_JOINTS,), field, names=("joint positions (rad)",), dtype=np.float64)
         return observation.t, human, robot, ROBOT_KINDS[which]
 
     def _usual_observation(self, observation: pb.Observation, config: StreamConfig):
@@ -249,7 +250,7 @@ class StreamSession:
         if which == "robot_keypoints":
             if robot.shape != [len(card.robot_keypoints), 3]:
                 return None
-        elif robot.shape != [7]:
+        elif robot.shape != [N_ARM_JOINTS]:
             return None
         human_values = np.array(human.data, dtype=np.float64)
         robot_values = np.array(robot.data, dtype=np.float64)
@@ -284,14 +285,7 @@ class StreamSession:
             self.metrics.skipped.inc()
 
     def _history_for(self, config: StreamConfig) -> History:
-        card = config.card
-        return History(
-            max_gap_s=config.max_gap_s,
-            frames=card.history_frames,
-            rate_hz=card.rate_hz,
-            human_shape=(len(card.human_joints), 3),
-            robot_shapes={"keypoints": (len(card.robot_keypoints), 3), "joint_positions": (7,)},
-        )
+        return History.for_card(config.card, N_ARM_JOINTS, config.max_gap_s)
 
     # --- the responder ----------------------------------------------------------------------------
 

@@ -50,6 +50,7 @@ def request_message(request: ForecastRequest) -> pb.ForecastRequest:
 
 
 def forecast_result(m: pb.ForecastResponse, round_trip_ms: float = 0.0, attempts: int = 1) -> ForecastResult:
+    frame = (-1, len(m.joints), 3)  # a forecast without a shape: frames of the answer's own joints
     return ForecastResult(
         model=m.model,
         version=int(m.version),
@@ -58,7 +59,7 @@ def forecast_result(m: pb.ForecastResponse, round_trip_ms: float = 0.0, attempts
         forecasts=tuple(
             CandidateForecast(
                 id=f.id,
-                human_future=array(f.human_future, (15, 9, 3)),
+                human_future=array(f.human_future, frame),
                 min_clearance_m=float(f.min_clearance_m),
                 min_clearance_time_s=float(f.min_clearance_time_s),
             )
