@@ -229,12 +229,12 @@ def executor_round_trip_us(repeats: int) -> tuple[float, float, float]:
 
 def compare(ks: tuple[int, ...] = (8, 64), repeats: int = 1000) -> list[dict]:
     from server.config import Settings
-    from server.core import ForecastResult, ForecastService, Timing
+    from server.core import ForecastResult, Forecaster, Timing
     from server.core.scoring import clearance, ranking
     from server.grpc_api import convert
     from server.http import codec
 
-    service = ForecastService(Settings.from_env({}))
+    service = Forecaster(Settings.from_env({}))
     service.load_models()
     entry = service.resolve()
     rows = []

@@ -42,12 +42,12 @@ def serve(stage: str, port: int) -> None:
 
     from benchmarks.floor_service import answer, http_body, read_body
     from server.config import Settings
-    from server.core import ForecastService
+    from server.core import Forecaster
     from server.core.scoring import score
     from server.http import codec
     from server.http.wire import dumps, parse_json
 
-    service = ForecastService(Settings.from_env())
+    service = Forecaster(Settings.from_env())
     prebuilt = http_body()
 
     async def app(scope, receive, send):

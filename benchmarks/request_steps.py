@@ -34,13 +34,13 @@ from benchmarks import payloads  # noqa: E402
 
 def measure(number: int = 300, repeat: int = 5) -> dict:
     from server.config import Settings
-    from server.core import ForecastService
+    from server.core import Forecaster
     from server.core.scoring import score
     from server.grpc_api import convert
     from server.http import codec
     from server.http.wire import dumps, parse_json
 
-    service = ForecastService(Settings.from_env({"INTERACT_WARMUP_RUNS": "1"}))
+    service = Forecaster(Settings.from_env({"INTERACT_WARMUP_RUNS": "1"}))
     body = payloads.forecast_body(8)
     message = payloads.grpc_request(8)
 

@@ -54,12 +54,12 @@ def measure(number: int = 2000, repeat: int = 5) -> dict:
     from prometheus_client import CollectorRegistry
 
     from server.config import Settings
-    from server.core import ForecastService
+    from server.core import Forecaster
     from forecast_proto.interact.v1 import forecast_pb2 as pb
     from server.grpc_api.metrics import StreamMetrics
     from server.grpc_api.stream import StreamSession
 
-    service = ForecastService(Settings.from_env({"INTERACT_WARMUP_RUNS": "1"}))
+    service = Forecaster(Settings.from_env({"INTERACT_WARMUP_RUNS": "1"}))
     messages = _messages(pb, 200 + number * repeat * 2 + 1)
     scene = payloads.scene(8, 0)
     candidates = pb.CandidateSet(candidates=[

@@ -1,6 +1,6 @@
 """Entry point: build the runtime once, serve it over HTTP (and gRPC), shut down gracefully.
 
-One process, one event loop, one ``ForecastService`` (model store, executor, metrics) shared by
+One process, one event loop, one ``Forecaster`` (model store, executor, metrics) shared by
 every protocol, and one token set, tracer and TLS configuration shared by both servers. With
 ``processes`` > 1 the started process supervises that many such processes (``server.processes``).
 
@@ -24,7 +24,7 @@ from server import tls as tls_files
 from server import tracing
 from server.auth import TokenSet
 from server.config import Settings
-from server.core import ForecastService
+from server.core import Forecaster
 from server.grpc_api import start_grpc_server
 from server.http import create_app
 from server.logs import setup_logging
@@ -71,7 +71,7 @@ async def serve(settings: Settings, *, tls=None, tokens: TokenSet | None = None,
     tls = tls_files.load(settings) if tls is None else tls
     tokens = TokenSet.from_settings(settings) if tokens is None else tokens
     tracer = tracing.setup(settings)
-    service = ForecastService(settings)
+    service = Forecaster(settings)
     reloader = ModelReloader(service)
     loop = asyncio.get_running_loop()
     stopping = asyncio.Event()

@@ -27,7 +27,7 @@ import time
 from typing import Any
 
 from server.errors import ModelNotFound, ServiceError
-from server.core import ForecastService
+from server.core import Forecaster
 from server.core.warmup import warm_up
 from server.model_store import LoadState, ModelVersion, fingerprint, valid_model_name
 
@@ -62,7 +62,7 @@ class LoadFailed(ServiceError, code="load_failed", http=400, grpc="FAILED_PRECON
 class ModelReloader:
     """Serialises repository changes (one at a time) and does them off the event loop."""
 
-    def __init__(self, service: ForecastService):
+    def __init__(self, service: Forecaster):
         self.service = service
         self.store = service.store
         self.settings = service.settings

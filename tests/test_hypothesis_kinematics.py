@@ -100,10 +100,10 @@ def test_integers_past_float_range_directly(arm):
 
 def test_integers_past_float_range_through_the_service_are_refused():
     from server.config import Settings
-    from server.core import ForecastService
+    from server.core import Forecaster
     from server.http.codec import checked_request
 
-    service = ForecastService(Settings.from_env({"INTERACT_WARMUP_RUNS": "1"}))
+    service = Forecaster(Settings.from_env({"INTERACT_WARMUP_RUNS": "1"}))
     service.load_models()
     document = {
         "human_history": np.full((15, 9, 3), 0.5).tolist(),

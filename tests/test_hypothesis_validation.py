@@ -21,7 +21,7 @@ from hypothesis.extra import numpy as hnp  # noqa: E402
 
 from server import validation as v  # noqa: E402
 from server.config import Settings  # noqa: E402
-from server.core import ForecastService  # noqa: E402
+from server.core import Forecaster  # noqa: E402
 from server.errors import InvalidInput, ModelNotFound, NotReady  # noqa: E402
 from server.http.codec import checked_request  # noqa: E402
 
@@ -134,7 +134,7 @@ def test_positive_number(value):
 
 @pytest.fixture(scope="module")
 def service():
-    service = ForecastService(Settings.from_env({"INTERACT_WARMUP_RUNS": "1"}))
+    service = Forecaster(Settings.from_env({"INTERACT_WARMUP_RUNS": "1"}))
     service.load_models()
     return service
 

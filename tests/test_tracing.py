@@ -20,7 +20,7 @@ from opentelemetry.sdk.trace.export.in_memory_span_exporter import InMemorySpanE
 
 from server import tracing  # noqa: E402
 from server.config import Settings  # noqa: E402
-from server.core import ForecastService  # noqa: E402
+from server.core import Forecaster  # noqa: E402
 from forecast_proto.interact.v1 import forecast_pb2 as pb  # noqa: E402
 from forecast_proto.interact.v1 import forecast_pb2_grpc as pb_grpc  # noqa: E402
 from server.http import create_app  # noqa: E402
@@ -45,7 +45,7 @@ def test_spans_for_http_and_grpc_in_process():
 
         settings = Settings.from_env({"INTERACT_WARMUP_RUNS": "1", "INTERACT_GRPC_PORT": "0"})
         tracer = tracing.setup(settings, environ={}, exporter=exporter)
-        service = ForecastService(settings)
+        service = Forecaster(settings)
         await service.start()
         grpc_server = await GrpcServer(service, settings, tracer=tracer).start()
         app = create_app(service, tracer=tracer)
@@ -165,7 +165,7 @@ from opentelemetry.sdk.trace.export import SimpleSpanProcessor
 from opentelemetry.sdk.trace.export.in_memory_span_exporter import InMemorySpanExporter
 from server import tracing
 from server.config import Settings
-from server.core import ForecastService
+from server.core import Forecaster
 from server.http import create_app
 
 global_spans = InMemorySpanExporter()
@@ -177,7 +177,7 @@ own_spans = InMemorySpanExporter()
 async def main():
     settings = Settings.from_env({"INTERACT_WARMUP_RUNS": "1"})
     tracer = tracing.setup(settings, environ={}, exporter=own_spans)
-    service = ForecastService(settings)
+    service = Forecaster(settings)
     await service.start()
     app = create_app(service, tracer=tracer)
     async with httpx.AsyncClient(transport=httpx.ASGITransport(app=app), base_url="http://test") as client:

@@ -4,7 +4,7 @@ Nothing here knows JSON or protobuf; ``server.http`` and ``server.grpc_api`` dec
 ``server.core.types`` and encode what the service returns.
 """
 
-from server.core.service import ForecastService
+from server.core.service import Forecaster
 from server.core.types import ForecastResult, Timing
 
-__all__ = ["ForecastResult", "ForecastService", "Timing"]
+__all__ = ["ForecastResult", "Forecaster", "Timing"]

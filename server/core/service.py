@@ -36,7 +36,7 @@ from server.stats import LatencyTracker
 log = logging.getLogger("server.forecast")  # the name log readers filter on
 
 
-class ForecastService:
+class Forecaster:
     """Model store, executor, checks, kinematics and recording behind one object all protocols share."""
 
     def __init__(

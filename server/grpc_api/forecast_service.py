@@ -9,7 +9,7 @@ import grpc
 import orjson
 
 from server.errors import DeadlineExceeded
-from server.core import ForecastService
+from server.core import Forecaster
 from server.core.checks import MAX_DEADLINE_MS
 from server.grpc_api import convert
 from forecast_proto.interact.v1 import forecast_pb2 as pb
@@ -52,7 +52,7 @@ def model_info(entry: ModelVersion, versions: list[int]) -> pb.ModelInfo:
 
 
 class ForecastServicer(pb_grpc.ForecastServiceServicer):
-    def __init__(self, service: ForecastService, metrics: StreamMetrics):
+    def __init__(self, service: Forecaster, metrics: StreamMetrics):
         self.service = service
         self.metrics = metrics
         self.max_streams = service.settings.max_streams

@@ -134,7 +134,7 @@ class RequestInterceptor(grpc.aio.ServerInterceptor):
     def __init__(self, *, access_log: bool = False, tracer=None, record_failure=None):
         self.access_log = access_log
         self.tracer = tracer
-        self.record_failure = record_failure  # ForecastService.record_failure: malformed requests count too
+        self.record_failure = record_failure  # Forecaster.record_failure: malformed requests count too
 
     async def intercept_service(self, continuation, details: grpc.HandlerCallDetails):
         handler = await continuation(details)

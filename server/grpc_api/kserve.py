@@ -14,7 +14,7 @@ import time
 import grpc
 import numpy as np
 
-from server.core import ForecastService
+from server.core import Forecaster
 from server.errors import DeadlineExceeded, InvalidInput, ModelNotFound, NotReady
 from server.grpc_api.forecast_service import PROTOCOL
 from forecast_proto.inference import grpc_predict_v2_pb2 as pb
@@ -72,7 +72,7 @@ def decode_inputs(request: pb.ModelInferRequest) -> dict[str, np.ndarray]:
 
 
 class InferenceServicer(pb_grpc.GRPCInferenceServiceServicer):
-    def __init__(self, service: ForecastService):
+    def __init__(self, service: Forecaster):
         self.service = service
 
     async def ServerLive(self, request, context) -> pb.ServerLiveResponse:

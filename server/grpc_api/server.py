@@ -23,7 +23,7 @@ from grpc_reflection.v1alpha import reflection
 
 from server.auth import TokenSet, open_grpc_services
 from server.config import Settings
-from server.core import ForecastService
+from server.core import Forecaster
 from server.grpc_api.forecast_service import ForecastServicer
 from forecast_proto.inference import grpc_predict_v2_pb2, grpc_predict_v2_pb2_grpc
 from forecast_proto.interact.v1 import forecast_pb2, forecast_pb2_grpc
@@ -45,7 +45,7 @@ class GrpcServer:
 
     def __init__(
         self,
-        service: ForecastService,
+        service: Forecaster,
         settings: Settings,
         *,
         tokens: TokenSet | None = None,
@@ -145,7 +145,7 @@ class GrpcServer:
             await asyncio.sleep(READINESS_POLL_S)
 
 
-async def start_grpc_server(service: ForecastService, settings: Settings, **options) -> GrpcServer:
+async def start_grpc_server(service: Forecaster, settings: Settings, **options) -> GrpcServer:
     """Build and start the gRPC server for ``service`` on ``settings.grpc_host:grpc_port``
     (``options``: ``tokens``, ``tracer``, ``tls``, ``reuse_port``, as ``GrpcServer`` takes them)."""
     return await GrpcServer(service, settings, **options).start()

@@ -25,7 +25,7 @@ import numpy as np
 
 from server import validation as v
 from server.errors import InvalidInput, ModelNotFound, NotReady, ServiceError
-from server.core import ForecastService
+from server.core import Forecaster
 from server.core.types import CandidatesGiven
 from server.grpc_api import convert
 from server.grpc_api.interceptors import MalformedMessage
@@ -88,7 +88,7 @@ def _window_of(card: ModelCard) -> tuple:
 class StreamSession:
     """The state of one stream; see the module docstring for how its two tasks share it."""
 
-    def __init__(self, service: ForecastService, metrics: StreamMetrics, default_max_gap_s: float):
+    def __init__(self, service: Forecaster, metrics: StreamMetrics, default_max_gap_s: float):
         self.service = service
         self.metrics = metrics
         self.default_max_gap_s = default_max_gap_s

@@ -1,6 +1,6 @@
 """The FastAPI application: routers, error handlers, and an OpenAPI document with the request schemas.
 
-``create_app(service)`` builds the app around an existing ``ForecastService``; it does not own the
+``create_app(service)`` builds the app around an existing ``Forecaster``; it does not own the
 service's lifecycle (``server.main`` starts and stops it, so HTTP and gRPC share one).
 
 Pure ASGI middlewares wrap the routes, outermost first: ``RequestMiddleware`` (request id, request
@@ -20,7 +20,7 @@ from pydantic.json_schema import models_json_schema
 
 from server.admission import is_inference_path
 from server.auth import OpenPaths, TokenSet
-from server.core import ForecastService
+from server.core import Forecaster
 from server.http import errors
 from server.http.middleware import RequestMiddleware
 from server.http.middleware_admission import AdmissionMiddleware
@@ -55,7 +55,7 @@ All coordinates are world frame, z-up, metres; quaternions are xyzw. Errors are 
 
 
 def create_app(
-    service: ForecastService | None,
+    service: Forecaster | None,
     *,
     tokens: TokenSet | None = None,
     tracer=None,
