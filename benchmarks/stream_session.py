@@ -3,14 +3,18 @@
     python benchmarks/stream_session.py        # ~10 s; prints one JSON object (microseconds)
 
 The server's loop runs this for every observation of every stream (32 streams at 120 Hz: 3840 a
-second), so it bounds how many streams one process can take before messages queue. Three figures,
+second), so it bounds how many streams one process can take before messages queue. The figures,
 each the best of five rounds (the machine's noise only adds):
 
 - ``observation_us``: an observation that is not due a forecast (read, checked, appended);
 - ``due_observation_us``: one that is due (the same, plus the 15 Hz window resampled and the job
   left for the responder);
 - ``forecast_us``: the responder's share of a forecast without the model (the request built from
-  the window, clearances, ranking, the response message), measured with a model that answers at once.
+  the window, clearances, ranking, the response message), measured with a model that answers at once;
+- ``read_observation_us``: an observation not due a forecast through the session's two tasks, as a
+  call runs them: the reader applying it and whatever it costs the responder, with the loop turning
+  between messages as it does between grpc's reads; ``loop_turn_us`` is that turn alone, the part
+  of the figure that is not the session's.
 
 Figures from inside a running server under load are 2-3x these (colder caches, the GIL shared with
 grpc.aio's threads): `latency.md`'s notes, "Why 32 streams miss the p99 target".
@@ -118,11 +122,57 @@ def measure(number: int = 2000, repeat: int = 5) -> dict:
     return asyncio.run(run())
 
 
+def measure_reader(number: int = 2000, repeat: int = 5) -> dict:
+    """``read_observation_us`` and ``loop_turn_us`` (see the module's docstring)."""
+    from prometheus_client import CollectorRegistry
+
+    from server.config import Settings
+    from server.core import Forecaster
+    from forecast_proto.interact.v1 import forecast_pb2 as pb
+    from server.grpc_api.metrics import StreamMetrics
+    from server.grpc_api.stream import StreamSession
+
+    service = Forecaster(Settings.from_env({"INTERACT_WARMUP_RUNS": "1"}))
+    messages = _messages(pb, 200 + number * repeat)
+
+    async def paced(batch):
+        for message in batch:
+            await asyncio.sleep(0)
+            yield message
+
+    async def drain(iterator) -> None:
+        async for _ in iterator:
+            pass
+
+    async def run() -> dict:
+        await service.start()
+        session = StreamSession(service, StreamMetrics(CollectorRegistry()), 1.0)
+        for i in range(200):  # a full window of history
+            session.handle(i, messages[i])
+        session.outbox.clear()  # no candidate set: the due ones were answered with a status
+        session.gate.max_rate_hz = 1e-9  # nothing falls due again
+        read, turn = [], []
+        for r in range(repeat):
+            batch = messages[200 + r * number: 200 + (r + 1) * number]
+            started = time.thread_time()
+            await drain(session.responses(asyncio.create_task(session.read(paced(batch)))))
+            read.append((time.thread_time() - started) / number * 1e6)
+            started = time.thread_time()
+            await drain(paced(batch))
+            turn.append((time.thread_time() - started) / number * 1e6)
+        if session.outbox or session.slot:
+            raise RuntimeError("the session answered observations that were not due")
+        await service.close(5)
+        return {"read_observation_us": round(min(read), 1), "loop_turn_us": round(min(turn), 1)}
+
+    return asyncio.run(run())
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--number", type=int, default=2000, help="messages per round")
     args = parser.parse_args()
-    print(json.dumps(measure(args.number)))
+    print(json.dumps({**measure(args.number), **measure_reader(args.number)}))
 
 
 if __name__ == "__main__":

@@ -271,6 +271,10 @@ def test_stream_session_costs_are_measured():
     assert all(value > 0 for value in figures.values())
     assert figures["due_observation_us"] > figures["observation_us"]  # a due one also resamples the window
 
+    through_reader = stream_session.measure_reader(number=40, repeat=1)
+    assert set(through_reader) == {"read_observation_us", "loop_turn_us"}
+    assert through_reader["read_observation_us"] > through_reader["loop_turn_us"] > 0
+
 
 def test_request_steps_time_every_step_of_a_forecast():
     from benchmarks import request_steps

@@ -2,10 +2,11 @@
 
 Two tasks share the session. The reader applies each client message as it arrives (settings,
 candidate set, observation), so the state is always the newest; when an observation is due a
-forecast it leaves a job in a one-place slot. The responder sends queued statuses and computes the
-job in the slot. A job that arrives while a forecast is computing replaces any job still waiting
-(latest wins, counted in ``skipped``), so a stream never queues stale work and one slow stream
-never holds up another: each forecast is one await on the shared executor.
+forecast it leaves a job in a one-place slot, and it wakes the responder only when it left a job or
+a status. The responder sends queued statuses and computes the job in the slot. A job that arrives
+while a forecast is computing replaces any job still waiting (latest wins, counted in ``skipped``),
+so a stream never queues stale work and one slow stream never holds up another: each forecast is one
+await on the shared executor.
 
 Bad messages (bytes that are not a StreamRequest too) get a status response and change nothing;
 the stream goes on.
@@ -118,7 +119,8 @@ class StreamSession:
             async for request in requests:
                 self.handle(self.messages, request)
                 self.messages += 1
-                self._wake.set()
+                if self.outbox or self.slot:  # most observations leave nothing to send: no wake-up for those
+                    self._wake.set()
                 while len(self.outbox) >= OUTBOX_LIMIT:
                     self._room.clear()
                     await self._room.wait()
