@@ -2,10 +2,11 @@
 
 Two tasks share the session. The reader applies each client message as it arrives (settings,
 candidate set, observation), so the state is always the newest; when an observation is due a
-forecast it leaves a job in a one-place slot. The responder sends queued statuses and computes the
-job in the slot. A job that arrives while a forecast is computing replaces any job still waiting
-(latest wins, counted in ``skipped``), so a stream never queues stale work and one slow stream
-never holds up another: each forecast is one await on the shared executor.
+forecast it leaves a job in a one-place slot, and it wakes the responder only when it left a job or
+a status. The responder sends queued statuses and computes the job in the slot. A job that arrives
+while a forecast is computing replaces any job still waiting (latest wins, counted in ``skipped``),
+so a stream never queues stale work and one slow stream never holds up another: each forecast is one
+await on the shared executor.
 
 Bad messages (bytes that are not a StreamRequest too) get a status response and change nothing;
 the stream goes on.
@@ -25,12 +26,13 @@ import numpy as np
 
 from server import validation as v
 from server.errors import InvalidInput, ModelNotFound, NotReady, ServiceError
-from server.core import ForecastService
+from server.core import Forecaster
 from server.core.types import CandidatesGiven
 from server.grpc_api import convert
 from server.grpc_api.interceptors import MalformedMessage
 from forecast_proto.interact.v1 import forecast_pb2 as pb
 from server.grpc_api.metrics import StreamMetrics
+from server.kinematics.franka import N_ARM_JOINTS
 from server.model_card import ModelCard
 from server.grpc_api.history import (
     History,
@@ -87,7 +89,7 @@ def _window_of(card: ModelCard) -> tuple:
 class StreamSession:
     """The state of one stream; see the module docstring for how its two tasks share it."""
 
-    def __init__(self, service: ForecastService, metrics: StreamMetrics, default_max_gap_s: float):
+    def __init__(self, service: Forecaster, metrics: StreamMetrics, default_max_gap_s: float):
         self.service = service
         self.metrics = metrics
         self.default_max_gap_s = default_max_gap_s
@@ -117,7 +119,8 @@ class StreamSession:
             async for request in requests:
                 self.handle(self.messages, request)
                 self.messages += 1
-                self._wake.set()
+                if self.outbox or self.slot:  # most observations leave nothing to send: no wake-up for those
+                    self._wake.set()
                 while len(self.outbox) >= OUTBOX_LIMIT:
                     self._room.clear()
                     await self._room.wait()
@@ -234,7 +237,7 @@ class StreamSession:
             robot = v.array(robot, (len(card.robot_keypoints), 3), field,
                             names=("keypoints", "coordinates (x, y, z)"), bound=bound)
         else:
-            robot = v.array(robot, (7,), field, names=("joint positions (rad)",), dtype=np.float64)
+            robot = v.array(robot, (N_ARM_JOINTS,), field, names=("joint positions (rad)",), dtype=np.float64)
         return observation.t, human, robot, ROBOT_KINDS[which]
 
     def _usual_observation(self, observation: pb.Observation, config: StreamConfig):
@@ -249,7 +252,7 @@ class StreamSession:
         if which == "robot_keypoints":
             if robot.shape != [len(card.robot_keypoints), 3]:
                 return None
-        elif robot.shape != [7]:
+        elif robot.shape != [N_ARM_JOINTS]:
             return None
         human_values = np.array(human.data, dtype=np.float64)
         robot_values = np.array(robot.data, dtype=np.float64)
@@ -284,14 +287,7 @@ class StreamSession:
             self.metrics.skipped.inc()
 
     def _history_for(self, config: StreamConfig) -> History:
-        card = config.card
-        return History(
-            max_gap_s=config.max_gap_s,
-            frames=card.history_frames,
-            rate_hz=card.rate_hz,
-            human_shape=(len(card.human_joints), 3),
-            robot_shapes={"keypoints": (len(card.robot_keypoints), 3), "joint_positions": (7,)},
-        )
+        return History.for_card(config.card, N_ARM_JOINTS, config.max_gap_s)
 
     # --- the responder ----------------------------------------------------------------------------
 
