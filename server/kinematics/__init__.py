@@ -1,5 +1,6 @@
-"""Franka forward kinematics: joint states or flange poses to the model's robot keypoints."""
+"""Arm kinematics: joint states or flange poses to the model's robot keypoints, link capsules, IK."""
 
+from server.kinematics.arm import ArmKinematics
 from server.kinematics.franka import (
     FLANGE_FRAME,
     JOINT_NAMES,
@@ -12,6 +13,7 @@ from server.kinematics.franka import (
 )
 
 __all__ = [
+    "ArmKinematics",
     "FLANGE_FRAME",
     "JOINT_NAMES",
     "LINK_NAMES",

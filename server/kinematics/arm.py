@@ -1,0 +1,462 @@
+"""Kinematics of a serial arm from its robot description: joint states or flange poses to the model's
+keypoints, link capsules over many configurations at once, and inverse kinematics for flange poses.
+
+The arm is a description folder (``server.robots``): its URDF is loaded once into a Pinocchio model;
+each instance owns one model and one data buffer and reuses them for every call. The keypoints are
+the description's offsets along its approach axis, in the flange frame. Only revolute joints with
+position limits are supported (an arm's joints); the check is made when the arm is built.
+"""
+
+from __future__ import annotations
+
+import threading
+from collections import OrderedDict
+from typing import Sequence
+
+import numpy as np
+import pinocchio as pin
+
+from server.errors import InvalidInput
+from server.robots import RobotDescription
+from server.validation import overflow_scale
+
+# Joint states from float32 telemetry can land a hair outside a limit that is itself a rounded
+# number; such values are accepted.
+LIMIT_TOLERANCE_RAD = 1e-6
+# Below this norm a quaternion carries no usable direction.
+MIN_QUATERNION_NORM = 1e-6
+# Inverse kinematics: a solution puts the flange this close to the asked pose (metres, radians).
+IK_POSITION_TOLERANCE_M = 1e-4
+IK_ANGLE_TOLERANCE_RAD = 1e-3
+IK_ITERATIONS = 200
+IK_DAMPING = 1e-4
+IK_CACHE_SIZE = 4096
+
+
+# --- small numpy helpers -------------------------------------------------------------------------
+
+
+def quaternions_to_matrices(quaternions: np.ndarray) -> np.ndarray:
+    """Rotation matrices [N, 3, 3] from unit quaternions [N, 4] in xyzw order."""
+    x, y, z, w = (quaternions[..., k] for k in range(4))
+    out = np.empty(quaternions.shape[:-1] + (3, 3))
+    out[..., 0, 0] = 1 - 2 * (y * y + z * z)
+    out[..., 0, 1] = 2 * (x * y - w * z)
+    out[..., 0, 2] = 2 * (x * z + w * y)
+    out[..., 1, 0] = 2 * (x * y + w * z)
+    out[..., 1, 1] = 1 - 2 * (x * x + z * z)
+    out[..., 1, 2] = 2 * (y * z - w * x)
+    out[..., 2, 0] = 2 * (x * z - w * y)
+    out[..., 2, 1] = 2 * (y * z + w * x)
+    out[..., 2, 2] = 1 - 2 * (x * x + y * y)
+    return out
+
+
+def matrices_to_quaternions(rotations: np.ndarray) -> np.ndarray:
+    """Unit quaternions [N, 4] (xyzw, w >= 0) from rotation matrices [N, 3, 3]."""
+    out = np.empty(rotations.shape[:-2] + (4,))
+    for i, rotation in enumerate(rotations.reshape(-1, 3, 3)):
+        q = pin.Quaternion(rotation).coeffs()  # Eigen's coefficient order is xyzw
+        out.reshape(-1, 4)[i] = q if q[3] >= 0 else -q
+    return out
+
+
+def _row_field(field: str, row: int | None) -> str:
+    """The path of one row of a batch: a "{i}" in ``field`` takes the row index, else "[i]" is appended."""
+    if "{i}" in field:
+        return field.replace("{i}", str(row or 0))
+    if row is None:
+        return field
+    return f"{field}[{row}]"
+
+
+def _as_float_array(value, field: str) -> np.ndarray:
+    try:
+        array = np.asarray(value, dtype=np.float64)
+    except OverflowError:
+        raise InvalidInput(field, "a number is beyond the float range") from None
+    except (TypeError, ValueError):
+        raise InvalidInput(field, "must be an array of numbers") from None
+    return array
+
+
+def _as_batch(value, width: int, field: str, what: str) -> tuple[np.ndarray, bool]:
+    """[N, width] float64 from [N, width] or [width]; the flag says whether the input was a batch."""
+    array = _as_float_array(value, field)
+    if array.ndim not in (1, 2) or array.shape[-1] != width:
+        got = "a scalar" if array.ndim == 0 else "shape [" + ", ".join(str(n) for n in array.shape) + "]"
+        raise InvalidInput(field, f"expected {width} {what} per row ([N, {width}] or [{width}]), got {got}")
+    batched = array.ndim == 2
+    if not batched:
+        array = array[None]
+    bad = ~np.isfinite(array)
+    if bad.any():
+        row, col = (int(k) for k in np.argwhere(bad)[0])
+        raise InvalidInput(
+            f"{_row_field(field, row if batched else None)}[{col}]", f"must be finite, got {array[row, col]}"
+        )
+    return array, batched
+
+
+def _normalised_quaternions(quaternions: np.ndarray, batched: bool, field: str) -> np.ndarray:
+    quaternions = quaternions / overflow_scale(quaternions)[:, None]
+    norms = np.linalg.norm(quaternions, axis=1)
+    small = norms < MIN_QUATERNION_NORM
+    if small.any():
+        row = int(np.argmax(small))
+        raise InvalidInput(
+            _row_field(field, row if batched else None),
+            f"quaternion (xyzw) has norm {norms[row]:.3g}; a rotation needs a non-zero quaternion",
+        )
+    return quaternions / norms[:, None]
+
+
+def base_transform(base_pose, field: str = "base_pose") -> tuple[np.ndarray, np.ndarray]:
+    """Rotation [3, 3] and translation [3] of the robot base in the world frame.
+
+    ``base_pose`` is None (the base is the world origin), 7 numbers (x, y, z, qx, qy, qz, qw), or a
+    pair (position [3], quaternion [4] xyzw). The quaternion is normalised.
+    """
+    if base_pose is None:
+        return np.eye(3), np.zeros(3)
+    if isinstance(base_pose, (tuple, list)) and len(base_pose) == 2:
+        position = _as_float_array(base_pose[0], f"{field}.position")
+        quaternion = _as_float_array(base_pose[1], f"{field}.quaternion")
+        if position.shape != (3,):
+            raise InvalidInput(f"{field}.position", f"expected 3 numbers (x, y, z), got shape {position.shape}")
+        if quaternion.shape != (4,):
+            raise InvalidInput(f"{field}.quaternion", f"expected 4 numbers (x, y, z, w), got shape {quaternion.shape}")
+        pose = np.concatenate([position, quaternion])
+        names = [f"{field}.position[{k}]" for k in range(3)] + [f"{field}.quaternion[{k}]" for k in range(4)]
+        quaternion_field = f"{field}.quaternion"
+    else:
+        pose = _as_float_array(base_pose, field)
+        if pose.shape != (7,):
+            raise InvalidInput(field, f"expected 7 numbers (x, y, z, qx, qy, qz, qw), got shape {pose.shape}")
+        names = [f"{field}[{k}]" for k in range(7)]
+        quaternion_field = field
+    bad = ~np.isfinite(pose)
+    if bad.any():
+        k = int(np.argmax(bad))
+        raise InvalidInput(names[k], f"must be finite, got {pose[k]}")
+    quaternion = pose[3:] / overflow_scale(pose[3:])
+    norm = float(np.linalg.norm(quaternion))
+    if norm < MIN_QUATERNION_NORM:
+        raise InvalidInput(
+            quaternion_field, f"quaternion (xyzw) has norm {norm:.3g}; a rotation needs a non-zero quaternion"
+        )
+    x, y, z, w = (float(c) / norm for c in quaternion)
+    # One rotation: plain floats are several times faster here than numpy's per-element overhead.
+    rotation = np.array(
+        [
+            [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
+            [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
+            [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)],
+        ]
+    )
+    return rotation, pose[:3].copy()
+
+
+# --- the arm ---------------------------------------------------------------------------------------
+
+
+class ArmKinematics:
+    """Kinematics of the arm one ``RobotDescription`` describes, built once and reused.
+
+    Joint states are the description's joints in its order, in radians. Points and poses are returned
+    in the world frame (z-up, metres) given by ``base_pose``, the pose of the base frame in the world.
+    Instances are safe to share between threads (Pinocchio calls on one instance are serialised; each
+    takes microseconds).
+    """
+
+    def __init__(self, description: RobotDescription, keypoint_offsets_m: Sequence[float] | None = None):
+        self.description = description
+        self.robot = description.name
+        self.joint_names = tuple(description.joints)
+        where = f"{description.urdf}"
+        try:
+            self.model = pin.buildModelFromUrdf(str(description.urdf))
+        except Exception as error:  # Pinocchio's parse errors are plain RuntimeErrors
+            raise ValueError(f"{where}: not a usable URDF: {error}") from None
+        self.data = self.model.createData()
+        model = self.model
+        if model.nq != len(self.joint_names) or tuple(model.names[1:]) != self.joint_names:
+            raise ValueError(
+                f"{where}: its moving joints {list(model.names[1:])} must be the description's joints "
+                f"{list(self.joint_names)}, in order"
+            )
+        self.dof = model.nq
+        self.lower = np.array(model.lowerPositionLimit, dtype=np.float64)
+        self.upper = np.array(model.upperPositionLimit, dtype=np.float64)
+        if not (np.isfinite(self.lower).all() and np.isfinite(self.upper).all() and (self.lower < self.upper).all()):
+            raise ValueError(f"{where}: every joint needs finite position limits, lower < upper")
+        offsets = description.keypoint_offsets_m if keypoint_offsets_m is None else keypoint_offsets_m
+        self.keypoint_offsets_m = np.asarray(offsets, dtype=np.float64)
+        self.approach_axis = np.asarray(description.approach_axis, dtype=np.float64)
+        self._flange_id = self._frame_id(description.flange_frame, "flange_frame")
+        base = model.frames[self._frame_id(description.base_frame, "base_frame")]
+        if base.parentJoint != 0 or not np.allclose(base.placement.homogeneous, np.eye(4)):
+            raise ValueError(f"{where}: base_frame {description.base_frame!r} must be the URDF's root link")
+        self._lock = threading.Lock()
+        self._chain()
+        self._capsules()
+        self._ik_cache: OrderedDict[bytes, np.ndarray] = OrderedDict()
+
+    def __repr__(self) -> str:
+        return f"{type(self).__name__}(robot={self.robot!r})"
+
+    def _frame_id(self, name: str, key: str) -> int:
+        if not self.model.existFrame(name):
+            raise ValueError(f"{self.description.urdf}: {key} {name!r} is not a frame of the URDF")
+        return self.model.getFrameId(name)
+
+    # --- validation --------------------------------------------------------------------------------
+
+    def check_joints(self, joint_positions, field: str = "joint_positions") -> np.ndarray:
+        """Joint states as float64 [N, dof], or InvalidInput naming the first bad value.
+
+        ``field`` names the request field in errors; for a batch, the row index is appended
+        ("joint_positions[2][3]") or put where ``field`` has "{i}" ("candidates[{i}].joint_positions").
+        """
+        q, batched = _as_batch(joint_positions, self.dof, field, "joint positions")
+        outside = (q < self.lower - LIMIT_TOLERANCE_RAD) | (q > self.upper + LIMIT_TOLERANCE_RAD)
+        if outside.any():
+            row, j = (int(k) for k in np.argwhere(outside)[0])
+            raise InvalidInput(
+                f"{_row_field(field, row if batched else None)}[{j}]",
+                f"{self.joint_names[j]} = {q[row, j]:.6g} rad is outside the {self.robot.upper()} limits "
+                f"[{self.lower[j]:.4f}, {self.upper[j]:.4f}] rad",
+            )
+        return q
+
+    # --- joint space -------------------------------------------------------------------------------
+
+    def _placements(self, q: np.ndarray, frame_ids: Sequence[int]) -> np.ndarray:
+        """Homogeneous placements [N, len(frame_ids), 4, 4] of frames in the base frame."""
+        out = np.empty((len(q), len(frame_ids), 4, 4))
+        model, data = self.model, self.data
+        with self._lock:
+            for n in range(len(q)):
+                pin.forwardKinematics(model, data, q[n])
+                for k, frame_id in enumerate(frame_ids):
+                    out[n, k] = pin.updateFramePlacement(model, data, frame_id).homogeneous
+        return out
+
+    def flange_transforms_from_joints(
+        self, joint_positions, base_pose=None, *, field: str = "joint_positions", base_field: str = "base_pose"
+    ) -> np.ndarray:
+        """Flange placements as homogeneous matrices [N, 4, 4] in the world frame."""
+        q = self.check_joints(joint_positions, field)
+        rotation, translation = base_transform(base_pose, base_field)
+        local = self._placements(q, [self._flange_id])[:, 0]
+        world = np.empty_like(local)
+        world[:, :3, :3] = rotation @ local[:, :3, :3]
+        world[:, :3, 3] = local[:, :3, 3] @ rotation.T + translation
+        world[:, 3] = (0.0, 0.0, 0.0, 1.0)
+        return world
+
+    def flange_pose_from_joints(
+        self, joint_positions, base_pose=None, *, field: str = "joint_positions", base_field: str = "base_pose"
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """Flange pose in the world frame: position [N, 3] and quaternion [N, 4] (xyzw, w >= 0).
+
+        With the default base pose this is the flange pose in the base frame, the form that
+        ``keypoints_from_ee_pose`` takes.
+        """
+        world = self.flange_transforms_from_joints(joint_positions, base_pose, field=field, base_field=base_field)
+        return world[:, :3, 3].copy(), matrices_to_quaternions(world[:, :3, :3])
+
+    def keypoints_from_joints(
+        self, joint_positions, base_pose=None, *, field: str = "joint_positions", base_field: str = "base_pose"
+    ) -> np.ndarray:
+        """The model's robot keypoints [N, P, 3] (float64, world frame) from joint states [N, dof]."""
+        world = self.flange_transforms_from_joints(joint_positions, base_pose, field=field, base_field=base_field)
+        return self._keypoints(world[:, :3, 3], world[:, :3, :3] @ self.approach_axis)
+
+    # --- Cartesian space ---------------------------------------------------------------------------
+
+    def keypoints_from_ee_pose(
+        self, position, quaternion, base_pose=None, *, field: str = "ee_pose", base_field: str = "base_pose"
+    ) -> np.ndarray:
+        """Keypoints [N, P, 3] (world frame) from flange poses given in the robot base frame.
+
+        ``position`` [N, 3] (metres) and ``quaternion`` [N, 4] (xyzw, normalised here) are the pose of
+        the flange frame relative to the base frame, as a Cartesian planner reports it. Errors name
+        "{field}.position" / "{field}.quaternion".
+        """
+        positions, quaternions = self._flange_poses(position, quaternion, field)
+        rotation, translation = base_transform(base_pose, base_field)
+        approach = (quaternions_to_matrices(quaternions) @ self.approach_axis) @ rotation.T
+        return self._keypoints(positions @ rotation.T + translation, approach)
+
+    def _flange_poses(self, position, quaternion, field: str) -> tuple[np.ndarray, np.ndarray]:
+        positions, _ = _as_batch(position, 3, f"{field}.position", "coordinates (x, y, z)")
+        quaternions, batched_q = _as_batch(quaternion, 4, f"{field}.quaternion", "quaternion components (x, y, z, w)")
+        if len(positions) != len(quaternions):
+            raise InvalidInput(
+                field, f"position has {len(positions)} rows but quaternion has {len(quaternions)}; they must match"
+            )
+        return positions, _normalised_quaternions(quaternions, batched_q, f"{field}.quaternion")
+
+    def _keypoints(self, flange_positions: np.ndarray, approach_axes: np.ndarray) -> np.ndarray:
+        return flange_positions[:, None, :] + self.keypoint_offsets_m[None, :, None] * approach_axes[:, None, :]
+
+    # --- inverse kinematics ------------------------------------------------------------------------
+
+    def joints_for_flange_pose(self, position, quaternion, seed, *, field: str = "ee_pose") -> np.ndarray:
+        """Joint states [dof] within the limits that put the flange at ``position`` / ``quaternion``
+        (base frame), found from ``seed`` [dof] (the arm's last observed joints) by damped least
+        squares; the solution nearest the seed's branch, so the arm's path to it is a short one.
+        InvalidInput on ``field`` when the pose is out of reach. Results are cached by pose and seed.
+        """
+        positions, quaternions = self._flange_poses(position, quaternion, field)
+        seed = np.clip(np.asarray(seed, dtype=np.float64).reshape(self.dof), self.lower, self.upper)
+        key = positions[0].tobytes() + quaternions[0].tobytes() + seed.tobytes()
+        with self._lock:
+            cached = self._ik_cache.get(key)
+            if cached is not None:
+                self._ik_cache.move_to_end(key)
+                return cached.copy()
+            target = pin.SE3(quaternions_to_matrices(quaternions)[0], positions[0])
+            best = None
+            for start in (seed, 0.5 * (self.lower + self.upper)):
+                q, position_error, angle_error = self._solve(target, start)
+                if best is None or position_error + angle_error < best[1] + best[2]:
+                    best = (q, position_error, angle_error)
+                if position_error <= IK_POSITION_TOLERANCE_M and angle_error <= IK_ANGLE_TOLERANCE_RAD:
+                    self._ik_cache[key] = q
+                    if len(self._ik_cache) > IK_CACHE_SIZE:
+                        self._ik_cache.popitem(last=False)
+                    return q.copy()
+        raise InvalidInput(
+            field,
+            f"is out of reach of the {self.robot.upper()} within its joint limits: the nearest flange pose found "
+            f"is {best[1]:.3f} m and {best[2]:.3f} rad away",
+        )
+
+    def _solve(self, target: "pin.SE3", start: np.ndarray) -> tuple[np.ndarray, float, float]:
+        """One damped least-squares descent (the caller holds the lock)."""
+        model, data, frame = self.model, self.data, self._flange_id
+        q = start.copy()
+        error = np.full(6, np.inf)
+        for _ in range(IK_ITERATIONS):
+            pin.forwardKinematics(model, data, q)
+            current = pin.updateFramePlacement(model, data, frame)
+            error = pin.log6(current.actInv(target)).vector  # in the flange frame
+            if np.linalg.norm(error[:3]) <= IK_POSITION_TOLERANCE_M and np.linalg.norm(error[3:]) <= IK_ANGLE_TOLERANCE_RAD:
+                break
+            jacobian = pin.computeFrameJacobian(model, data, q, frame, pin.ReferenceFrame.LOCAL)
+            step = jacobian.T @ np.linalg.solve(jacobian @ jacobian.T + IK_DAMPING * np.eye(6), error)
+            q = np.clip(q + step, self.lower, self.upper)
+        else:
+            pin.forwardKinematics(model, data, q)
+            error = pin.log6(pin.updateFramePlacement(model, data, frame).actInv(target)).vector
+        # the translation part of log6 is not the position error: measure it directly
+        position_error = float(np.linalg.norm(data.oMf[frame].translation - target.translation))
+        return q, position_error, float(np.linalg.norm(error[3:]))
+
+    # --- link capsules over many configurations ----------------------------------------------------
+
+    def _chain(self) -> None:
+        """The joint tree in a form numpy evaluates for many configurations at once.
+
+        Each revolute joint turns about its own axis; a fixed rotation ``Q_j`` per joint maps z onto
+        that axis, so that every joint turns about z of its "primed" frame J'_j = J_j Q_j, and the
+        constant placements are rewritten between primed frames: M'_j = Q_parent^T M_j Q_j.
+        """
+        model, data = self.model, self.data
+        neutral = np.clip(pin.neutral(model), self.lower, self.upper)
+        self._parents = [int(model.parents[j]) for j in range(1, model.njoints)]
+        turns = np.eye(4)[None].repeat(model.njoints, axis=0)
+        for j in range(1, model.njoints):
+            if model.joints[j].nq != 1 or model.joints[j].nv != 1:
+                raise ValueError(f"{self.description.urdf}: joint {model.names[j]!r} is not a revolute joint")
+            q0, q1 = neutral.copy(), neutral.copy()
+            q1[model.joints[j].idx_q] += 0.5
+            pin.forwardKinematics(model, data, q0)
+            before = data.liMi[j].copy()
+            pin.forwardKinematics(model, data, q1)
+            after = data.liMi[j].copy()
+            relative = before.actInv(after)
+            angle_axis = pin.log3(relative.rotation)
+            if np.linalg.norm(relative.translation) > 1e-9 or abs(np.linalg.norm(angle_axis) - 0.5) > 1e-9:
+                raise ValueError(f"{self.description.urdf}: joint {model.names[j]!r} is not a revolute joint")
+            turns[j, :3, :3] = _rotation_onto_z(angle_axis / 0.5)
+        self._turns = turns
+        self._fixed = np.stack(
+            [
+                turns[parent].T @ model.jointPlacements[j].homogeneous @ turns[j]
+                for j, parent in zip(range(1, model.njoints), self._parents)
+            ]
+        )  # [dof, 4, 4]; rotation-only turns: their transpose is their inverse
+        # Rz(q) = cos(q) A + sin(q) B + C, so M Rz(q) is a sum of three constant matrices' multiples
+        a, b, c = np.diag([1.0, 1.0, 0.0, 0.0]), np.zeros((4, 4)), np.diag([0.0, 0.0, 1.0, 1.0])
+        b[0, 1], b[1, 0] = -1.0, 1.0
+        self._fixed_turns = np.stack([np.concatenate([m @ a, m @ b, m @ c], axis=1).T for m in self._fixed])
+        self._q_index = [model.joints[j].idx_q for j in range(1, model.njoints)]
+
+    def _capsules(self) -> None:
+        model = self.model
+        joints, points, radii, links = [], [], [], []
+        for capsule in self.description.capsules:
+            frame = model.frames[self._frame_id(capsule.frame, f"capsule frame of {capsule.link}")]
+            to_joint = self._turns[frame.parentJoint].T @ frame.placement.homogeneous
+            ends = np.array([[*capsule.start, 1.0], [*capsule.end, 1.0]]) @ to_joint.T
+            joints.append(frame.parentJoint)
+            points.append(ends[:, :3])
+            radii.append(capsule.radius_m)
+            links.append(capsule.link)
+        self.capsule_joint = np.array(joints)  # [L] the joint (0: the base) each capsule moves with
+        self.capsule_points = np.stack(points)  # [L, 2, 3] in those joints' primed frames
+        self.capsule_radii = np.array(radii)  # [L]
+        self.capsule_links = links  # [L] names, as the description gives them
+        # every end as a homogeneous point [2L, 4] and the joint it moves with [2L]
+        self._end_points = np.concatenate([self.capsule_points, np.ones((len(links), 2, 1))], axis=2).reshape(-1, 4)
+        self._end_joints = np.repeat(self.capsule_joint, 2)
+
+    def joint_frames(self, q: np.ndarray, base_pose=None, *, base_field: str = "base_pose") -> np.ndarray:
+        """Primed joint frames in the world frame for checked joint states [N, dof], by vectorised
+        forward kinematics: [njoints, 4, 3, N], indexed (joint (0: the base), column, row,
+        configuration), so entry [j, c, r, n] is row r of column c of joint j's 3 x 4 [R | t].
+
+        Column-major with the configurations last, each joint is one BLAS product
+        ([12, 4] @ [4, 3 N]) and three operations on contiguous blocks; numpy's stacked matmul of many
+        4 x 4 matrices is several times slower.
+        """
+        n = len(q)
+        rotation, translation = base_transform(base_pose, base_field)
+        frames = np.empty((len(self._parents) + 1, 4, 3, n))
+        frames[0, :3] = rotation.T[:, :, None]
+        frames[0, 3] = translation[:, None]
+        cos, sin = np.cos(q[:, self._q_index]).T, np.sin(q[:, self._q_index]).T  # [dof, N]
+        for j, parent in enumerate(self._parents, start=1):
+            # F M Rz(q) = cos(q) F M A + sin(q) F M B + F M C: one product with [MA | MB | MC]^T
+            terms = (self._fixed_turns[j - 1] @ frames[parent].reshape(4, 3 * n)).reshape(3, 4, 3, n)
+            out = frames[j]
+            np.multiply(cos[j - 1], terms[0], out=out)
+            out += sin[j - 1] * terms[1]
+            out += terms[2]
+        return frames
+
+    def capsule_ends(self, q: np.ndarray, base_pose=None, *, base_field: str = "base_pose") -> np.ndarray:
+        """World-frame ends [L, 2, 3, N] (capsule, end, coordinate, configuration) of every capsule's
+        segment for checked joint states [N, dof]: the layout the clearance computation reads."""
+        frames = self.joint_frames(q, base_pose, base_field=base_field)[self._end_joints]  # [2L, 4, 3, N]
+        ends = np.einsum("pcrn,pc->prn", frames, self._end_points)  # [2L, 3, N]
+        return ends.reshape(len(self.capsule_links), 2, 3, len(q))
+
+    def capsule_segments(self, q: np.ndarray, base_pose=None, *, base_field: str = "base_pose") -> np.ndarray:
+        """World-frame ends [N, L, 2, 3] of every capsule's segment for checked joint states [N, dof]."""
+        return self.capsule_ends(q, base_pose, base_field=base_field).transpose(3, 0, 1, 2)
+
+
+def _rotation_onto_z(axis: np.ndarray) -> np.ndarray:
+    """A rotation Q with Q @ z = ``axis`` (unit)."""
+    z = np.array([0.0, 0.0, 1.0])
+    if np.allclose(axis, z):
+        return np.eye(3)
+    if np.allclose(axis, -z):
+        return np.diag([1.0, -1.0, -1.0])
+    v = np.cross(z, axis)
+    angle = np.arctan2(np.linalg.norm(v), float(z @ axis))
+    return pin.exp3(v / np.linalg.norm(v) * angle)
