@@ -25,7 +25,7 @@ GROUPS = {
     "server": (
         "http_host", "http_port", "grpc_host", "grpc_port", "processes", "workers", "ort_intra_threads",
         "ort_inter_threads", "batch_max_rows", "batch_max_delay_us", "inline_when_alone", "warmup_runs",
-        "warmup_delay_s", "shutdown_grace_s", "robot", "robot_base_pose",
+        "warmup_delay_s", "shutdown_grace_s", "robot", "robot_base_pose", "robot_paths",
     ),
     "limits": (
         "max_candidates", "max_batch", "max_queue", "max_inflight", "max_streams", "stream_max_gap_s",
@@ -117,10 +117,19 @@ class Settings:
     warmup_delay_s: float = field(
         default=0.0, metadata={"help": "extra wait before reporting ready (for probes and tests)"}
     )
-    robot: str = field(default="fr3", metadata={"help": "arm for joint and pose inputs: fr3 or panda"})
+    robot: str = field(
+        default="fr3",
+        metadata={"help": "arm for joint and pose inputs when a request names none: a robot description's name "
+                  "(bundled: fr3, panda; GET /v1/robots lists them)"},
+    )
     robot_base_pose: tuple[float, ...] | None = field(
         default=None,
         metadata={"help": "robot base in the world, x,y,z,qx,qy,qz,qw (default: world origin)"},
+    )
+    robot_paths: str = field(
+        default="",
+        metadata={"help": "more robot description folders, comma-separated: each a description (robot.json and "
+                  "its URDF) or a folder of them; a name already known is replaced"},
     )
     stats_window_s: float = field(default=60.0, metadata={"help": "sliding window of /v1/stats"})
     stats_window_requests: int = field(default=10000, metadata={"help": "most samples kept per window"})

@@ -14,13 +14,24 @@ import numpy as np
 from server import validation as v
 from server.config import Settings
 from server.core.robot import RobotKinematics
-from server.core.types import CANDIDATE_KINDS, CandidatesGiven, ForecastQuery, ForecastRequest, PoseGiven, RobotHistoryGiven
+from server.core.types import (
+    CANDIDATE_KINDS,
+    ArmGoals,
+    ArmState,
+    CandidatesGiven,
+    CandidateSet,
+    ForecastQuery,
+    ForecastRequest,
+    PoseGiven,
+    RobotHistoryGiven,
+)
 from server.errors import InvalidInput
 from server.model_card import ModelCard
 from server.model_store import ModelVersion
 
-N_ARM_JOINTS = 7
+N_ARM_JOINTS = 7  # the bundled Franka arms'; a request's robot description says its own
 MAX_DEADLINE_MS = 60_000.0
+MAX_SAFETY_MARGIN_M = 10.0
 COORDINATES = "coordinates (x, y, z)"
 
 
@@ -54,17 +65,51 @@ class RequestChecks:
             names=("frames", "joints", COORDINATES),
             bound=self.bound,
         )
+        robot_name = self.robot_name(query.robot)
+        margin = None
+        if query.safety_margin_m is not None:
+            margin = v.positive_number(query.safety_margin_m, "safety_margin_m", maximum=MAX_SAFETY_MARGIN_M)
         base_pose = self.base_pose(query.robot_base_pose)
-        robot = self.robot_history(query.robot_history, card, base_pose)
-        ids, goals = self.candidates(query.candidates, card, base_pose)
+        robot, last_joints = self.robot_history_and_joints(query.robot_history, card, base_pose, robot_name)
+        candidates = self.candidate_set(query.candidates, card, base_pose, robot=robot_name)
         return ForecastRequest(
             model=model,
             human_history=human,
             robot_history=robot,
-            candidates=goals,
-            candidate_ids=ids,
+            candidates=candidates.keypoints,
+            candidate_ids=candidates.ids,
             deadline=None if deadline_s is None else received + deadline_s,
+            arm=self.arm_state(card, last_joints, candidates.goals, base_pose, robot_name),
+            safety_margin_m=margin,
+            robot=robot_name,
         )
+
+    def robot_name(self, given, field: str = "robot") -> str:
+        """The robot a request names (a known description), or the server's default."""
+        if given is None or given == "":
+            return self.robot.robot
+        if not isinstance(given, str):
+            raise InvalidInput(field, f"must be a robot's name (a string), got {v.describe(given)}")
+        return self.robot.description(given, field).name
+
+    def arm_state(
+        self, card: ModelCard, last_joints: np.ndarray | None, goals: ArmGoals | None, base_pose, robot: str,
+        field: str = "candidates",
+    ) -> ArmState | None:
+        """The arm for the whole-arm clearance: None unless its last joints are known; flange-pose
+        candidates are solved by inverse kinematics seeded from those joints (InvalidInput naming the
+        candidate when a pose is out of reach)."""
+        if last_joints is None or goals is None:
+            return None
+        if not goals.pose_rows and np.isnan(goals.joints[:, 0]).all():
+            return None
+        kinematics = self.robot.for_card(card, "robot_history.joint_positions", robot)
+        joints = goals.joints.copy()
+        for row, i in enumerate(goals.pose_rows):
+            joints[i] = kinematics.joints_for_flange_pose(
+                goals.positions[row], goals.quaternions[row], last_joints, field=f"{field}[{i}].ee_pose"
+            )
+        return ArmState(robot, kinematics, base_pose, np.asarray(last_joints, dtype=np.float64), joints)
 
     def base_pose(self, given: PoseGiven | None, field: str = "robot_base_pose"):
         """(position, quaternion) float64, or the server's default when none is given."""
@@ -72,8 +117,14 @@ class RequestChecks:
             return self.default_base_pose
         return v.pose_arrays(given.position, given.quaternion, field, bound=self.bound)
 
-    def robot_history(self, given: RobotHistoryGiven, card: ModelCard, base_pose) -> np.ndarray:
+    def robot_history(self, given: RobotHistoryGiven, card: ModelCard, base_pose, robot: str | None = None) -> np.ndarray:
         """[T, P, 3] keypoints from keypoints or joint positions."""
+        return self.robot_history_and_joints(given, card, base_pose, robot)[0]
+
+    def robot_history_and_joints(
+        self, given: RobotHistoryGiven, card: ModelCard, base_pose, robot: str | None = None
+    ) -> tuple[np.ndarray, np.ndarray | None]:
+        """[T, P, 3] keypoints, and the last observed joint positions [D] when they were given."""
         if given.kind is None:
             raise InvalidInput("robot_history", "give exactly one of keypoints, joint_positions (got none)")
         field = f"robot_history.{given.kind}"
@@ -84,25 +135,27 @@ class RequestChecks:
                 field,
                 names=("frames", "keypoints", COORDINATES),
                 bound=self.bound,
-            )
+            ), None
         q = v.array(
             given.values,
-            (card.history_frames, N_ARM_JOINTS),
+            (card.history_frames, self.robot.description(robot).dof),
             field,
             names=("frames", "joint positions (rad)"),
             dtype=np.float64,
         )
-        return self.robot.from_joints(q, card, base_pose, field)
+        return self.robot.from_joints(q, card, base_pose, field, robot=robot), q[-1]
 
-    def candidates(
+    def candidate_set(
         self,
         given: CandidatesGiven,
         card: ModelCard,
         base_pose,
         field: str = "candidates",
         base_field: str = "robot_base_pose",
-    ) -> tuple[list[str], np.ndarray]:
-        """Candidate ids and their keypoints [K, P, 3] float32; each kind is checked in one batch."""
+        robot: str | None = None,
+    ) -> CandidateSet:
+        """Candidate ids, their keypoints [K, P, 3] float32 (each kind checked in one batch), and what
+        each says of the arm's joints (``ArmGoals``)."""
         ids, kinds, values = given
         count = len(ids)
         if not count:
@@ -130,29 +183,35 @@ class RequestChecks:
                     names=("keypoints", COORDINATES), bound=self.bound,
                 ),
             )
+        if groups["keypoints"] and not (groups["joint_positions"] or groups["ee_pose"]):
+            return CandidateSet(list(ids), out)
+        dof = self.robot.description(robot).dof
+        joints = np.full((count, dof), np.nan)
         if rows := groups["joint_positions"]:
-            self.robot.for_card(card, f"{field}[{rows[0]}].joint_positions")
+            kinematics = self.robot.for_card(card, f"{field}[{rows[0]}].joint_positions", robot)
 
             def one(i: int) -> np.ndarray:
                 where = f"{field}[{i}].joint_positions"
-                q = v.array(values[i], (N_ARM_JOINTS,), where, names=("joint positions (rad)",), dtype=np.float64)
-                return self.robot.from_joints(q, card, base_pose, where, base_field)[0]
+                q = v.array(values[i], (dof,), where, names=("joint positions (rad)",), dtype=np.float64)
+                return self.robot.from_joints(q, card, base_pose, where, base_field, robot=robot)[0]
 
             def batch() -> np.ndarray:
-                q = v.array([values[i] for i in rows], (len(rows), N_ARM_JOINTS), "", dtype=np.float64)
-                return self.robot.bounded(self.robot.for_card(card, "").keypoints_from_joints(q, base_pose), "")
+                q = v.array([values[i] for i in rows], (len(rows), dof), "", dtype=np.float64)
+                return self.robot.bounded(kinematics.keypoints_from_joints(q, base_pose), "")
 
             out[rows] = _all_or_first_error(batch, rows, one)
+            joints[rows] = np.asarray([values[i] for i in rows], dtype=np.float64)
+        positions = quaternions = np.empty((0, 3))
         if rows := groups["ee_pose"]:
-            self.robot.for_card(card, f"{field}[{rows[0]}].ee_pose")
+            self.robot.for_card(card, f"{field}[{rows[0]}].ee_pose", robot)
             poses = [self._pose_of(values[i], f"{field}[{i}].ee_pose") for i in rows]
+            positions, quaternions = np.stack([p for p, _ in poses]), np.stack([q for _, q in poses])
             points = self.robot.from_poses(
-                np.stack([p for p, _ in poses]), np.stack([q for _, q in poses]), card, base_pose,
-                f"{field}.ee_pose", base_field,
+                positions, quaternions, card, base_pose, f"{field}.ee_pose", base_field, robot=robot,
             )
             for row, i in enumerate(rows):
                 out[i] = self.robot.bounded(points[row], f"{field}[{i}].ee_pose")
-        return list(ids), out
+        return CandidateSet(list(ids), out, ArmGoals(joints, list(groups["ee_pose"]), positions, quaternions))
 
     def _pose_of(self, pose, field: str):
         if not isinstance(pose, PoseGiven):

@@ -7,7 +7,8 @@ from typing import Sequence
 
 import numpy as np
 
-from server.core.types import ForecastRequest, ForecastResult, Timing
+from server.core.arm import arm_clearance
+from server.core.types import ArmState, ForecastRequest, ForecastResult, Timing
 
 
 def clearance(
@@ -46,10 +47,32 @@ def ranking(ids: Sequence[str], clearance_m: np.ndarray) -> list[str]:
     return [ids[i] for i in order]
 
 
+def whole_arm(
+    arm: ArmState, future: np.ndarray, rate_hz: float
+) -> tuple[np.ndarray, np.ndarray, list]:
+    """The arm's clearance per candidate ([K] metres, [K] seconds, [K] link names), NaN and None for
+    candidates whose joints are unknown."""
+    count = len(future)
+    distance, when, links = np.full(count, np.nan), np.full(count, np.nan), [None] * count
+    known = np.flatnonzero(~np.isnan(arm.goals[:, 0]))
+    if len(known):
+        d, t, names = arm_clearance(future[known], arm.kinematics, arm.last, arm.goals[known], arm.base_pose, rate_hz)
+        distance[known], when[known] = d, t
+        for i, name in zip(known, names):
+            links[i] = name
+    return distance, when, links
+
+
 def score(request: ForecastRequest, future: np.ndarray, queue_s: float, compute_s: float, received: float) -> ForecastResult:
     """The result of one request from the model's forecasts ``future`` [K, H, J, 3]."""
     card = request.model.card
     distance, when = clearance(future, request.robot_history[-1], request.candidates, card.rate_hz)
+    arm_distance = arm_when = arm_links = None
+    safest = distance
+    if request.arm is not None:
+        arm_distance, arm_when, arm_links = whole_arm(request.arm, future, card.rate_hz)
+        safest = np.where(np.isnan(arm_distance), distance, arm_distance)
+    unsafe = None if request.safety_margin_m is None else safest < request.safety_margin_m
     return ForecastResult(
         model=request.model.name,
         version=request.model.version,
@@ -59,6 +82,11 @@ def score(request: ForecastRequest, future: np.ndarray, queue_s: float, compute_
         human_future=np.ascontiguousarray(future),
         min_clearance_m=distance,
         min_clearance_time_s=when,
-        ranking=ranking(request.candidate_ids, distance),
+        ranking=ranking(request.candidate_ids, safest),
         timing=Timing(queue_s * 1e3, compute_s * 1e3, (time.monotonic() - received) * 1e3),
+        arm_min_clearance_m=arm_distance,
+        arm_min_clearance_time_s=arm_when,
+        arm_closest_link=arm_links,
+        unsafe=unsafe,
+        robot=request.robot,
     )

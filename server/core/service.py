@@ -25,7 +25,7 @@ from server.core.record import Recorder
 from server.core.robot import RobotKinematics
 from server.core.scoring import score
 from server.core.tensors import check_tensors
-from server.core.types import ForecastQuery, ForecastRequest, ForecastResult, Timing
+from server.core.types import ArmGoals, ForecastQuery, ForecastRequest, ForecastResult, Timing
 from server.core.warmup import warm_up
 from server.errors import ModelNotFound, NotReady
 from server.executor import Executor
@@ -70,7 +70,7 @@ class ForecastService:
         self._alone = self.admission.alone if settings.inline_when_alone else None
         self.stats = stats or LatencyTracker(settings.stats_window_s, settings.stats_window_requests)
         self.recorder = Recorder(self.metrics, self.stats)
-        self.robot = RobotKinematics(settings.robot, settings.max_coordinate_m)
+        self.robot = RobotKinematics(settings.robot, settings.max_coordinate_m, settings.robot_paths)
         self.checks = RequestChecks(settings, self.robot)
         self.started_at = time.time()
         self._loaded = threading.Event()
@@ -192,28 +192,41 @@ class ForecastService:
         base_pose=None,
         *,
         protocol: str,
+        goals: ArmGoals | None = None,
+        robot: str | None = None,
+        safety_margin_m: float | None = None,
+        candidates_field: str = "candidates",
     ) -> ForecastResult:
         """``forecast`` for arrays already checked, as a stream holds them: a history resampled from
-        checked observations ([T, J, 3]; robot [T, P, 3] keypoints or [T, 7] joint positions) and
-        candidates checked on arrival ([K, P, 3] float32). Only the kinematics' output is checked here;
-        ``base_pose`` as ``RequestChecks.base_pose`` returns it (None: the server's default)."""
+        checked observations ([T, J, 3]; robot [T, P, 3] keypoints or [T, D] joint positions) and
+        candidates checked on arrival ([K, P, 3] float32, and ``goals``, what they say of the arm's
+        joints). Only the kinematics' output is checked here; ``base_pose`` as ``RequestChecks.base_pose``
+        returns it (None: the server's default); ``robot`` a known name (None: the server's default)."""
         received = time.monotonic()
         model = None
         try:
             model = self.resolve(name, version)
+            robot = robot or self.robot.robot
+            pose = self.checks.default_base_pose if base_pose is None else base_pose
+            arm = None
             if robot_kind == "joint_positions":
-                pose = self.checks.default_base_pose if base_pose is None else base_pose
-                robot = self.robot.from_joints(robot_history, model.card, pose, "robot_history.joint_positions")
+                keypoints = self.robot.from_joints(
+                    robot_history, model.card, pose, "robot_history.joint_positions", robot=robot
+                )
+                arm = self.checks.arm_state(model.card, robot_history[-1], goals, pose, robot, candidates_field)
             else:
-                robot = np.ascontiguousarray(robot_history, dtype=np.float32)
+                keypoints = np.ascontiguousarray(robot_history, dtype=np.float32)
             deadline_s = self.settings.default_deadline_s
             request = ForecastRequest(
                 model=model,
                 human_history=np.ascontiguousarray(human_history, dtype=np.float32),
-                robot_history=robot,
+                robot_history=keypoints,
                 candidates=candidates,
                 candidate_ids=candidate_ids,
                 deadline=None if deadline_s is None else received + deadline_s,
+                arm=arm,
+                safety_margin_m=safety_margin_m,
+                robot=robot,
             )
         except BaseException as error:
             self.recorder.failure(error, protocol, received, model)

@@ -54,9 +54,22 @@ class ForecastQuery:
     version: int | str | None = None
     robot_base_pose: PoseGiven | None = None
     deadline_ms: Any = None  # None: the server's default
+    robot: Any = None  # a robot description's name; None: the server's default
+    safety_margin_m: Any = None  # None: no margin, nothing is marked unsafe
 
 
 BasePose = tuple  # (position [3], quaternion [4]) float64, checked; None: the world origin
+
+
+@dataclass(frozen=True)
+class ArmGoals:
+    """What each checked candidate says of the arm's joints: given joint angles, or a flange pose that
+    inverse kinematics turns into them once the arm's last joints are known (its seed)."""
+
+    joints: np.ndarray  # [K, D] float64 checked joint angles; NaN rows: not given as joints
+    pose_rows: list[int]  # candidates given as flange poses
+    positions: np.ndarray  # [len(pose_rows), 3] float64, base frame
+    quaternions: np.ndarray  # [len(pose_rows), 4] float64 xyzw
 
 
 @dataclass(frozen=True)
@@ -65,6 +78,18 @@ class CandidateSet:
 
     ids: list[str]
     keypoints: np.ndarray  # [K, P, 3] float32, world frame
+    goals: ArmGoals | None = None
+
+
+@dataclass(frozen=True)
+class ArmState:
+    """The arm where its joints are known: last observed joints and each candidate's goal joints."""
+
+    robot: str
+    kinematics: Any  # server.kinematics.ArmKinematics
+    base_pose: Any  # BasePose or None (the world origin)
+    last: np.ndarray  # [D] float64
+    goals: np.ndarray  # [K, D] float64; NaN rows: the arm is unknown for that candidate (keypoints given)
 
 
 @dataclass
@@ -77,6 +102,9 @@ class ForecastRequest:
     candidates: np.ndarray  # [K, P, 3] keypoints at t + horizon
     candidate_ids: list[str]
     deadline: float | None  # time.monotonic() seconds
+    arm: ArmState | None = None  # None: the arm's joints are unknown (keypoint history)
+    safety_margin_m: float | None = None
+    robot: str | None = None  # the robot description used for joint and pose inputs
 
     def feeds(self) -> dict[str, np.ndarray]:
         """The graph's inputs, batch of one."""
@@ -106,5 +134,14 @@ class ForecastResult:
     human_future: np.ndarray  # [K, H, J, 3] float32
     min_clearance_m: np.ndarray  # [K]
     min_clearance_time_s: np.ndarray  # [K]
-    ranking: list[str]  # candidate ids, safest (largest clearance) first
+    ranking: list[str]  # candidate ids, safest first (the arm's clearance where known, else the keypoints')
     timing: Timing = field(default_factory=lambda: Timing(0.0, 0.0, 0.0))
+    # The whole arm's clearance, where its joints are known (NaN and None elsewhere)
+    arm_min_clearance_m: np.ndarray | None = None  # [K]
+    arm_min_clearance_time_s: np.ndarray | None = None  # [K]
+    arm_closest_link: list | None = None  # [K] link names or None
+    unsafe: np.ndarray | None = None  # [K] bool; None: no safety margin was asked for
+    robot: str | None = None
+
+    def arm_known(self, k: int) -> bool:
+        return self.arm_min_clearance_m is not None and not np.isnan(self.arm_min_clearance_m[k])

@@ -26,7 +26,7 @@ import numpy as np
 from server import validation as v
 from server.errors import InvalidInput, ModelNotFound, NotReady, ServiceError
 from server.core import ForecastService
-from server.core.types import CandidatesGiven
+from server.core.types import ArmGoals, CandidatesGiven
 from server.grpc_api import convert
 from server.grpc_api.interceptors import MalformedMessage
 from forecast_proto.interact.v1 import forecast_pb2 as pb
@@ -61,6 +61,8 @@ class StreamConfig:
     max_rate_hz: float
     max_gap_s: float
     base_pose: Any = None  # checked (``RequestChecks.base_pose``); None: the server's default
+    robot: str | None = None  # a known robot description; None: the server's default
+    safety_margin_m: float | None = None
 
 
 @dataclass(frozen=True)
@@ -70,6 +72,7 @@ class CandidateSet:
     given: CandidatesGiven
     ids: list[str]
     keypoints: np.ndarray  # [K, P, 3] float32, world frame
+    goals: ArmGoals | None = None  # what they say of the arm's joints
 
 
 @dataclass(frozen=True)
@@ -208,10 +211,11 @@ class StreamSession:
     def _checked(self, given: CandidatesGiven, config: StreamConfig) -> CandidateSet:
         """Candidates checked once, on arrival, by the unary request's own checks (same reasons)."""
         base_pose = self.service.checks.base_pose(None) if config.base_pose is None else config.base_pose
-        ids, keypoints = self.service.checks.candidates(
-            given, config.card, base_pose, field=CANDIDATES_FIELD, base_field="settings.robot_base_pose"
+        checked = self.service.checks.candidate_set(
+            given, config.card, base_pose, field=CANDIDATES_FIELD, base_field="settings.robot_base_pose",
+            robot=config.robot,
         )
-        return CandidateSet(given, ids, keypoints)
+        return CandidateSet(given, checked.ids, checked.keypoints, checked.goals)
 
     def _observation(self, observation: pb.Observation, config: StreamConfig):
         """(t, human, robot, robot kind): shapes and values checked like a unary request's."""

@@ -24,7 +24,10 @@ from server.core.types import (
 )
 from server.errors import InvalidInput
 
-REQUEST_FIELDS = ("model", "version", "human_history", "robot_history", "robot_base_pose", "candidates", "deadline_ms")
+REQUEST_FIELDS = (
+    "model", "version", "human_history", "robot_history", "robot_base_pose", "candidates", "deadline_ms", "robot",
+    "safety_margin_m",
+)
 POSE_FIELDS = ("position", "quaternion")
 
 
@@ -59,6 +62,8 @@ def query_of(document: Any) -> ForecastQuery:
         version=version,
         robot_base_pose=None if base_pose is None else pose_of(base_pose, "robot_base_pose"),
         deadline_ms=document.get("deadline_ms"),
+        robot=document.get("robot"),
+        safety_margin_m=document.get("safety_margin_m"),
     )
 
 
@@ -97,23 +102,40 @@ def timing_document(timing: Timing) -> dict[str, float]:
 
 
 def result_document(result: ForecastResult) -> dict[str, Any]:
-    """The ``/v1/forecast`` response; arrays stay numpy."""
+    """The ``/v1/forecast`` response; arrays stay numpy. The arm's fields are null where its joints are
+    unknown; ``unsafe`` is null when no safety margin was asked for."""
     clearance = result.min_clearance_m.tolist()
     when = result.min_clearance_time_s.tolist()
+    arm = _nullable(result.arm_min_clearance_m, len(clearance))
+    arm_when = _nullable(result.arm_min_clearance_time_s, len(clearance))
+    links = result.arm_closest_link or [None] * len(clearance)
+    unsafe = [None] * len(clearance) if result.unsafe is None else result.unsafe.tolist()
     return {
         "model": result.model,
         "version": result.version,
         "rate_hz": result.rate_hz,
         "joints": result.joints,
+        "robot": result.robot,
         "forecasts": [
             {
                 "id": cid,
                 "human_future": result.human_future[k],
                 "min_clearance_m": clearance[k],
                 "min_clearance_time_s": when[k],
+                "arm_min_clearance_m": arm[k],
+                "arm_min_clearance_time_s": arm_when[k],
+                "arm_closest_link": links[k],
+                "unsafe": unsafe[k],
             }
             for k, cid in enumerate(result.candidate_ids)
         ],
         "ranking": result.ranking,
         "timing_ms": timing_document(result.timing),
     }
+
+
+def _nullable(values, count: int) -> list:
+    """Floats with NaN as None (JSON null); all None when there are no values."""
+    if values is None:
+        return [None] * count
+    return [None if x != x else x for x in values.tolist()]

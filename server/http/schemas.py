@@ -14,7 +14,7 @@ from pydantic import BaseModel, ConfigDict, Field
 # The contract of the bundled models (15 frames at 15 Hz, 9 joints, 2 robot keypoints, 7 arm joints)
 # and the server's default bounds (max_coordinate_m, max_candidates, the deadline limit).
 HISTORY_FRAMES, HUMAN_JOINTS, ROBOT_KEYPOINTS, ARM_JOINTS = 15, 9, 2, 7
-MAX_COORDINATE_M, MAX_CANDIDATES, MAX_DEADLINE_MS = 100.0, 256, 60_000.0
+MAX_COORDINATE_M, MAX_CANDIDATES, MAX_DEADLINE_MS, MAX_SAFETY_MARGIN_M = 100.0, 256, 60_000.0, 10.0
 
 Coordinate = Annotated[float, Field(ge=-MAX_COORDINATE_M, le=MAX_COORDINATE_M)]
 Vector3 = Annotated[list[Coordinate], Field(min_length=3, max_length=3)]  # an input point: bounded
@@ -107,6 +107,13 @@ class ForecastRequest(BaseModel):
     deadline_ms: Optional[float] = Field(
         None, gt=0, le=MAX_DEADLINE_MS, description="answer within this many ms of receipt or not at all (504)"
     )
+    robot: Optional[str] = Field(
+        None, description="robot description for joint and pose inputs (GET /v1/robots; default: the server's)"
+    )
+    safety_margin_m: Optional[float] = Field(
+        None, gt=0, le=MAX_SAFETY_MARGIN_M,
+        description="forecasts whose clearance (the arm's where known, else the keypoints') is below it say unsafe",
+    )
 
 
 class CandidateForecast(BaseModel):
@@ -114,6 +121,16 @@ class CandidateForecast(BaseModel):
     human_future: list[list[Point3]] = Field(description="15 future frames x 9 joints x xyz, world frame, metres")
     min_clearance_m: float = Field(description="smallest distance from any forecast joint to the robot's keypoints")
     min_clearance_time_s: float = Field(description="when that distance occurs, seconds from now")
+    arm_min_clearance_m: Optional[float] = Field(
+        description="smallest distance from any forecast joint to any link's capsule surface, the arm moving in joint "
+        "space from its last observed joints to the candidate's; null where the arm's joints are unknown "
+        "(keypoint history or keypoint candidate)"
+    )
+    arm_min_clearance_time_s: Optional[float] = Field(description="when that distance occurs, seconds from now")
+    arm_closest_link: Optional[str] = Field(description="the link that comes closest")
+    unsafe: Optional[bool] = Field(
+        description="clearance (the arm's where known, else the keypoints') below safety_margin_m; null without a margin"
+    )
 
 
 class TimingMs(BaseModel):
@@ -127,8 +144,11 @@ class ForecastResponse(BaseModel):
     version: int
     rate_hz: float
     joints: list[str]
+    robot: Optional[str] = Field(None, description="the robot description used for joint and pose inputs")
     forecasts: list[CandidateForecast] = Field(description="in request order")
-    ranking: list[str] = Field(description="candidate ids, safest (largest clearance) first")
+    ranking: list[str] = Field(
+        description="candidate ids, safest (largest clearance: the arm's where known, else the keypoints') first"
+    )
     timing_ms: TimingMs
 
 

@@ -1,0 +1,173 @@
+"""Whole-arm clearance: a candidate whose end effector stays far from the person while its elbow sweeps
+through the person's wrist. The keypoints' clearance calls it safe; the arm's clearance, checked here
+against an independent computation from Pinocchio's frames and the description's capsules, calls it
+unsafe and ranks it last. The same answer over HTTP, gRPC unary and a stream; bad robot input is a
+422 / INVALID_ARGUMENT naming the field."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import grpc
+import httpx
+import numpy as np
+import pinocchio as pin
+import pytest
+
+from forecast_proto.interact.v1 import forecast_pb2 as pb
+from forecast_proto.interact.v1 import forecast_pb2_grpc as pb_grpc
+from tests.conftest import run_server
+
+REPO = Path(__file__).resolve().parents[1]
+FR3 = REPO / "server" / "robots" / "fr3"
+FIXTURE_ROBOTS = Path(__file__).resolve().parent / "fixtures" / "robots"
+
+# The robot stands on a table (base 0.8 m up) at Franka's ready pose; a person stands still behind it
+# and to its left, right wrist low. "sweep" turns the arm towards them: its elbow (panda_link4) passes
+# through the wrist about two thirds of the way while the gripper stays over half a metre from every joint.
+BASE = {"position": [0.0, 0.0, 0.8], "quaternion": [0.0, 0.0, 0.0, 1.0]}
+READY = [0.0, -np.pi / 4, 0.0, -3 * np.pi / 4, 0.0, np.pi / 2, np.pi / 4]
+SWEEP = [-0.99, -1.658, 1.316, -2.992, 1.291, 2.747, 1.603]
+AWAY = [0.6, -0.5, 0.0, -2.2, 0.0, 1.8, 0.785]
+PERSON = np.array([
+    [-0.544, 0.195, 0.95], [-0.672, 0.068, 0.9], [-0.416, 0.321, 0.9], [-0.686, -0.017, 0.65],
+    [-0.331, 0.335, 0.65], [-0.616, -0.088, 0.45], [-0.26, 0.264, 0.45], [-0.581, -0.123, 0.38],
+    [-0.225, 0.228, 0.38],
+]) + [0.0, 0.0, 0.8]
+MARGIN_M = 0.15
+
+
+@pytest.fixture(scope="module")
+def server():
+    with run_server(env={"INTERACT_ROBOT_PATHS": str(FIXTURE_ROBOTS)}) as srv:
+        yield srv
+
+
+@pytest.fixture(scope="module")
+def stub(channel):
+    return pb_grpc.ForecastServiceStub(channel)
+
+
+def document(**extra) -> dict:
+    return {
+        "human_history": np.repeat(PERSON[None], 15, axis=0).tolist(),
+        "robot_history": {"joint_positions": [READY] * 15},
+        "robot_base_pose": BASE,
+        "candidates": [
+            {"id": "sweep", "joint_positions": SWEEP},
+            {"id": "stay", "joint_positions": READY},
+            {"id": "away", "joint_positions": AWAY},
+        ],
+        "safety_margin_m": MARGIN_M,
+        **extra,
+    }
+
+
+def independent_arm_clearance(human_future: np.ndarray, last, goal, robot_dir: Path = FR3, base=BASE):
+    """min over frames, capsules and joints of |p - segment| - radius, from Pinocchio's frame placements
+    and the description file, one configuration and one point at a time: (metres, seconds, link, joint)."""
+    description = json.loads((robot_dir / "robot.json").read_text())
+    model = pin.buildModelFromUrdf(str(robot_dir / description["urdf"]))
+    data = model.createData()
+    x, y, z, w = base["quaternion"]
+    world = pin.SE3(pin.Quaternion(w, x, y, z).toRotationMatrix(), np.asarray(base["position"], float))
+    last, goal = np.asarray(last, float), np.asarray(goal, float)
+    best = (np.inf, None, None, None)
+    horizon = len(human_future)
+    for h in range(horizon):
+        pin.framesForwardKinematics(model, data, last + (h + 1) / horizon * (goal - last))
+        for capsule in description["capsules"]:
+            placement = world * data.oMf[model.getFrameId(capsule["frame"])]
+            a, b = placement.act(np.array(capsule["from"], float)), placement.act(np.array(capsule["to"], float))
+            for j, point in enumerate(np.asarray(human_future[h], float)):
+                t = np.clip(np.dot(point - a, b - a) / np.dot(b - a, b - a), 0.0, 1.0)
+                distance = np.linalg.norm(point - (a + t * (b - a))) - capsule["radius_m"]
+                if distance < best[0]:
+                    best = (distance, (h + 1) / 15.0, capsule["link"], j)
+    return best
+
+
+def test_elbow_through_the_wrist_is_unsafe_though_the_gripper_stays_far(server):
+    response = httpx.post(server.url + "/v1/forecast", json=document(), timeout=30)
+    assert response.status_code == 200, response.text
+    body = response.json()
+    forecasts = {f["id"]: f for f in body["forecasts"]}
+    sweep = forecasts["sweep"]
+    # the keypoints' straight line stays far from the person: by that measure sweep is the safest goal
+    assert sweep["min_clearance_m"] > MARGIN_M
+    assert sweep["min_clearance_m"] >= max(f["min_clearance_m"] for f in forecasts.values()) - 1e-9
+    # the arm's elbow passes within 5 cm of the forecast wrist
+    assert sweep["arm_min_clearance_m"] < 0.05
+    assert sweep["arm_closest_link"] == "panda_link4"
+    assert sweep["unsafe"] is True
+    assert forecasts["stay"]["unsafe"] is False and forecasts["stay"]["arm_min_clearance_m"] > MARGIN_M
+    assert body["ranking"][-1] == "sweep"
+    assert body["robot"] == "fr3"
+
+    future = np.asarray(sweep["human_future"])
+    distance, when, link, joint = independent_arm_clearance(future, READY, SWEEP)
+    assert sweep["arm_min_clearance_m"] == pytest.approx(distance, abs=1e-3)
+    assert sweep["arm_min_clearance_time_s"] == pytest.approx(when)
+    assert link == "panda_link4" and body["joints"][joint] in ("RWristOut", "RHandOut")
+    for cid, goal in (("stay", READY), ("away", AWAY)):
+        expected = independent_arm_clearance(np.asarray(forecasts[cid]["human_future"]), READY, goal)
+        assert forecasts[cid]["arm_min_clearance_m"] == pytest.approx(expected[0], abs=1e-3)
+        assert forecasts[cid]["arm_closest_link"] == expected[2]
+
+
+def test_keypoint_input_leaves_the_arm_unknown(server):
+    from server.kinematics import FrankaKinematics
+
+    base = (BASE["position"], BASE["quaternion"])
+    keypoints = FrankaKinematics("fr3").keypoints_from_joints([READY] * 15, base)
+    body = httpx.post(
+        server.url + "/v1/forecast",
+        json=document(robot_history={"keypoints": keypoints.tolist()}),
+        timeout=30,
+    ).json()
+    for forecast in body["forecasts"]:
+        assert forecast["arm_min_clearance_m"] is None and forecast["arm_closest_link"] is None
+        assert forecast["arm_min_clearance_time_s"] is None
+        assert forecast["unsafe"] == (forecast["min_clearance_m"] < MARGIN_M)
+    # without a margin nothing is marked either way
+    plain = httpx.post(server.url + "/v1/forecast", json={**document(), "safety_margin_m": None}, timeout=30).json()
+    assert all(f["unsafe"] is None for f in plain["forecasts"])
+
+
+def test_ee_pose_candidate_is_solved_from_the_last_joints(server):
+    from server.kinematics import FrankaKinematics
+
+    kinematics = FrankaKinematics("fr3")
+    position, quaternion = kinematics.flange_pose_from_joints(AWAY)  # base frame
+    pose = {"position": position[0].tolist(), "quaternion": quaternion[0].tolist()}
+    body = httpx.post(
+        server.url + "/v1/forecast",
+        json=document(candidates=[{"id": "pose", "ee_pose": pose}, {"id": "joints", "joint_positions": AWAY}]),
+        timeout=30,
+    ).json()
+    by_pose, by_joints = body["forecasts"]
+    assert by_pose["arm_min_clearance_m"] is not None and by_pose["arm_closest_link"] is not None
+    np.testing.assert_allclose(by_pose["human_future"], by_joints["human_future"], atol=1e-4)
+
+
+@pytest.mark.parametrize(
+    "change, field, words",
+    [
+        ({"candidates": [{"id": "a", "joint_positions": [0, 0, 0, 0.5, 0, 1.0, 0]}]}, "candidates[0].joint_positions[3]", "limits"),
+        ({"robot_history": {"joint_positions": [[0, 0, 0, -1, 0, 5.0, 0]] * 15}}, "robot_history.joint_positions[0][5]", "limits"),
+        ({"candidates": [{"id": "a", "joint_positions": READY},
+                         {"id": "far", "ee_pose": {"position": [2.0, 0, 0.5], "quaternion": [1, 0, 0, 0]}}]},
+         "candidates[1].ee_pose", "out of reach"),
+        ({"robot": "kuka"}, "robot", "unknown robot"),
+        ({"robot": 3}, "robot", "string"),
+        ({"safety_margin_m": -0.1}, "safety_margin_m", "positive"),
+        ({"safety_margin_m": "near"}, "safety_margin_m", "positive"),
+        ({"robot": "ur5e"}, "robot_history.joint_positions", "6"),
+    ],
+)
+def test_bad_robot_input_names_the_field(server, stub, change, field, words):
+    response = httpx.post(server.url + "/v1/forecast", json=document(**change), timeout=30)
+    assert response.status_code == 422, response.text
+    error = response.json()
+    assert error["field"] == field and words in error["reason"], error
