@@ -171,3 +171,101 @@ def test_bad_robot_input_names_the_field(server, stub, change, field, words):
     assert response.status_code == 422, response.text
     error = response.json()
     assert error["field"] == field and words in error["reason"], error
+
+
+# --- gRPC: unary and stream -------------------------------------------------------------------------
+
+
+def tensor(array) -> pb.Tensor:
+    array = np.asarray(array, dtype=np.float32)
+    return pb.Tensor(shape=array.shape, data=array.ravel().tolist())
+
+
+GOALS = {"sweep": SWEEP, "stay": READY, "away": AWAY}
+
+
+def grpc_request(**extra) -> pb.ForecastRequest:
+    return pb.ForecastRequest(
+        human_history=tensor(np.repeat(PERSON[None], 15, axis=0)),
+        robot_history=pb.RobotHistory(joint_positions=tensor([READY] * 15)),
+        robot_base_pose=pb.Pose(**BASE),
+        candidates=[pb.Candidate(id=cid, joint_positions=tensor(q)) for cid, q in GOALS.items()],
+        safety_margin_m=MARGIN_M,
+        **extra,
+    )
+
+
+def stream_messages(settings: pb.StreamSettings, frames: int = 20) -> list[pb.StreamRequest]:
+    """A still scene observed at 15 Hz; the first message carries the settings and the candidates."""
+    messages = [
+        pb.StreamRequest(observation=pb.Observation(t=100.0 + i / 15.0, human=tensor(PERSON), robot_joint_positions=tensor(READY)))
+        for i in range(frames)
+    ]
+    messages[0].settings.CopyFrom(settings)
+    messages[0].candidate_set.CopyFrom(
+        pb.CandidateSet(candidates=[pb.Candidate(id=cid, joint_positions=tensor(q)) for cid, q in GOALS.items()])
+    )
+    return messages
+
+
+def assert_same_answer(answer: pb.ForecastResponse, body: dict) -> None:
+    assert list(answer.ranking) == body["ranking"] and answer.robot == body["robot"]
+    for ours, theirs in zip(answer.forecasts, body["forecasts"]):
+        assert ours.id == theirs["id"]
+        assert ours.HasField("arm_min_clearance_m") and ours.HasField("unsafe")
+        assert ours.arm_min_clearance_m == pytest.approx(theirs["arm_min_clearance_m"], abs=1e-6)
+        assert ours.arm_min_clearance_time_s == pytest.approx(theirs["arm_min_clearance_time_s"])
+        assert ours.arm_closest_link == theirs["arm_closest_link"]
+        assert ours.unsafe == theirs["unsafe"]
+        assert ours.min_clearance_m == pytest.approx(theirs["min_clearance_m"], abs=1e-6)
+
+
+def test_the_same_answer_over_grpc_unary_and_a_stream(server, stub):
+    body = httpx.post(server.url + "/v1/forecast", json=document(), timeout=30).json()
+    assert_same_answer(stub.Forecast(grpc_request(), timeout=30), body)
+
+    settings = pb.StreamSettings(robot_base_pose=pb.Pose(**BASE), safety_margin_m=MARGIN_M)
+    responses = list(stub.StreamForecast(iter(stream_messages(settings)), timeout=60))
+    ok = [r for r in responses if r.status.code == pb.STREAM_STATUS_OK]
+    assert ok, [r.status for r in responses]
+    assert_same_answer(ok[-1].forecast, body)
+
+
+def test_keypoint_answers_over_grpc_leave_the_arm_fields_absent(server, stub):
+    request = grpc_request()
+    request.ClearField("safety_margin_m")
+    request.candidates[0].keypoints.CopyFrom(tensor([[0.3, 0.0, 1.2], [0.44, 0.0, 1.2]]))
+    reply = stub.Forecast(request, timeout=30)
+    assert not reply.forecasts[0].HasField("arm_min_clearance_m") and reply.forecasts[0].arm_closest_link == ""
+    assert reply.forecasts[1].HasField("arm_min_clearance_m")
+    assert not any(f.HasField("unsafe") for f in reply.forecasts)
+
+
+@pytest.mark.parametrize(
+    "mutate, field",
+    [
+        (lambda r: setattr(r, "robot", "kuka"), "robot"),
+        (lambda r: r.candidates[1].joint_positions.data.__setitem__(3, 0.5), "candidates[1].joint_positions[3]"),
+        (lambda r: r.candidates[2].ee_pose.CopyFrom(pb.Pose(position=[2.0, 0.0, 0.5], quaternion=[1, 0, 0, 0])),
+         "candidates[2].ee_pose"),
+        (lambda r: setattr(r, "safety_margin_m", -1.0), "safety_margin_m"),
+    ],
+)
+def test_bad_robot_input_over_grpc_is_invalid_argument(stub, mutate, field):
+    request = grpc_request()
+    mutate(request)
+    with pytest.raises(grpc.RpcError) as error:
+        stub.Forecast(request, timeout=30)
+    assert error.value.code() == grpc.StatusCode.INVALID_ARGUMENT
+    assert dict(error.value.trailing_metadata())["interact-field"] == field
+
+
+def test_bad_robot_settings_get_a_stream_status(stub):
+    statuses = []
+    for settings in (pb.StreamSettings(robot="kuka"), pb.StreamSettings(safety_margin_m=-1.0)):
+        responses = list(stub.StreamForecast(iter(stream_messages(settings, frames=1)), timeout=30))
+        statuses.append((responses[0].status.code, responses[0].status.field))
+    assert statuses == [
+        (pb.STREAM_STATUS_INVALID_ARGUMENT, "settings.robot"),
+        (pb.STREAM_STATUS_INVALID_ARGUMENT, "settings.safety_margin_m"),
+    ]

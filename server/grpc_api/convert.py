@@ -128,6 +128,8 @@ def request_to_query(request: pb.ForecastRequest, deadline_ms: float | None = No
         robot_history=robot,
         robot_base_pose=pose_given(request.robot_base_pose) if request.HasField("robot_base_pose") else None,
         deadline_ms=deadline_ms,
+        robot=request.robot or None,
+        safety_margin_m=request.safety_margin_m if request.HasField("safety_margin_m") else None,
     )
 
 
@@ -142,14 +144,27 @@ def result_to_response(result) -> pb.ForecastResponse:
         rate_hz=result.rate_hz,
         joints=result.joints,
         ranking=result.ranking,
+        robot=result.robot or "",
         timing=pb.Timing(
             queue_ms=result.timing.queue_ms, compute_ms=result.timing.compute_ms, total_ms=result.timing.total_ms
         ),
     )
     add = response.forecasts.add
     head = _tensor_head(future.shape[1:])  # every candidate's forecast has the same shape: one head for all
+    arm = result.arm_min_clearance_m is not None or result.unsafe is not None
     for k, cid in enumerate(result.candidate_ids):
-        add(id=cid, min_clearance_m=clearance[k], min_clearance_time_s=when[k]).human_future.MergeFromString(
-            head + future[k].tobytes()
-        )
+        forecast = add(id=cid, min_clearance_m=clearance[k], min_clearance_time_s=when[k])
+        forecast.human_future.MergeFromString(head + future[k].tobytes())
+        if arm:
+            _arm_fields(forecast, result, k)
     return response
+
+
+def _arm_fields(forecast: pb.CandidateForecast, result, k: int) -> None:
+    """The whole arm's clearance and the safety verdict of candidate ``k``, where there are any."""
+    if result.arm_known(k):
+        forecast.arm_min_clearance_m = float(result.arm_min_clearance_m[k])
+        forecast.arm_min_clearance_time_s = float(result.arm_min_clearance_time_s[k])
+        forecast.arm_closest_link = result.arm_closest_link[k]
+    if result.unsafe is not None:
+        forecast.unsafe = bool(result.unsafe[k])

@@ -26,6 +26,7 @@ import numpy as np
 from server import validation as v
 from server.errors import InvalidInput, ModelNotFound, NotReady, ServiceError
 from server.core import ForecastService
+from server.core.checks import MAX_SAFETY_MARGIN_M
 from server.core.types import ArmGoals, CandidatesGiven
 from server.grpc_api import convert
 from server.grpc_api.interceptors import MalformedMessage
@@ -140,7 +141,9 @@ class StreamSession:
             if candidates is None and config is not self.config and self.candidates is not None:
                 candidates = self._recheck(self.candidates, config)
             history = self.history
-            if config is not self.config and _window_of(config.card) != _window_of(self.config.card):
+            if config is not self.config and (
+                _window_of(config.card) != _window_of(self.config.card) or self._dof(config) != self._dof(self.config)
+            ):
                 history = self._history_for(config)
             observation = self._observation(request.observation, config) if request.HasField("observation") else None
             reset = False
@@ -187,6 +190,10 @@ class StreamSession:
             given = convert.pose_given(settings.robot_base_pose)
             base_pose = self.service.checks.base_pose(given, "settings.robot_base_pose")
         model = self.service.resolve(settings.model or None, version)
+        robot = self.service.checks.robot_name(settings.robot or None, "settings.robot")
+        margin = None
+        if settings.HasField("safety_margin_m"):
+            margin = v.positive_number(settings.safety_margin_m, "settings.safety_margin_m", maximum=MAX_SAFETY_MARGIN_M)
         return StreamConfig(
             model=settings.model or None,
             version=version,
@@ -194,6 +201,8 @@ class StreamSession:
             max_rate_hz=settings.max_rate_hz,
             max_gap_s=settings.max_gap_s or self.default_max_gap_s,
             base_pose=base_pose,
+            robot=robot,
+            safety_margin_m=margin,
         )
 
     def _candidate_set(self, candidate_set: pb.CandidateSet, config: StreamConfig) -> CandidateSet:
@@ -238,7 +247,7 @@ class StreamSession:
             robot = v.array(robot, (len(card.robot_keypoints), 3), field,
                             names=("keypoints", "coordinates (x, y, z)"), bound=bound)
         else:
-            robot = v.array(robot, (7,), field, names=("joint positions (rad)",), dtype=np.float64)
+            robot = v.array(robot, (self._dof(config),), field, names=("joint positions (rad)",), dtype=np.float64)
         return observation.t, human, robot, ROBOT_KINDS[which]
 
     def _usual_observation(self, observation: pb.Observation, config: StreamConfig):
@@ -253,7 +262,7 @@ class StreamSession:
         if which == "robot_keypoints":
             if robot.shape != [len(card.robot_keypoints), 3]:
                 return None
-        elif robot.shape != [7]:
+        elif robot.shape != [self._dof(config)]:
             return None
         human_values = np.array(human.data, dtype=np.float64)
         robot_values = np.array(robot.data, dtype=np.float64)
@@ -294,8 +303,12 @@ class StreamSession:
             frames=card.history_frames,
             rate_hz=card.rate_hz,
             human_shape=(len(card.human_joints), 3),
-            robot_shapes={"keypoints": (len(card.robot_keypoints), 3), "joint_positions": (7,)},
+            robot_shapes={"keypoints": (len(card.robot_keypoints), 3), "joint_positions": (self._dof(config),)},
         )
+
+    def _dof(self, config: StreamConfig) -> int:
+        """How many joint angles an observation of the stream's robot carries."""
+        return self.service.robot.description(config.robot).dof
 
     # --- the responder ----------------------------------------------------------------------------
 
@@ -323,6 +336,8 @@ class StreamSession:
             result = await self.service.forecast_window(
                 config.model, config.version, window.human, window.robot_kind, window.robot,
                 candidates.ids, candidates.keypoints, config.base_pose, protocol="grpc",
+                goals=candidates.goals, robot=config.robot, safety_margin_m=config.safety_margin_m,
+                candidates_field=CANDIDATES_FIELD,
             )
         except ServiceError as error:
             return self._error_response(error, job.index, t, skipped)

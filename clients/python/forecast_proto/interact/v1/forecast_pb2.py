@@ -25,15 +25,15 @@ _sym_db = _symbol_database.Default()
 
 
 
-DESCRIPTOR = _descriptor_pool.Default().AddSerializedFile(b'\n\x1ainteract/v1/forecast.proto\x12\x0binteract.v1\"%\n\x06Tensor\x12\r\n\x05shape\x18\x01 \x03(\x05\x12\x0c\n\x04\x64\x61ta\x18\x02 \x03(\x02\",\n\x04Pose\x12\x10\n\x08position\x18\x01 \x03(\x01\x12\x12\n\nquaternion\x18\x02 \x03(\x01\"p\n\x0cRobotHistory\x12(\n\tkeypoints\x18\x01 \x01(\x0b\x32\x13.interact.v1.TensorH\x00\x12.\n\x0fjoint_positions\x18\x02 \x01(\x0b\x32\x13.interact.v1.TensorH\x00\x42\x06\n\x04kind\"\xa1\x01\n\tCandidate\x12\n\n\x02id\x18\x01 \x01(\t\x12(\n\tkeypoints\x18\x02 \x01(\x0b\x32\x13.interact.v1.TensorH\x00\x12.\n\x0fjoint_positions\x18\x03 \x01(\x0b\x32\x13.interact.v1.TensorH\x00\x12$\n\x07\x65\x65_pose\x18\x04 \x01(\x0b\x32\x11.interact.v1.PoseH\x00\x42\x08\n\x06\x61\x63tion\"\xe7\x01\n\x0f\x46orecastRequest\x12\r\n\x05model\x18\x01 \x01(\t\x12\x0f\n\x07version\x18\x02 \x01(\x03\x12*\n\rhuman_history\x18\x03 \x01(\x0b\x32\x13.interact.v1.Tensor\x12\x30\n\rrobot_history\x18\x04 \x01(\x0b\x32\x19.interact.v1.RobotHistory\x12*\n\x0frobot_base_pose\x18\x05 \x01(\x0b\x32\x11.interact.v1.Pose\x12*\n\ncandidates\x18\x06 \x03(\x0b\x32\x16.interact.v1.Candidate\"@\n\x06Timing\x12\x10\n\x08queue_ms\x18\x01 \x01(\x01\x12\x12\n\ncompute_ms\x18\x02 \x01(\x01\x12\x10\n\x08total_ms\x18\x03 \x01(\x01\"\x81\x01\n\x11\x43\x61ndidateForecast\x12\n\n\x02id\x18\x01 \x01(\t\x12)\n\x0chuman_future\x18\x02 \x01(\x0b\x32\x13.interact.v1.Tensor\x12\x17\n\x0fmin_clearance_m\x18\x03 \x01(\x01\x12\x1c\n\x14min_clearance_time_s\x18\x04 \x01(\x01\"\xbc\x01\n\x10\x46orecastResponse\x12\r\n\x05model\x18\x01 \x01(\t\x12\x0f\n\x07version\x18\x02 \x01(\x03\x12\x0f\n\x07rate_hz\x18\x03 \x01(\x01\x12\x0e\n\x06joints\x18\x04 \x03(\t\x12\x31\n\tforecasts\x18\x05 \x03(\x0b\x32\x1e.interact.v1.CandidateForecast\x12\x0f\n\x07ranking\x18\x06 \x03(\t\x12#\n\x06timing\x18\x07 \x01(\x0b\x32\x13.interact.v1.Timing\"\x9f\x01\n\rStreamRequest\x12-\n\x08settings\x18\x01 \x01(\x0b\x32\x1b.interact.v1.StreamSettings\x12\x30\n\rcandidate_set\x18\x02 \x01(\x0b\x32\x19.interact.v1.CandidateSet\x12-\n\x0bobservation\x18\x03 \x01(\x0b\x32\x18.interact.v1.Observation\"\x84\x01\n\x0eStreamSettings\x12\r\n\x05model\x18\x01 \x01(\t\x12\x0f\n\x07version\x18\x02 \x01(\x03\x12\x13\n\x0bmax_rate_hz\x18\x03 \x01(\x01\x12\x11\n\tmax_gap_s\x18\x04 \x01(\x01\x12*\n\x0frobot_base_pose\x18\x05 \x01(\x0b\x32\x11.interact.v1.Pose\":\n\x0c\x43\x61ndidateSet\x12*\n\ncandidates\x18\x01 \x03(\x0b\x32\x16.interact.v1.Candidate\"\xab\x01\n\x0bObservation\x12\t\n\x01t\x18\x01 \x01(\x01\x12\"\n\x05human\x18\x02 \x01(\x0b\x32\x13.interact.v1.Tensor\x12.\n\x0frobot_keypoints\x18\x03 \x01(\x0b\x32\x13.interact.v1.TensorH\x00\x12\x34\n\x15robot_joint_positions\x18\x04 \x01(\x0b\x32\x13.interact.v1.TensorH\x00\x42\x07\n\x05robot\"[\n\x0cStreamStatus\x12+\n\x04\x63ode\x18\x01 \x01(\x0e\x32\x1d.interact.v1.StreamStatusCode\x12\r\n\x05\x66ield\x18\x02 \x01(\t\x12\x0f\n\x07message\x18\x03 \x01(\t\"\xab\x01\n\x0eStreamResponse\x12)\n\x06status\x18\x01 \x01(\x0b\x32\x19.interact.v1.StreamStatus\x12\x15\n\rmessage_index\x18\x02 \x01(\x04\x12\x15\n\robservation_t\x18\x03 \x01(\x01\x12\x0f\n\x07skipped\x18\x04 \x01(\x04\x12/\n\x08\x66orecast\x18\x05 \x01(\x0b\x32\x1d.interact.v1.ForecastResponse\"\x13\n\x11ListModelsRequest\"S\n\x12ListModelsResponse\x12&\n\x06models\x18\x01 \x03(\x0b\x32\x16.interact.v1.ModelInfo\x12\x15\n\rdefault_model\x18\x02 \x01(\t\"0\n\x0fGetModelRequest\x12\x0c\n\x04name\x18\x01 \x01(\t\x12\x0f\n\x07version\x18\x02 \x01(\x03\"\xf8\x01\n\tModelInfo\x12\x0c\n\x04name\x18\x01 \x01(\t\x12\x0f\n\x07version\x18\x02 \x01(\x03\x12\x10\n\x08versions\x18\x03 \x03(\x03\x12\x13\n\x0b\x63onditional\x18\x04 \x01(\x08\x12\r\n\x05ready\x18\x05 \x01(\x08\x12\x13\n\x0b\x64\x65scription\x18\x06 \x01(\t\x12\x0f\n\x07rate_hz\x18\x07 \x01(\x01\x12\x16\n\x0ehistory_frames\x18\x08 \x01(\x05\x12\x16\n\x0ehorizon_frames\x18\t \x01(\x05\x12\x14\n\x0chuman_joints\x18\n \x03(\t\x12\x17\n\x0frobot_keypoints\x18\x0b \x03(\t\x12\x11\n\tcard_json\x18\x0c \x01(\t*\xa0\x03\n\x10StreamStatusCode\x12\x14\n\x10STREAM_STATUS_OK\x10\x00\x12\"\n\x1eSTREAM_STATUS_INVALID_ARGUMENT\x10\x01\x12\x1e\n\x1aSTREAM_STATUS_OUT_OF_ORDER\x10\x02\x12%\n!STREAM_STATUS_DUPLICATE_TIMESTAMP\x10\x03\x12\x1f\n\x1bSTREAM_STATUS_HISTORY_RESET\x10\x04\x12&\n\"STREAM_STATUS_INSUFFICIENT_HISTORY\x10\x05\x12\x1f\n\x1bSTREAM_STATUS_NO_CANDIDATES\x10\x06\x12\x1b\n\x17STREAM_STATUS_NOT_FOUND\x10\x07\x12$\n STREAM_STATUS_RESOURCE_EXHAUSTED\x10\x08\x12\x1d\n\x19STREAM_STATUS_UNAVAILABLE\x10\t\x12\x1a\n\x16STREAM_STATUS_INTERNAL\x10\n\x12#\n\x1fSTREAM_STATUS_DEADLINE_EXCEEDED\x10\x0b\x32\xba\x02\n\x0f\x46orecastService\x12G\n\x08\x46orecast\x12\x1c.interact.v1.ForecastRequest\x1a\x1d.interact.v1.ForecastResponse\x12M\n\x0eStreamForecast\x12\x1a.interact.v1.StreamRequest\x1a\x1b.interact.v1.StreamResponse(\x01\x30\x01\x12M\n\nListModels\x12\x1e.interact.v1.ListModelsRequest\x1a\x1f.interact.v1.ListModelsResponse\x12@\n\x08GetModel\x12\x1c.interact.v1.GetModelRequest\x1a\x16.interact.v1.ModelInfob\x06proto3')
+DESCRIPTOR = _descriptor_pool.Default().AddSerializedFile(b'\n\x1ainteract/v1/forecast.proto\x12\x0binteract.v1\"%\n\x06Tensor\x12\r\n\x05shape\x18\x01 \x03(\x05\x12\x0c\n\x04\x64\x61ta\x18\x02 \x03(\x02\",\n\x04Pose\x12\x10\n\x08position\x18\x01 \x03(\x01\x12\x12\n\nquaternion\x18\x02 \x03(\x01\"p\n\x0cRobotHistory\x12(\n\tkeypoints\x18\x01 \x01(\x0b\x32\x13.interact.v1.TensorH\x00\x12.\n\x0fjoint_positions\x18\x02 \x01(\x0b\x32\x13.interact.v1.TensorH\x00\x42\x06\n\x04kind\"\xa1\x01\n\tCandidate\x12\n\n\x02id\x18\x01 \x01(\t\x12(\n\tkeypoints\x18\x02 \x01(\x0b\x32\x13.interact.v1.TensorH\x00\x12.\n\x0fjoint_positions\x18\x03 \x01(\x0b\x32\x13.interact.v1.TensorH\x00\x12$\n\x07\x65\x65_pose\x18\x04 \x01(\x0b\x32\x11.interact.v1.PoseH\x00\x42\x08\n\x06\x61\x63tion\"\xa8\x02\n\x0f\x46orecastRequest\x12\r\n\x05model\x18\x01 \x01(\t\x12\x0f\n\x07version\x18\x02 \x01(\x03\x12*\n\rhuman_history\x18\x03 \x01(\x0b\x32\x13.interact.v1.Tensor\x12\x30\n\rrobot_history\x18\x04 \x01(\x0b\x32\x19.interact.v1.RobotHistory\x12*\n\x0frobot_base_pose\x18\x05 \x01(\x0b\x32\x11.interact.v1.Pose\x12*\n\ncandidates\x18\x06 \x03(\x0b\x32\x16.interact.v1.Candidate\x12\r\n\x05robot\x18\x07 \x01(\t\x12\x1c\n\x0fsafety_margin_m\x18\x08 \x01(\x01H\x00\x88\x01\x01\x42\x12\n\x10_safety_margin_m\"@\n\x06Timing\x12\x10\n\x08queue_ms\x18\x01 \x01(\x01\x12\x12\n\ncompute_ms\x18\x02 \x01(\x01\x12\x10\n\x08total_ms\x18\x03 \x01(\x01\"\xb9\x02\n\x11\x43\x61ndidateForecast\x12\n\n\x02id\x18\x01 \x01(\t\x12)\n\x0chuman_future\x18\x02 \x01(\x0b\x32\x13.interact.v1.Tensor\x12\x17\n\x0fmin_clearance_m\x18\x03 \x01(\x01\x12\x1c\n\x14min_clearance_time_s\x18\x04 \x01(\x01\x12 \n\x13\x61rm_min_clearance_m\x18\x05 \x01(\x01H\x00\x88\x01\x01\x12%\n\x18\x61rm_min_clearance_time_s\x18\x06 \x01(\x01H\x01\x88\x01\x01\x12\x18\n\x10\x61rm_closest_link\x18\x07 \x01(\t\x12\x13\n\x06unsafe\x18\x08 \x01(\x08H\x02\x88\x01\x01\x42\x16\n\x14_arm_min_clearance_mB\x1b\n\x19_arm_min_clearance_time_sB\t\n\x07_unsafe\"\xcb\x01\n\x10\x46orecastResponse\x12\r\n\x05model\x18\x01 \x01(\t\x12\x0f\n\x07version\x18\x02 \x01(\x03\x12\x0f\n\x07rate_hz\x18\x03 \x01(\x01\x12\x0e\n\x06joints\x18\x04 \x03(\t\x12\x31\n\tforecasts\x18\x05 \x03(\x0b\x32\x1e.interact.v1.CandidateForecast\x12\x0f\n\x07ranking\x18\x06 \x03(\t\x12#\n\x06timing\x18\x07 \x01(\x0b\x32\x13.interact.v1.Timing\x12\r\n\x05robot\x18\x08 \x01(\t\"\x9f\x01\n\rStreamRequest\x12-\n\x08settings\x18\x01 \x01(\x0b\x32\x1b.interact.v1.StreamSettings\x12\x30\n\rcandidate_set\x18\x02 \x01(\x0b\x32\x19.interact.v1.CandidateSet\x12-\n\x0bobservation\x18\x03 \x01(\x0b\x32\x18.interact.v1.Observation\"\xc5\x01\n\x0eStreamSettings\x12\r\n\x05model\x18\x01 \x01(\t\x12\x0f\n\x07version\x18\x02 \x01(\x03\x12\x13\n\x0bmax_rate_hz\x18\x03 \x01(\x01\x12\x11\n\tmax_gap_s\x18\x04 \x01(\x01\x12*\n\x0frobot_base_pose\x18\x05 \x01(\x0b\x32\x11.interact.v1.Pose\x12\r\n\x05robot\x18\x06 \x01(\t\x12\x1c\n\x0fsafety_margin_m\x18\x07 \x01(\x01H\x00\x88\x01\x01\x42\x12\n\x10_safety_margin_m\":\n\x0c\x43\x61ndidateSet\x12*\n\ncandidates\x18\x01 \x03(\x0b\x32\x16.interact.v1.Candidate\"\xab\x01\n\x0bObservation\x12\t\n\x01t\x18\x01 \x01(\x01\x12\"\n\x05human\x18\x02 \x01(\x0b\x32\x13.interact.v1.Tensor\x12.\n\x0frobot_keypoints\x18\x03 \x01(\x0b\x32\x13.interact.v1.TensorH\x00\x12\x34\n\x15robot_joint_positions\x18\x04 \x01(\x0b\x32\x13.interact.v1.TensorH\x00\x42\x07\n\x05robot\"[\n\x0cStreamStatus\x12+\n\x04\x63ode\x18\x01 \x01(\x0e\x32\x1d.interact.v1.StreamStatusCode\x12\r\n\x05\x66ield\x18\x02 \x01(\t\x12\x0f\n\x07message\x18\x03 \x01(\t\"\xab\x01\n\x0eStreamResponse\x12)\n\x06status\x18\x01 \x01(\x0b\x32\x19.interact.v1.StreamStatus\x12\x15\n\rmessage_index\x18\x02 \x01(\x04\x12\x15\n\robservation_t\x18\x03 \x01(\x01\x12\x0f\n\x07skipped\x18\x04 \x01(\x04\x12/\n\x08\x66orecast\x18\x05 \x01(\x0b\x32\x1d.interact.v1.ForecastResponse\"\x13\n\x11ListModelsRequest\"S\n\x12ListModelsResponse\x12&\n\x06models\x18\x01 \x03(\x0b\x32\x16.interact.v1.ModelInfo\x12\x15\n\rdefault_model\x18\x02 \x01(\t\"0\n\x0fGetModelRequest\x12\x0c\n\x04name\x18\x01 \x01(\t\x12\x0f\n\x07version\x18\x02 \x01(\x03\"\xf8\x01\n\tModelInfo\x12\x0c\n\x04name\x18\x01 \x01(\t\x12\x0f\n\x07version\x18\x02 \x01(\x03\x12\x10\n\x08versions\x18\x03 \x03(\x03\x12\x13\n\x0b\x63onditional\x18\x04 \x01(\x08\x12\r\n\x05ready\x18\x05 \x01(\x08\x12\x13\n\x0b\x64\x65scription\x18\x06 \x01(\t\x12\x0f\n\x07rate_hz\x18\x07 \x01(\x01\x12\x16\n\x0ehistory_frames\x18\x08 \x01(\x05\x12\x16\n\x0ehorizon_frames\x18\t \x01(\x05\x12\x14\n\x0chuman_joints\x18\n \x03(\t\x12\x17\n\x0frobot_keypoints\x18\x0b \x03(\t\x12\x11\n\tcard_json\x18\x0c \x01(\t*\xa0\x03\n\x10StreamStatusCode\x12\x14\n\x10STREAM_STATUS_OK\x10\x00\x12\"\n\x1eSTREAM_STATUS_INVALID_ARGUMENT\x10\x01\x12\x1e\n\x1aSTREAM_STATUS_OUT_OF_ORDER\x10\x02\x12%\n!STREAM_STATUS_DUPLICATE_TIMESTAMP\x10\x03\x12\x1f\n\x1bSTREAM_STATUS_HISTORY_RESET\x10\x04\x12&\n\"STREAM_STATUS_INSUFFICIENT_HISTORY\x10\x05\x12\x1f\n\x1bSTREAM_STATUS_NO_CANDIDATES\x10\x06\x12\x1b\n\x17STREAM_STATUS_NOT_FOUND\x10\x07\x12$\n STREAM_STATUS_RESOURCE_EXHAUSTED\x10\x08\x12\x1d\n\x19STREAM_STATUS_UNAVAILABLE\x10\t\x12\x1a\n\x16STREAM_STATUS_INTERNAL\x10\n\x12#\n\x1fSTREAM_STATUS_DEADLINE_EXCEEDED\x10\x0b\x32\xba\x02\n\x0f\x46orecastService\x12G\n\x08\x46orecast\x12\x1c.interact.v1.ForecastRequest\x1a\x1d.interact.v1.ForecastResponse\x12M\n\x0eStreamForecast\x12\x1a.interact.v1.StreamRequest\x1a\x1b.interact.v1.StreamResponse(\x01\x30\x01\x12M\n\nListModels\x12\x1e.interact.v1.ListModelsRequest\x1a\x1f.interact.v1.ListModelsResponse\x12@\n\x08GetModel\x12\x1c.interact.v1.GetModelRequest\x1a\x16.interact.v1.ModelInfob\x06proto3')
 
 _globals = globals()
 _builder.BuildMessageAndEnumDescriptors(DESCRIPTOR, _globals)
 _builder.BuildTopDescriptorsAndMessages(DESCRIPTOR, 'interact.v1.forecast_pb2', _globals)
 if not _descriptor._USE_C_DESCRIPTORS:
   DESCRIPTOR._loaded_options = None
-  _globals['_STREAMSTATUSCODE']._serialized_start=2235
-  _globals['_STREAMSTATUSCODE']._serialized_end=2651
+  _globals['_STREAMSTATUSCODE']._serialized_start=2564
+  _globals['_STREAMSTATUSCODE']._serialized_end=2980
   _globals['_TENSOR']._serialized_start=43
   _globals['_TENSOR']._serialized_end=80
   _globals['_POSE']._serialized_start=82
@@ -43,33 +43,33 @@ if not _descriptor._USE_C_DESCRIPTORS:
   _globals['_CANDIDATE']._serialized_start=243
   _globals['_CANDIDATE']._serialized_end=404
   _globals['_FORECASTREQUEST']._serialized_start=407
-  _globals['_FORECASTREQUEST']._serialized_end=638
-  _globals['_TIMING']._serialized_start=640
-  _globals['_TIMING']._serialized_end=704
-  _globals['_CANDIDATEFORECAST']._serialized_start=707
-  _globals['_CANDIDATEFORECAST']._serialized_end=836
-  _globals['_FORECASTRESPONSE']._serialized_start=839
-  _globals['_FORECASTRESPONSE']._serialized_end=1027
-  _globals['_STREAMREQUEST']._serialized_start=1030
-  _globals['_STREAMREQUEST']._serialized_end=1189
-  _globals['_STREAMSETTINGS']._serialized_start=1192
-  _globals['_STREAMSETTINGS']._serialized_end=1324
-  _globals['_CANDIDATESET']._serialized_start=1326
-  _globals['_CANDIDATESET']._serialized_end=1384
-  _globals['_OBSERVATION']._serialized_start=1387
-  _globals['_OBSERVATION']._serialized_end=1558
-  _globals['_STREAMSTATUS']._serialized_start=1560
-  _globals['_STREAMSTATUS']._serialized_end=1651
-  _globals['_STREAMRESPONSE']._serialized_start=1654
-  _globals['_STREAMRESPONSE']._serialized_end=1825
-  _globals['_LISTMODELSREQUEST']._serialized_start=1827
-  _globals['_LISTMODELSREQUEST']._serialized_end=1846
-  _globals['_LISTMODELSRESPONSE']._serialized_start=1848
-  _globals['_LISTMODELSRESPONSE']._serialized_end=1931
-  _globals['_GETMODELREQUEST']._serialized_start=1933
-  _globals['_GETMODELREQUEST']._serialized_end=1981
-  _globals['_MODELINFO']._serialized_start=1984
-  _globals['_MODELINFO']._serialized_end=2232
-  _globals['_FORECASTSERVICE']._serialized_start=2654
-  _globals['_FORECASTSERVICE']._serialized_end=2968
+  _globals['_FORECASTREQUEST']._serialized_end=703
+  _globals['_TIMING']._serialized_start=705
+  _globals['_TIMING']._serialized_end=769
+  _globals['_CANDIDATEFORECAST']._serialized_start=772
+  _globals['_CANDIDATEFORECAST']._serialized_end=1085
+  _globals['_FORECASTRESPONSE']._serialized_start=1088
+  _globals['_FORECASTRESPONSE']._serialized_end=1291
+  _globals['_STREAMREQUEST']._serialized_start=1294
+  _globals['_STREAMREQUEST']._serialized_end=1453
+  _globals['_STREAMSETTINGS']._serialized_start=1456
+  _globals['_STREAMSETTINGS']._serialized_end=1653
+  _globals['_CANDIDATESET']._serialized_start=1655
+  _globals['_CANDIDATESET']._serialized_end=1713
+  _globals['_OBSERVATION']._serialized_start=1716
+  _globals['_OBSERVATION']._serialized_end=1887
+  _globals['_STREAMSTATUS']._serialized_start=1889
+  _globals['_STREAMSTATUS']._serialized_end=1980
+  _globals['_STREAMRESPONSE']._serialized_start=1983
+  _globals['_STREAMRESPONSE']._serialized_end=2154
+  _globals['_LISTMODELSREQUEST']._serialized_start=2156
+  _globals['_LISTMODELSREQUEST']._serialized_end=2175
+  _globals['_LISTMODELSRESPONSE']._serialized_start=2177
+  _globals['_LISTMODELSRESPONSE']._serialized_end=2260
+  _globals['_GETMODELREQUEST']._serialized_start=2262
+  _globals['_GETMODELREQUEST']._serialized_end=2310
+  _globals['_MODELINFO']._serialized_start=2313
+  _globals['_MODELINFO']._serialized_end=2561
+  _globals['_FORECASTSERVICE']._serialized_start=2983
+  _globals['_FORECASTSERVICE']._serialized_end=3297
 # @@protoc_insertion_point(module_scope)
