@@ -163,7 +163,7 @@ def test_ee_pose_candidate_is_solved_from_the_last_joints(server):
         ({"robot": 3}, "robot", "string"),
         ({"safety_margin_m": -0.1}, "safety_margin_m", "positive"),
         ({"safety_margin_m": "near"}, "safety_margin_m", "positive"),
-        ({"robot": "ur5e"}, "robot_history.joint_positions", "6"),
+        ({"robot": "ur5e"}, "robot_history.joint_positions[0]", "expected 6 joint positions"),
     ],
 )
 def test_bad_robot_input_names_the_field(server, stub, change, field, words):
@@ -269,3 +269,76 @@ def test_bad_robot_settings_get_a_stream_status(stub):
         (pb.STREAM_STATUS_INVALID_ARGUMENT, "settings.robot"),
         (pb.STREAM_STATUS_INVALID_ARGUMENT, "settings.safety_margin_m"),
     ]
+
+
+# --- another arm, known from its description alone --------------------------------------------------
+
+UR5E = FIXTURE_ROBOTS / "ur5e"
+UR5E_DH = (  # Universal Robots' published standard DH parameters: a, d, alpha
+    (0.0, 0.1625, np.pi / 2), (-0.425, 0.0, 0.0), (-0.3922, 0.0, 0.0),
+    (0.0, 0.1333, np.pi / 2), (0.0, 0.0997, -np.pi / 2), (0.0, 0.0996, 0.0),
+)
+UR5E_LAST = [0.0, -1.57, 1.57, -1.57, -1.57, 0.0]
+UR5E_GOAL = [0.8, -1.2, 1.2, -1.57, -1.57, 0.0]
+STANDING = np.array([  # a person 1 m in front of the base, facing it
+    [1.0, 0.0, 1.45], [1.0, 0.18, 1.4], [1.0, -0.18, 1.4], [0.95, 0.25, 1.15], [0.95, -0.25, 1.15],
+    [0.85, 0.25, 0.95], [0.85, -0.25, 0.95], [0.8, 0.25, 0.88], [0.8, -0.25, 0.88],
+])
+
+
+def dh_keypoints(q) -> np.ndarray:
+    """The UR5e's keypoints by the DH product itself, no URDF involved: [2, 3]."""
+    transform = np.eye(4)
+    for theta, (a, d, alpha) in zip(q, UR5E_DH):
+        c, s, ca, sa = np.cos(theta), np.sin(theta), np.cos(alpha), np.sin(alpha)
+        transform = transform @ np.array([[c, -s * ca, s * sa, a * c], [s, c * ca, -c * sa, a * s], [0, sa, ca, d], [0, 0, 0, 1]])
+    return np.stack([transform[:3, 3] + offset * transform[:3, 2] for offset in (0.0584, 0.1984)])
+
+
+def test_a_ur5e_works_from_its_description_alone(server):
+    by_joints = {
+        "robot": "ur5e",
+        "human_history": np.repeat(STANDING[None], 15, axis=0).tolist(),
+        "robot_history": {"joint_positions": [UR5E_LAST] * 15},
+        "candidates": [{"id": "goal", "joint_positions": UR5E_GOAL}],
+        "safety_margin_m": MARGIN_M,
+    }
+    response = httpx.post(server.url + "/v1/forecast", json=by_joints, timeout=30)
+    assert response.status_code == 200, response.text
+    body = response.json()
+    assert body["robot"] == "ur5e"
+    served = body["forecasts"][0]
+
+    # the keypoints are the DH chain's: the same forecast as for keypoints computed here
+    by_keypoints = {
+        "human_history": by_joints["human_history"],
+        "robot_history": {"keypoints": [dh_keypoints(UR5E_LAST).tolist()] * 15},
+        "candidates": [{"id": "goal", "keypoints": dh_keypoints(UR5E_GOAL).tolist()}],
+    }
+    reference = httpx.post(server.url + "/v1/forecast", json=by_keypoints, timeout=30).json()["forecasts"][0]
+    np.testing.assert_allclose(served["human_future"], reference["human_future"], atol=1e-5)
+    assert served["min_clearance_m"] == pytest.approx(reference["min_clearance_m"], abs=1e-5)
+
+    # and its links' capsules are the description's
+    identity = {"position": [0.0, 0.0, 0.0], "quaternion": [0.0, 0.0, 0.0, 1.0]}
+    distance, when, link, _ = independent_arm_clearance(
+        np.asarray(served["human_future"]), UR5E_LAST, UR5E_GOAL, robot_dir=UR5E, base=identity
+    )
+    assert served["arm_min_clearance_m"] == pytest.approx(distance, abs=1e-3)
+    assert served["arm_min_clearance_time_s"] == pytest.approx(when) and served["arm_closest_link"] == link
+    assert served["unsafe"] == (distance < MARGIN_M)
+
+    beyond = {**by_joints, "candidates": [{"id": "goal", "joint_positions": [0.0, -1.2, 3.5, 0.0, 0.0, 0.0]}]}
+    error = httpx.post(server.url + "/v1/forecast", json=beyond, timeout=30).json()
+    assert error["field"] == "candidates[0].joint_positions[2]" and "UR5E limits" in error["reason"]
+
+
+def test_robots_listing(server):
+    listing = httpx.get(server.url + "/v1/robots", timeout=10).json()
+    assert listing["default_robot"] == "fr3"
+    robots = {r["name"]: r for r in listing["robots"]}
+    assert set(robots) == {"fr3", "panda", "ur5e"}
+    assert robots["fr3"]["default"] and robots["fr3"]["flange_frame"] == "panda_link8"
+    assert robots["fr3"]["joint_limits_rad"][3] == [-3.0421, -0.1518]
+    assert robots["ur5e"]["joints"][0] == "shoulder_pan_joint" and len(robots["ur5e"]["joint_limits_rad"]) == 6
+    assert {c["link"] for c in robots["fr3"]["capsules"]} >= {"panda_link4", "panda_hand"}

@@ -26,7 +26,7 @@ from server.http.middleware import RequestMiddleware
 from server.http.middleware_admission import AdmissionMiddleware
 from server.http.fast_path import InferenceFastPath
 from server.http.middleware_auth import AuthMiddleware
-from server.http.routers import forecast, kserve, metrics, models, repository, stats
+from server.http.routers import forecast, kserve, metrics, models, repository, robots, stats
 from server.http.schemas import (
     COMMON_RESPONSES,
     INFERENCE_RESPONSES,
@@ -89,6 +89,7 @@ def create_app(
     )
     app.include_router(forecast.router)
     app.include_router(models.router)
+    app.include_router(robots.router)
     app.include_router(stats.router)  # before kserve: /v2/models/stats is not a model named "stats"
     app.include_router(kserve.router)
     app.include_router(metrics.router)

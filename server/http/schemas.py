@@ -192,6 +192,38 @@ class ModelsResponse(BaseModel):
     models: list[ModelListing]
 
 
+class RobotCapsule(BaseModel):
+    link: str = Field(description="the link it bounds (what arm_closest_link reports)")
+    frame: str = Field(description="the URDF frame the segment is fixed in")
+    from_: list[float] = Field(alias="from", description="segment start, metres, in the frame")
+    to: list[float] = Field(description="segment end, metres, in the frame")
+    radius_m: float
+
+
+class RobotKeypoints(BaseModel):
+    names: list[str]
+    axis: list[float] = Field(description="the approach axis in the flange frame")
+    offsets_m: list[float] = Field(description="each keypoint's distance past the flange along that axis")
+
+
+class RobotListing(BaseModel):
+    name: str
+    title: str
+    default: bool
+    base_frame: str
+    flange_frame: str
+    joints: list[str] = Field(description="in the order of joint_positions")
+    joint_limits_rad: Optional[list[list[float]]] = Field(description="[lower, upper] per joint, from the URDF")
+    keypoints: RobotKeypoints
+    capsules: list[RobotCapsule]
+    sources: dict[str, str] = Field(description="where each part of the description comes from")
+
+
+class RobotsResponse(BaseModel):
+    default_robot: str
+    robots: list[RobotListing]
+
+
 # --- KServe v2 ---------------------------------------------------------------------------------------
 
 
@@ -309,6 +341,7 @@ RESPONSE_OVERRIDES = {
     ("get", "/v2/models/{name}/versions/{version}/ready"): _READY,
     ("get", "/v1/models"): {200: (ModelsResponse, "Every model, its versions and their states")},
     ("get", "/v1/models/{name}"): {200: (ModelListing, "One model, its versions and their states")},
+    ("get", "/v1/robots"): {200: (RobotsResponse, "Every robot description the server knows")},
 }
 # Every route may answer these (authentication on; the early refusal of the HTTP middleware).
 COMMON_RESPONSES = {
@@ -319,4 +352,6 @@ INFERENCE_RESPONSES = {
     415: (ErrorBody, "A Content-Encoding other than gzip, deflate or identity"),
     503: (ErrorBody, "Queue full or not ready; see Retry-After"),
 }
-RESPONSE_MODELS = (ReadyFlag, LiveFlag, ModelsResponse, ModelListing, ErrorBody, RepositoryLoadError)
+RESPONSE_MODELS = (
+    ReadyFlag, LiveFlag, ModelsResponse, ModelListing, RobotsResponse, ErrorBody, RepositoryLoadError
+)
