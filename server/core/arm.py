@@ -60,24 +60,33 @@ def capsule_distances(human: np.ndarray, ends: np.ndarray, radii: np.ndarray) ->
 
 
 def arm_clearance(
-    human_future: np.ndarray, kinematics, last: np.ndarray, goals: np.ndarray, base_pose, rate_hz: float
+    human_future: np.ndarray, kinematics, last: np.ndarray, goals: np.ndarray, world: tuple, rate_hz: float
 ) -> tuple[np.ndarray, np.ndarray, list[str]]:
     """Smallest link-to-person distance per candidate, when it happens and which link.
 
     ``human_future`` [K, H, J, 3] world frame; ``last`` [D] the arm's last observed joints; ``goals``
-    [K, D] each candidate's joints (checked); ``kinematics`` an ``ArmKinematics``. Returns (metres [K],
-    seconds [K], link names [K]).
+    [K, D] each candidate's joints (checked); ``kinematics`` an ``ArmKinematics``; ``world`` the base's
+    (rotation, translation) in the world (``base_transform``). Returns (metres [K], seconds [K], link
+    names [K]).
+
+    The distances are computed in float32 about the person's first joint in each frame (so the
+    expanded squares stay small and exact to a few micrometres), which halves the memory traffic of
+    the frames x links x joints arrays.
     """
     k, horizon, joints = human_future.shape[:3]
     q = arm_path(last, goals, horizon).reshape(k * horizon, -1)
-    ends = kinematics.capsule_ends(q, base_pose)  # [L, 2, 3, K*H]
+    ends = kinematics.capsule_ends(q, world=world)  # [L, 2, 3, K*H] float64
     links = ends.shape[0]
-    human = np.ascontiguousarray(np.moveaxis(human_future, (3, 2), (0, 1)), dtype=np.float64)  # [3, J, K, H]
-    distance = capsule_distances(human.reshape(3, joints, k * horizon), ends, kinematics.capsule_radii)
+    human = np.moveaxis(human_future.reshape(k * horizon, joints, 3), (2, 1), (0, 1))  # [3, J, K*H] view
+    centre = human[:, 0].astype(np.float64)  # [3, K*H]: the first joint of each frame
+    human = (human - centre[:, None]).astype(np.float32, order="C")
+    ends = (ends - centre).astype(np.float32)
+    distance = capsule_distances(human, ends, kinematics.capsule_radii.astype(np.float32))
     per_candidate = distance.reshape(joints * links, k, horizon)  # [J*L, K, H]
     nearest = per_candidate.min(axis=0)  # [K, H]
     frame = nearest.argmin(axis=1)
     rows = np.arange(k)
     pair = per_candidate[:, rows, frame].argmin(axis=0)  # the (joint, link) of each minimum
     names = kinematics.capsule_links
-    return nearest[rows, frame], (frame + 1) / float(rate_hz), [names[i % links] for i in pair]
+    distances = nearest[rows, frame].astype(np.float64)
+    return distances, (frame + 1) / float(rate_hz), [names[i % links] for i in pair]

@@ -104,12 +104,15 @@ class RequestChecks:
         if not goals.pose_rows and np.isnan(goals.joints[:, 0]).all():
             return None
         kinematics = self.robot.for_card(card, "robot_history.joint_positions", robot)
+        from server.kinematics.arm import base_transform  # importable once for_card built the arm
+
         joints = goals.joints.copy()
         for row, i in enumerate(goals.pose_rows):
             joints[i] = kinematics.joints_for_flange_pose(
                 goals.positions[row], goals.quaternions[row], last_joints, field=f"{field}[{i}].ee_pose"
             )
-        return ArmState(robot, kinematics, base_pose, np.asarray(last_joints, dtype=np.float64), joints)
+        world = base_transform(base_pose, "robot_base_pose")
+        return ArmState(robot, kinematics, world, np.asarray(last_joints, dtype=np.float64), joints)
 
     def base_pose(self, given: PoseGiven | None, field: str = "robot_base_pose"):
         """(position, quaternion) float64, or the server's default when none is given."""

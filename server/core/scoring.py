@@ -56,7 +56,7 @@ def whole_arm(
     distance, when, links = np.full(count, np.nan), np.full(count, np.nan), [None] * count
     known = np.flatnonzero(~np.isnan(arm.goals[:, 0]))
     if len(known):
-        d, t, names = arm_clearance(future[known], arm.kinematics, arm.last, arm.goals[known], arm.base_pose, rate_hz)
+        d, t, names = arm_clearance(future[known], arm.kinematics, arm.last, arm.goals[known], arm.world, rate_hz)
         distance[known], when[known] = d, t
         for i, name in zip(known, names):
             links[i] = name

@@ -87,7 +87,7 @@ class ArmState:
 
     robot: str
     kinematics: Any  # server.kinematics.ArmKinematics
-    base_pose: Any  # BasePose or None (the world origin)
+    world: tuple  # the base in the world: rotation [3, 3] and translation [3] (``base_transform``)
     last: np.ndarray  # [D] float64
     goals: np.ndarray  # [K, D] float64; NaN rows: the arm is unknown for that candidate (keypoints given)
 

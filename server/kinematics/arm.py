@@ -412,9 +412,16 @@ class ArmKinematics:
         self.capsule_links = links  # [L] names, as the description gives them
         # every end as a homogeneous point [2L, 4] and the joint it moves with [2L]
         self._end_points = np.concatenate([self.capsule_points, np.ones((len(links), 2, 1))], axis=2).reshape(-1, 4)
-        self._end_joints = np.repeat(self.capsule_joint, 2)
+        end_joints = np.repeat(self.capsule_joint, 2)
+        self._end_groups = [
+            (joint, rows, self._end_points[rows])
+            for joint in sorted(set(joints))
+            for rows in [np.flatnonzero(end_joints == joint)]
+        ]
 
-    def joint_frames(self, q: np.ndarray, base_pose=None, *, base_field: str = "base_pose") -> np.ndarray:
+    def joint_frames(
+        self, q: np.ndarray, base_pose=None, *, base_field: str = "base_pose", world: tuple | None = None
+    ) -> np.ndarray:
         """Primed joint frames in the world frame for checked joint states [N, dof], by vectorised
         forward kinematics: [njoints, 4, 3, N], indexed (joint (0: the base), column, row,
         configuration), so entry [j, c, r, n] is row r of column c of joint j's 3 x 4 [R | t].
@@ -424,26 +431,37 @@ class ArmKinematics:
         4 x 4 matrices is several times slower.
         """
         n = len(q)
-        rotation, translation = base_transform(base_pose, base_field)
+        rotation, translation = world if world is not None else base_transform(base_pose, base_field)
         frames = np.empty((len(self._parents) + 1, 4, 3, n))
         frames[0, :3] = rotation.T[:, :, None]
         frames[0, 3] = translation[:, None]
-        cos, sin = np.cos(q[:, self._q_index]).T, np.sin(q[:, self._q_index]).T  # [dof, N]
+        angles = np.ascontiguousarray(q[:, self._q_index].T)  # [dof, N]
+        cos, sin = np.cos(angles), np.sin(angles)
+        terms = np.empty((12, 3 * n))
+        scratch = np.empty((4, 3, n))
         for j, parent in enumerate(self._parents, start=1):
             # F M Rz(q) = cos(q) F M A + sin(q) F M B + F M C: one product with [MA | MB | MC]^T
-            terms = (self._fixed_turns[j - 1] @ frames[parent].reshape(4, 3 * n)).reshape(3, 4, 3, n)
+            np.matmul(self._fixed_turns[j - 1], frames[parent].reshape(4, 3 * n), out=terms)
+            split = terms.reshape(3, 4, 3, n)
             out = frames[j]
-            np.multiply(cos[j - 1], terms[0], out=out)
-            out += sin[j - 1] * terms[1]
-            out += terms[2]
+            np.multiply(cos[j - 1], split[0], out=out)
+            np.multiply(sin[j - 1], split[1], out=scratch)
+            out += scratch
+            out += split[2]
         return frames
 
-    def capsule_ends(self, q: np.ndarray, base_pose=None, *, base_field: str = "base_pose") -> np.ndarray:
+    def capsule_ends(
+        self, q: np.ndarray, base_pose=None, *, base_field: str = "base_pose", world: tuple | None = None
+    ) -> np.ndarray:
         """World-frame ends [L, 2, 3, N] (capsule, end, coordinate, configuration) of every capsule's
-        segment for checked joint states [N, dof]: the layout the clearance computation reads."""
-        frames = self.joint_frames(q, base_pose, base_field=base_field)[self._end_joints]  # [2L, 4, 3, N]
-        ends = np.einsum("pcrn,pc->prn", frames, self._end_points)  # [2L, 3, N]
-        return ends.reshape(len(self.capsule_links), 2, 3, len(q))
+        segment for checked joint states [N, dof]: the layout the clearance computation reads.
+        ``world``: the base's (rotation, translation) from ``base_transform``, checked once by the caller."""
+        frames = self.joint_frames(q, base_pose, base_field=base_field, world=world)
+        n = len(q)
+        ends = np.empty((2 * len(self.capsule_links), 3, n))
+        for joint, rows, points in self._end_groups:  # points [m, 4] homogeneous, in the joint's frame
+            ends[rows] = (points @ frames[joint].reshape(4, 3 * n)).reshape(len(rows), 3, n)
+        return ends.reshape(len(self.capsule_links), 2, 3, n)
 
     def capsule_segments(self, q: np.ndarray, base_pose=None, *, base_field: str = "base_pose") -> np.ndarray:
         """World-frame ends [N, L, 2, 3] of every capsule's segment for checked joint states [N, dof]."""
