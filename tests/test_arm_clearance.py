@@ -7,6 +7,7 @@ unsafe and ranks it last. The same answer over HTTP, gRPC unary and a stream; ba
 from __future__ import annotations
 
 import json
+import sys
 from pathlib import Path
 
 import grpc
@@ -20,6 +21,7 @@ from forecast_proto.interact.v1 import forecast_pb2_grpc as pb_grpc
 from tests.conftest import run_server
 
 REPO = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(REPO / "clients" / "python"))  # the client package, as its own tests import it
 FR3 = REPO / "server" / "robots" / "fr3"
 FIXTURE_ROBOTS = Path(__file__).resolve().parent / "fixtures" / "robots"
 
@@ -342,3 +344,36 @@ def test_robots_listing(server):
     assert robots["fr3"]["joint_limits_rad"][3] == [-3.0421, -0.1518]
     assert robots["ur5e"]["joints"][0] == "shoulder_pan_joint" and len(robots["ur5e"]["joint_limits_rad"]) == 6
     assert {c["link"] for c in robots["fr3"]["capsules"]} >= {"panda_link4", "panda_hand"}
+
+
+# --- the client library and its command line ---------------------------------------------------------
+
+
+@pytest.mark.parametrize("protocol", ["http", "grpc"])
+def test_the_client_exposes_the_arm_fields(server, protocol):
+    from interact_client import ForecastClient
+
+    client = ForecastClient.http(server.url) if protocol == "http" else ForecastClient.grpc(f"127.0.0.1:{server.grpc_port}")
+    with client:
+        result = client.forecast(
+            np.repeat(PERSON[None], 15, axis=0), np.array([READY] * 15), GOALS,
+            robot_base_pose=BASE, robot="fr3", safety_margin_m=MARGIN_M,
+        )
+    sweep = result["sweep"]
+    assert result.robot == "fr3" and result.ranking[-1] == "sweep" and result.unsafe == ("sweep",)
+    assert sweep.arm_closest_link == "panda_link4" and sweep.unsafe is True
+    assert sweep.clearance_m == sweep.arm_min_clearance_m < 0.05 < MARGIN_M < sweep.min_clearance_m
+
+
+def test_the_command_line_prints_the_arm_fields(server, tmp_path, capsys):
+    from interact_client.cli import main
+
+    path = tmp_path / "request.json"
+    body = document()
+    body.pop("safety_margin_m")
+    path.write_text(json.dumps(body))
+    assert main(["--url", server.url, "forecast", str(path), "--safety-margin", str(MARGIN_M)]) == 0
+    out = capsys.readouterr().out
+    assert "arm clearance m" in out and "closest link" in out and "robot fr3" in out
+    last = out.strip().splitlines()[-2]  # the lowest-ranked candidate, above the timing line
+    assert "sweep" in last and "panda_link4" in last and last.rstrip().endswith("yes")

@@ -95,6 +95,8 @@ def load_request(path: Path) -> dict:
         "model": body.get("model"),
         "version": body.get("version"),
         "robot_base_pose": body.get("robot_base_pose"),
+        "robot": body.get("robot"),
+        "safety_margin_m": body.get("safety_margin_m"),
     }
 
 
@@ -103,7 +105,9 @@ def result_document(result: ForecastResult) -> dict:
         "model": result.model, "version": result.version, "rate_hz": result.rate_hz, "joints": list(result.joints),
         "forecasts": [
             {"id": f.id, "human_future": f.human_future.round(5).tolist(), "min_clearance_m": f.min_clearance_m,
-             "min_clearance_time_s": f.min_clearance_time_s}
+             "min_clearance_time_s": f.min_clearance_time_s, "arm_min_clearance_m": f.arm_min_clearance_m,
+             "arm_min_clearance_time_s": f.arm_min_clearance_time_s, "arm_closest_link": f.arm_closest_link,
+             "unsafe": f.unsafe}
             for f in result.forecasts
         ],
         "ranking": list(result.ranking),
@@ -115,10 +119,24 @@ def result_document(result: ForecastResult) -> dict:
 def format_result(result: ForecastResult) -> str:
     rank = {cid: n for n, cid in enumerate(result.ranking, 1)}
     width = max(4, *(len(f.id) for f in result.forecasts))
-    lines = [f"model {result.model} v{result.version}   {len(result.forecasts)} candidates",
-             f"{'rank':>4}  {'id':<{width}}  {'min clearance m':>15}  {'at s':>5}"]
+    arm = any(f.arm_min_clearance_m is not None for f in result.forecasts)
+    margin = any(f.unsafe is not None for f in result.forecasts)
+    head = f"{'rank':>4}  {'id':<{width}}  {'min clearance m':>15}  {'at s':>5}"
+    if arm:
+        head += f"  {'arm clearance m':>15}  {'at s':>5}  {'closest link':<14}"
+    if margin:
+        head += "  unsafe"
+    lines = [f"model {result.model} v{result.version}   {len(result.forecasts)} candidates"
+             + (f"   robot {result.robot}" if result.robot else ""), head]
     for f in sorted(result.forecasts, key=lambda f: rank.get(f.id, 0)):
-        lines.append(f"{rank.get(f.id, 0):>4}  {f.id:<{width}}  {f.min_clearance_m:>15.3f}  {f.min_clearance_time_s:>5.2f}")
+        line = f"{rank.get(f.id, 0):>4}  {f.id:<{width}}  {f.min_clearance_m:>15.3f}  {f.min_clearance_time_s:>5.2f}"
+        if arm and f.arm_min_clearance_m is not None:
+            line += f"  {f.arm_min_clearance_m:>15.3f}  {f.arm_min_clearance_time_s:>5.2f}  {f.arm_closest_link:<14}"
+        elif arm:
+            line += f"  {'-':>15}  {'-':>5}  {'-':<14}"
+        if margin:
+            line += "  " + ("yes" if f.unsafe else "no")
+        lines.append(line)
     t = result.timing
     lines.append(f"timing ms: queue {t.queue_ms:.2f}  compute {t.compute_ms:.2f}  total {t.total_ms:.2f}  "
                  f"round trip {result.round_trip_ms:.2f}" + (f"  ({result.attempts} attempts)" if result.attempts > 1 else ""))
@@ -166,6 +184,10 @@ def cmd_forecast(args) -> int:
         request["model"] = args.model
     if args.version:
         request["version"] = args.version
+    if args.robot:
+        request["robot"] = args.robot
+    if args.safety_margin is not None:
+        request["safety_margin_m"] = args.safety_margin
     with make_client(args) as client:
         result = client.forecast(**request, deadline_s=args.deadline)
     if args.out:
@@ -292,6 +314,8 @@ def build_parser() -> argparse.ArgumentParser:
     sub.add_argument("--model")
     sub.add_argument("--version", type=int)
     sub.add_argument("--deadline", type=float, help="seconds the answer is still useful")
+    sub.add_argument("--robot", help="robot description for joint and pose inputs (the server's GET /v1/robots)")
+    sub.add_argument("--safety-margin", type=float, help="metres: mark the candidates that come closer as unsafe")
     sub.add_argument("--json", action="store_true", help="print the whole answer as JSON")
     sub.add_argument("--out", help="also save the forecasts to this .npz")
 

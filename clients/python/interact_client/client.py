@@ -54,14 +54,19 @@ class ForecastClient:
         return Deadline(self.deadline_s if deadline_s is None else deadline_s)
 
     def forecast(self, human_history, robot_history, candidates, *, model: str | None = None,
-                 version: int | None = None, robot_base_pose=None, deadline_s: float | None = None) -> ForecastResult:
+                 version: int | None = None, robot_base_pose=None, deadline_s: float | None = None,
+                 robot: str | None = None, safety_margin_m: float | None = None) -> ForecastResult:
         """Forecast the person's next second for each candidate action.
 
         human_history: [15, 9, 3]; robot_history: keypoints [15, 2, 3] or joint angles [15, 7];
         candidates: a mapping id -> keypoints [2, 3] | joint angles [7] | Pose, or Candidate objects.
+        robot: the server's robot description for joint and pose inputs (GET /v1/robots); with joint
+        angles in the history the answer carries each candidate's whole-arm clearance too.
+        safety_margin_m: each forecast then says ``unsafe`` when its clearance is below it.
         """
         request = ForecastRequest.build(
-            human_history, robot_history, candidates, model=model, version=version, robot_base_pose=robot_base_pose
+            human_history, robot_history, candidates, model=model, version=version, robot_base_pose=robot_base_pose,
+            robot=robot, safety_margin_m=safety_margin_m,
         )
         return self.send(request, deadline_s=deadline_s)
 
@@ -130,10 +135,11 @@ class AsyncForecastClient:
         return Deadline(self.deadline_s if deadline_s is None else deadline_s)
 
     async def forecast(self, human_history, robot_history, candidates, *, model: str | None = None,
-                       version: int | None = None, robot_base_pose=None,
-                       deadline_s: float | None = None) -> ForecastResult:
+                       version: int | None = None, robot_base_pose=None, deadline_s: float | None = None,
+                       robot: str | None = None, safety_margin_m: float | None = None) -> ForecastResult:
         request = ForecastRequest.build(
-            human_history, robot_history, candidates, model=model, version=version, robot_base_pose=robot_base_pose
+            human_history, robot_history, candidates, model=model, version=version, robot_base_pose=robot_base_pose,
+            robot=robot, safety_margin_m=safety_margin_m,
         )
         return await self.send(request, deadline_s=deadline_s)
 

@@ -73,14 +73,14 @@ class KeypointCandidate(Candidate):
 
 @dataclass(frozen=True)
 class JointCandidate(Candidate):
-    """Seven Franka joint angles in radians; the server's kinematics give the keypoints."""
+    """The robot's joint angles in radians (7 for the Franka arms; as many as the robot description
+    the request names has); the server's kinematics give the keypoints and the whole arm's clearance."""
 
     joint_positions: np.ndarray = field(default=None, repr=False)
 
     def __post_init__(self):
-        object.__setattr__(
-            self, "joint_positions", as_array(self.joint_positions, (7,), f"candidates[{self.id}].joint_positions")
-        )
+        name = f"candidates[{self.id}].joint_positions"
+        object.__setattr__(self, "joint_positions", as_array(self.joint_positions, (np.size(self.joint_positions),), name))
 
 
 @dataclass(frozen=True)
@@ -129,7 +129,7 @@ def _typed_error(value):
 
 @dataclass(frozen=True)
 class RobotHistory:
-    """The robot's last second: keypoints [15, 2, 3] or Franka joint angles [15, 7]."""
+    """The robot's last second: keypoints [15, 2, 3] or joint angles [15, D] (D = 7 for the Franka arms)."""
 
     kind: str  # "keypoints" | "joint_positions"
     values: np.ndarray = field(repr=False)
@@ -145,7 +145,7 @@ class RobotHistory:
         else:
             kind = "joint_positions" if np.ndim(value) == 2 else "keypoints"
             raw = value
-        shape = (HISTORY_FRAMES, 2, 3) if kind == "keypoints" else (HISTORY_FRAMES, 7)
+        shape = (HISTORY_FRAMES, 2, 3) if kind == "keypoints" else (HISTORY_FRAMES, np.shape(raw)[-1] if np.ndim(raw) == 2 else 7)
         return cls(kind, as_array(raw, shape, f"robot_history.{kind}"))
 
 
@@ -159,9 +159,14 @@ class ForecastRequest:
     model: str | None = None
     version: int | None = None
     robot_base_pose: Pose | None = None
+    robot: str | None = None  # a robot description the server knows (None: the server's default)
+    safety_margin_m: float | None = None  # forecasts with less clearance say unsafe
 
     @classmethod
-    def build(cls, human_history, robot_history, candidates, *, model=None, version=None, robot_base_pose=None):
+    def build(cls, human_history, robot_history, candidates, *, model=None, version=None, robot_base_pose=None,
+              robot=None, safety_margin_m=None):
+        if safety_margin_m is not None and not (np.isfinite(safety_margin_m) and safety_margin_m > 0):
+            raise ValueError(f"safety_margin_m: must be a positive number, got {safety_margin_m!r}")
         return cls(
             human_history=as_array(human_history, (HISTORY_FRAMES, len(HUMAN_JOINTS), 3), "human_history"),
             robot_history=RobotHistory.of(robot_history),
@@ -169,6 +174,8 @@ class ForecastRequest:
             model=model or None,
             version=int(version) if version else None,
             robot_base_pose=None if robot_base_pose is None else Pose.of(robot_base_pose, "robot_base_pose"),
+            robot=robot or None,
+            safety_margin_m=None if safety_margin_m is None else float(safety_margin_m),
         )
 
 
@@ -184,12 +191,22 @@ class Timing:
 @dataclass(frozen=True)
 class CandidateForecast:
     """The person's forecast [15, 9, 3] (15 Hz, from 1/15 s after the last history frame) for one
-    candidate, and how close they come to it."""
+    candidate, and how close they come to it: to the end effector's keypoints, and (where the server
+    knows the arm's joints) to every link of the arm; ``unsafe`` against the request's safety margin."""
 
     id: str
     human_future: np.ndarray = field(repr=False)
     min_clearance_m: float
     min_clearance_time_s: float
+    arm_min_clearance_m: float | None = None  # None: the arm's joints are unknown (keypoint input)
+    arm_min_clearance_time_s: float | None = None
+    arm_closest_link: str | None = None
+    unsafe: bool | None = None  # None: no safety margin was asked for
+
+    @property
+    def clearance_m(self) -> float:
+        """The clearance the server ranks by: the arm's where known, else the keypoints'."""
+        return self.min_clearance_m if self.arm_min_clearance_m is None else self.arm_min_clearance_m
 
 
 @dataclass(frozen=True)
@@ -205,6 +222,7 @@ class ForecastResult:
     timing: Timing
     round_trip_ms: float = 0.0  # measured by the client, retries included
     attempts: int = 1
+    robot: str | None = None  # the robot description the server used for joint and pose inputs
 
     def __getitem__(self, candidate_id: str) -> CandidateForecast:
         for forecast in self.forecasts:
@@ -226,6 +244,14 @@ class ForecastResult:
 
     def clearances(self) -> dict[str, float]:
         return {f.id: f.min_clearance_m for f in self.forecasts}
+
+    def arm_clearances(self) -> dict[str, float | None]:
+        return {f.id: f.arm_min_clearance_m for f in self.forecasts}
+
+    @property
+    def unsafe(self) -> tuple[str, ...]:
+        """Ids of the candidates below the request's safety margin."""
+        return tuple(f.id for f in self.forecasts if f.unsafe)
 
 
 @dataclass(frozen=True)

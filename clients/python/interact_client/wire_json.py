@@ -32,7 +32,15 @@ def request_body(request: ForecastRequest) -> dict:
         body["version"] = request.version
     if request.robot_base_pose is not None:
         body["robot_base_pose"] = request.robot_base_pose.to_json()
+    if request.robot:
+        body["robot"] = request.robot
+    if request.safety_margin_m is not None:
+        body["safety_margin_m"] = request.safety_margin_m
     return body
+
+
+def _number(value) -> float | None:
+    return None if value is None else float(value)
 
 
 def forecast_result(body: dict, round_trip_ms: float = 0.0, attempts: int = 1) -> ForecastResult:
@@ -48,6 +56,10 @@ def forecast_result(body: dict, round_trip_ms: float = 0.0, attempts: int = 1) -
                 human_future=np.asarray(f["human_future"], dtype=np.float64),
                 min_clearance_m=float(f["min_clearance_m"]),
                 min_clearance_time_s=float(f["min_clearance_time_s"]),
+                arm_min_clearance_m=_number(f.get("arm_min_clearance_m")),
+                arm_min_clearance_time_s=_number(f.get("arm_min_clearance_time_s")),
+                arm_closest_link=f.get("arm_closest_link"),
+                unsafe=f.get("unsafe"),
             )
             for f in body["forecasts"]
         ),
@@ -59,6 +71,7 @@ def forecast_result(body: dict, round_trip_ms: float = 0.0, attempts: int = 1) -
         ),
         round_trip_ms=round_trip_ms,
         attempts=attempts,
+        robot=body.get("robot"),
     )
 
 

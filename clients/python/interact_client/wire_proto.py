@@ -46,6 +46,10 @@ def request_message(request: ForecastRequest) -> pb.ForecastRequest:
     )
     if request.robot_base_pose is not None:
         message.robot_base_pose.CopyFrom(pose(request.robot_base_pose))
+    if request.robot:
+        message.robot = request.robot
+    if request.safety_margin_m is not None:
+        message.safety_margin_m = request.safety_margin_m
     return message
 
 
@@ -61,6 +65,12 @@ def forecast_result(m: pb.ForecastResponse, round_trip_ms: float = 0.0, attempts
                 human_future=array(f.human_future, (15, 9, 3)),
                 min_clearance_m=float(f.min_clearance_m),
                 min_clearance_time_s=float(f.min_clearance_time_s),
+                arm_min_clearance_m=float(f.arm_min_clearance_m) if f.HasField("arm_min_clearance_m") else None,
+                arm_min_clearance_time_s=(
+                    float(f.arm_min_clearance_time_s) if f.HasField("arm_min_clearance_time_s") else None
+                ),
+                arm_closest_link=f.arm_closest_link or None,
+                unsafe=bool(f.unsafe) if f.HasField("unsafe") else None,
             )
             for f in m.forecasts
         ),
@@ -68,6 +78,7 @@ def forecast_result(m: pb.ForecastResponse, round_trip_ms: float = 0.0, attempts
         timing=Timing(m.timing.queue_ms, m.timing.compute_ms, m.timing.total_ms),
         round_trip_ms=round_trip_ms,
         attempts=attempts,
+        robot=m.robot or None,
     )
 
 
