@@ -13,11 +13,13 @@ went: the task's goal), holding still, and the recorded goal moved 0.15 m along 
 
     progress(g)  = |p_now - p_task| - |g - p_task|    metres the move brings the grasp point closer
                                                       to the task goal (the recorded goal)
-    clearance(g) = the service's min_clearance_m: the least distance between the forecast person
-                   and the robot moving straight from its current keypoints to g over the second
+    clearance(g) = the service's clearance: the least distance between the forecast person and the
+                   robot moving straight from its current keypoints to g over the second (the
+                   whole arm's, arm_min_clearance_m, when the robot is sent as joint angles)
     W = 2        a centimetre of clearance is worth two of progress ...
     C_MAX = 1 m  ... up to a metre (farther is not safer)
-    D_STOP = 0.2 m  never plan a motion the person is forecast to come this close to
+    D_STOP = 0.2 m  never plan a motion the person is forecast to come this close to: sent as the
+                 request's safety_margin_m, the service marks such goals unsafe
 
 and takes the best (a detour wins when it buys more than half its length in clearance). It asks two models: `interact` (conditioned on the goal: the person's forecast
 reacts to where the robot says it will go) and `interact-marginal` (the same network without the
@@ -84,8 +86,11 @@ def clearance_m(human_future: np.ndarray, robot_now: np.ndarray, goal: np.ndarra
     return float(np.linalg.norm(gaps, axis=-1).min())
 
 
-def pick(goals: dict, clearances: dict, robot_now, task_goal) -> str:
-    scores = {g: score(progress_m(robot_now, goals[g], task_goal), clearances[g]) for g in goals}
+def pick(goals: dict, clearances: dict, robot_now, task_goal, unsafe=()) -> str:
+    """The best-scoring goal; ``unsafe`` (the service's verdict against the safety margin) are vetoed."""
+    scores = {
+        g: -np.inf if g in unsafe else score(progress_m(robot_now, goals[g], task_goal), clearances[g]) for g in goals
+    }
     return max(scores, key=scores.get)  # ties: the first offered (the recorded goal)
 
 
@@ -112,9 +117,9 @@ def run(client: ForecastClient, episode_dir: Path, every: int, models=MODELS) ->
         hindsight = {g: clearance_m(future, robot_now, kp) for g, kp in goals.items()}
         picks["hindsight"] = pick(goals, hindsight, robot_now, task_goal)
         for model in models:
-            result = client.forecast(human, robot, goals, model=model)
-            forecast = result.clearances()
-            picks[model] = pick(goals, forecast, robot_now, task_goal)
+            result = client.forecast(human, robot, goals, model=model, safety_margin_m=D_STOP_M)
+            forecast = {f.id: f.clearance_m for f in result.forecasts}
+            picks[model] = pick(goals, forecast, robot_now, task_goal, unsafe=result.unsafe)
             chosen_clearance[model] = forecast[picks[model]]
             true_clearance[model] = hindsight[picks[model]]
         steps.append(Step(i / episode.rate_hz, picks, chosen_clearance, true_clearance))

@@ -90,7 +90,8 @@ class ForecastClient:
 
     def stream(self, candidates=None, **settings):
         """A `ForecastStream` (gRPC only): push observations, read forecasts; see `stream.py`.
-        Settings: model, version, max_rate_hz, max_gap_s, robot_base_pose, keep_s, reconnect_timeout_s."""
+        Settings: model, version, max_rate_hz, max_gap_s, robot_base_pose, robot, safety_margin_m, keep_s,
+        reconnect_timeout_s."""
         if not isinstance(self.transport, GrpcTransport):
             raise TypeError("streaming needs the gRPC transport: use ForecastClient.grpc(...)")
         from .stream import ForecastStream

@@ -87,10 +87,14 @@ class StreamState:
     observations; and which answers of a re-opened stream are about re-sent messages. No I/O."""
 
     def __init__(self, *, candidates=None, model: str | None = None, version: int | None = None,
-                 max_rate_hz: float = 0.0, max_gap_s: float = 0.0, robot_base_pose=None, keep_s: float = 1.0):
+                 max_rate_hz: float = 0.0, max_gap_s: float = 0.0, robot_base_pose=None, keep_s: float = 1.0,
+                 robot: str | None = None, safety_margin_m: float | None = None):
         self.settings = pb.StreamSettings(
-            model=model or "", version=int(version or 0), max_rate_hz=float(max_rate_hz), max_gap_s=float(max_gap_s)
+            model=model or "", version=int(version or 0), max_rate_hz=float(max_rate_hz), max_gap_s=float(max_gap_s),
+            robot=robot or "",
         )
+        if safety_margin_m is not None:
+            self.settings.safety_margin_m = float(safety_margin_m)
         if robot_base_pose is not None:
             self.settings.robot_base_pose.CopyFrom(wire_proto.pose(Pose.of(robot_base_pose, "robot_base_pose")))
         self.keep_s = float(keep_s)
