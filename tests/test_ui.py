@@ -172,3 +172,27 @@ def test_examples_come_from_the_model_store_and_comad_folders(tmp_path):
     assert [e["name"] for e in examples.listing()] == ["comad-cabinet-hr", "cabinet-HR"]
     converted, shipped = examples.load("cabinet-HR"), examples.load("comad-cabinet-hr")
     assert converted["human"] == shipped["human"] and converted["robot"] == shipped["robot"]
+
+
+def test_arm_mode_sends_joints_and_draws_the_links(server, browser):
+    """The shipped example carries the arm's joint angles: with ?arm=1 the page sends them, the
+    answer carries the arm's clearance, and the arm's links are drawn from GET /v1/robots."""
+    page = browser.new_page(viewport={"width": 1200, "height": 920})
+    seen = {"errors": [], "posts": []}
+    page.on("pageerror", lambda error: seen["errors"].append(str(error)))
+    page.on("request", lambda r: r.url.endswith("/v1/forecast") and r.method == "POST" and seen["posts"].append(r))
+    page.goto(server.url + "/ui/?speed=4&arm=1")
+    page.wait_for_function("Number(document.getElementById('scene').dataset.responses) >= 3", timeout=30_000)
+    assert int(page.evaluate("document.getElementById('scene').dataset.drawnLinks")) == 2 * 11  # 11 capsules, 2 views
+    body = seen["posts"][0].post_data_json
+    assert len(body["robot_history"]["joint_positions"]) == 15 and body["robot"] == "fr3"
+    assert [sorted(set(c) - {"id"}) for c in body["candidates"][:2]] == [["joint_positions"], ["joint_positions"]]
+    page.click("#play")
+    page.wait_for_timeout(400)
+    cells = page.locator("#candidates tbody tr").all_inner_texts()
+    assert len(cells) == CANDIDATES and sum("panda_" in row for row in cells) == 2, cells  # the two joint-space goals
+    assert all(page.evaluate(SWATCH_ON_CANVAS)), "a candidate's clearance colour is missing from the canvas"
+    ARTIFACTS.mkdir(exist_ok=True)
+    page.screenshot(path=str(ARTIFACTS / "ui-arm.png"), full_page=True)
+    assert not seen["errors"], seen["errors"]
+    page.close()

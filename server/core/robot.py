@@ -46,17 +46,19 @@ class RobotKinematics:
             raise InvalidInput(field, f"unknown robot {name!r}; this server knows: {', '.join(self.descriptions)}")
         return found
 
-    def joint_limits(self, robot: str) -> list[list[float]] | None:
-        """[[lower, upper], ...] per joint (radians) from the robot's URDF; None without kinematics."""
+    def drawing(self, robot: str) -> dict | None:
+        """What ``GET /v1/robots`` adds from the URDF: joint limits ([[lower, upper], ...] radians) and
+        the chain (``ArmKinematics.chain``); None without kinematics."""
         try:
             from server.kinematics import ArmKinematics
         except ImportError:
             return None
-        key = ("limits", robot)
+        key = ("drawing", robot)
         with self._lock:
             if key not in self._built:
                 arm = ArmKinematics(self.description(robot))
-                self._built[key] = [[float(a), float(b)] for a, b in zip(arm.lower, arm.upper)]
+                limits = [[float(a), float(b)] for a, b in zip(arm.lower, arm.upper)]
+                self._built[key] = {"joint_limits_rad": limits, "chain": arm.chain()}
             return self._built[key]
 
     def for_card(self, card: ModelCard, field: str, robot: str | None = None):

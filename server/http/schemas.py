@@ -217,6 +217,10 @@ class RobotListing(BaseModel):
     keypoints: RobotKeypoints
     capsules: list[RobotCapsule]
     sources: dict[str, str] = Field(description="where each part of the description comes from")
+    chain: Optional[dict[str, Any]] = Field(
+        description="for drawing: each joint's parent (0: the base) and constant placement (4 x 4 row-major, "
+        "then a turn about z), and each capsule's segment in its joint's frame"
+    )
 
 
 class RobotsResponse(BaseModel):

@@ -463,6 +463,22 @@ class ArmKinematics:
             ends[rows] = (points @ frames[joint].reshape(4, 3 * n)).reshape(len(rows), 3, n)
         return ends.reshape(len(self.capsule_links), 2, 3, n)
 
+    def chain(self) -> dict:
+        """The arm as ``joint_frames`` evaluates it, for clients that draw it (the /ui page): each joint's
+        parent (0: the base), its constant placement M' (4 x 4, row-major) after which it turns about
+        z, and each capsule's segment in its joint's frame."""
+        return {
+            "parents": list(self._parents),
+            "placements": [np.round(m, 9).ravel().tolist() for m in self._fixed],
+            "capsules": [
+                {"link": link, "joint": int(joint), "from": np.round(ends[0], 9).tolist(),
+                 "to": np.round(ends[1], 9).tolist(), "radius_m": float(radius)}
+                for link, joint, ends, radius in zip(
+                    self.capsule_links, self.capsule_joint, self.capsule_points, self.capsule_radii
+                )
+            ],
+        }
+
     def capsule_segments(self, q: np.ndarray, base_pose=None, *, base_field: str = "base_pose") -> np.ndarray:
         """World-frame ends [N, L, 2, 3] of every capsule's segment for checked joint states [N, dof]."""
         return self.capsule_ends(q, base_pose, base_field=base_field).transpose(3, 0, 1, 2)

@@ -17,6 +17,6 @@ async def list_robots(request: Request) -> Response:
     for name in robots.names():
         entry = robots.description(name).public()
         entry["default"] = name == robots.robot
-        entry["joint_limits_rad"] = robots.joint_limits(name)
+        entry.update(robots.drawing(name) or {"joint_limits_rad": None, "chain": None})
         listed.append(entry)
     return json_response({"default_robot": robots.robot, "robots": listed})

@@ -1,5 +1,8 @@
 // The /ui page: replay an episode at 15 Hz, ask POST /v1/forecast at every step for a few candidate
 // robot goals, and draw the person, the robot and each candidate's forecast in two orthographic views.
+// With "arm" ticked (or ?arm=1), an episode that carries the arm's joint angles is sent as joints: the
+// page then draws the arm's links (its description's capsules, from GET /v1/robots) and colours each
+// candidate by the arm's clearance where the server knows it.
 // Plain browser JavaScript: no build step, no libraries.
 "use strict";
 
@@ -36,7 +39,7 @@ function unauthorized(url) {
 
 const state = {
   episode: null, step: HISTORY - 1, playing: params.get("autoplay") !== "0", busy: false,
-  requests: 0, responses: 0, timer: null, generation: 0,
+  requests: 0, responses: 0, timer: null, generation: 0, robots: {},
 };
 
 // --- episodes --------------------------------------------------------------------------------------
@@ -52,6 +55,8 @@ function fromCompact(doc) {
   return {
     name: doc.name || "episode", title: doc.title || doc.name,
     human: doc.human.map((r) => rows(r, 9)), robot: doc.robot.map((r) => rows(r, 2)),
+    // optional: the arm's joint angles per frame, which robot description they are for, its base
+    joints: doc.robot_joint_positions || null, robotName: doc.robot_name || null, base: doc.robot_base_pose || null,
   };
 }
 
@@ -79,6 +84,7 @@ function setEpisode(episode) {
 // --- candidates ------------------------------------------------------------------------------------
 
 const add = (p, d, s) => [p[0] + s * d[0], p[1] + s * d[1], p[2] + s * d[2]];
+const armMode = (episode) => Boolean(episode.joints) && $("arm").checked;
 
 function candidatesAt(episode, i) {
   // The recorded goal (where the robot really was 1 s later), holding still, and four goals around
@@ -89,8 +95,19 @@ function candidatesAt(episode, i) {
   d = [d[0] / norm, d[1] / norm, 0];
   const side = [-d[1], d[0], 0];
   const shift = (dir, s) => now.map((p) => add(p, dir, s));
+  const later = Math.min(T - 1, i + HORIZON);
+  if (armMode(episode)) {  // the arm's joints are known: the recorded goal and holding still as joints
+    return [
+      { id: "recorded", joint_positions: episode.joints[later], draw: episode.robot[later] },
+      { id: "hold", joint_positions: episode.joints[i], draw: now },
+      { id: "toward", keypoints: shift(d, OFFSET_M) },
+      { id: "away", keypoints: shift(d, -OFFSET_M) },
+      { id: "left", keypoints: shift(side, OFFSET_M) },
+      { id: "right", keypoints: shift(side, -OFFSET_M) },
+    ];
+  }
   return [
-    { id: "recorded", keypoints: episode.robot[Math.min(T - 1, i + HORIZON)] },
+    { id: "recorded", keypoints: episode.robot[later] },
     { id: "hold", keypoints: now },
     { id: "toward", keypoints: shift(d, OFFSET_M) },
     { id: "away", keypoints: shift(d, -OFFSET_M) },
@@ -113,8 +130,13 @@ async function requestForecast(i, candidates) {
   const body = {
     human_history: ep.human.slice(i - HISTORY + 1, i + 1),
     robot_history: { keypoints: ep.robot.slice(i - HISTORY + 1, i + 1) },
-    candidates,
+    candidates: candidates.map(({ draw, ...candidate }) => candidate),
   };
+  if (armMode(ep)) {
+    body.robot_history = { joint_positions: ep.joints.slice(i - HISTORY + 1, i + 1) };
+    if (ep.base) body.robot_base_pose = ep.base;
+    if (ep.robotName) body.robot = ep.robotName;
+  }
   const model = $("model").value;
   if (model) body.model = model;
   for (let attempt = 1; ; attempt++) {
@@ -187,6 +209,9 @@ function advance() {
 
 // --- drawing ---------------------------------------------------------------------------------------
 
+// The clearance a candidate is ranked by: the whole arm's where the server knows it, else the keypoints'.
+const clearanceOf = (f) => f.arm_min_clearance_m ?? f.min_clearance_m;
+
 function clearanceColour(c) {
   const f = Math.min(1, Math.max(0, (c - RED_M) / (GREEN_M - RED_M)));
   const [from, to, g] = f < 0.5 ? [RED, YELLOW, 2 * f] : [YELLOW, GREEN, 2 * f - 1];
@@ -215,7 +240,7 @@ function panel(k) {
   const ox = k * width + margin + (w - scale * (hi[view.a] - lo[view.a])) / 2;
   const oy = margin + h - (h - scale * (hi[view.b] - lo[view.b])) / 2;
   return {
-    view, x0: k * width, width,
+    view, x0: k * width, width, scale,
     map: (p) => [ox + scale * (p[view.a] - lo[view.a]), oy - scale * (p[view.b] - lo[view.b])],
   };
 }
@@ -235,9 +260,55 @@ function skeleton(pv, pose, style) {
   BONES.forEach(([a, b]) => line(pv, [pose[a], pose[b]], style));
 }
 
+// --- the arm: forward kinematics of its description's chain, in the world frame ----------------------
+
+const matmul = (a, b) => {  // 4 x 4, row-major flat arrays
+  const out = new Array(16).fill(0);
+  for (let r = 0; r < 4; r++) for (let c = 0; c < 4; c++) for (let k = 0; k < 4; k++) out[4 * r + c] += a[4 * r + k] * b[4 * k + c];
+  return out;
+};
+const apply = (m, p) => [0, 1, 2].map((r) => m[4 * r] * p[0] + m[4 * r + 1] * p[1] + m[4 * r + 2] * p[2] + m[4 * r + 3]);
+
+function baseMatrix(base) {
+  const [x, y, z, w] = base ? base.quaternion : [0, 0, 0, 1], n = Math.hypot(x, y, z, w) || 1;
+  const [qx, qy, qz, qw] = [x / n, y / n, z / n, w / n], t = base ? base.position : [0, 0, 0];
+  return [
+    1 - 2 * (qy * qy + qz * qz), 2 * (qx * qy - qw * qz), 2 * (qx * qz + qw * qy), t[0],
+    2 * (qx * qy + qw * qz), 1 - 2 * (qx * qx + qz * qz), 2 * (qy * qz - qw * qx), t[1],
+    2 * (qx * qz - qw * qy), 2 * (qy * qz + qw * qx), 1 - 2 * (qx * qx + qy * qy), t[2],
+    0, 0, 0, 1,
+  ];
+}
+
+function armSegments(chain, q, base) {
+  // Each joint: its parent's frame, then its constant placement, then a turn about z by its angle.
+  const frames = [baseMatrix(base)];
+  chain.parents.forEach((parent, j) => {
+    const c = Math.cos(q[j]), s = Math.sin(q[j]);
+    const turn = [c, -s, 0, 0, s, c, 0, 0, 0, 0, 1, 0, 0, 0, 0, 1];
+    frames.push(matmul(matmul(frames[parent], chain.placements[j]), turn));
+  });
+  return chain.capsules.map((cap) => ({
+    link: cap.link, radius: cap.radius_m, ends: [apply(frames[cap.joint], cap.from), apply(frames[cap.joint], cap.to)],
+  }));
+}
+
+function drawArm(pv, segments, style) {
+  let drawn = 0;
+  for (const seg of segments) {
+    drawn += line(pv, seg.ends, { ...style, width: Math.max(2, 2 * seg.radius * pv.scale * (style.thickness ?? 1)) });
+  }
+  return drawn;
+}
+
 function draw(i, candidates, result) {
   const ep = state.episode, T = ep.human.length;
-  const goals = Object.fromEntries(candidates.map((c) => [c.id, c.keypoints]));
+  const goals = Object.fromEntries(candidates.map((c) => [c.id, c.keypoints || c.draw]));
+  const chain = armMode(ep) && (state.robots[result.robot || ep.robotName] || {}).chain;
+  const arm = chain ? armSegments(chain, ep.joints[i], ep.base) : null;
+  const armGoals = chain ? Object.fromEntries(candidates.filter((c) => c.joint_positions)
+    .map((c) => [c.id, armSegments(chain, c.joint_positions, ep.base)])) : {};
+  let links = 0;
   ctx.clearRect(0, 0, canvas.width, canvas.height);
   let forecastsDrawn = 0, polylines = 0;
   VIEWS.forEach((_, k) => {
@@ -252,8 +323,10 @@ function draw(i, candidates, result) {
     skeleton(pv, history[7], { color: "#999", alpha: 0.6 });
     HANDS.forEach((j) => line(pv, history.map((f) => f[j]), { color: "#999", width: 1 }));
     if (i + HORIZON < T) skeleton(pv, ep.human[i + HORIZON], { color: "#777", width: 1.5, dash: [5, 4] });
+    if (arm) links += drawArm(pv, arm, { color: "#8fa8c8", alpha: 0.55, thickness: 0.5 });
     for (const forecast of result.forecasts) {
-      const colour = clearanceColour(forecast.min_clearance_m);
+      const colour = clearanceColour(clearanceOf(forecast));
+      if (armGoals[forecast.id]) drawArm(pv, armGoals[forecast.id], { color: colour, alpha: 0.35, thickness: 0.3 });
       const future = forecast.human_future;
       skeleton(pv, future[future.length - 1], { color: colour, width: 2, alpha: 0.9 });
       HANDS.forEach((j) => { polylines += line(pv, [history[HISTORY - 1][j], ...future.map((f) => f[j])], { color: colour, width: 1.5 }); });
@@ -272,6 +345,7 @@ function draw(i, candidates, result) {
     ctx.restore();
   });
   canvas.dataset.drawnForecasts = forecastsDrawn;
+  canvas.dataset.drawnLinks = links;
   canvas.dataset.drawnPolylines = polylines;
   canvas.dataset.step = i;
   canvas.dataset.model = result.model;
@@ -283,8 +357,10 @@ function table(result) {
   const body = document.querySelector("#candidates tbody");
   body.replaceChildren(...result.ranking.map((id, n) => {
     const f = byId[id], tr = document.createElement("tr");
-    tr.innerHTML = `<td>${n + 1}</td><td><span class="swatch" style="background:${clearanceColour(f.min_clearance_m)}"></span>${id}</td>` +
-      `<td>${f.min_clearance_m.toFixed(3)}</td><td>${f.min_clearance_time_s.toFixed(2)}</td>`;
+    const arm = f.arm_min_clearance_m == null ? "<td>-</td><td>-</td>"
+      : `<td>${f.arm_min_clearance_m.toFixed(3)}</td><td>${f.arm_closest_link}</td>`;
+    tr.innerHTML = `<td>${n + 1}</td><td><span class="swatch" style="background:${clearanceColour(clearanceOf(f))}"></span>${id}</td>` +
+      `<td>${f.min_clearance_m.toFixed(3)}</td><td>${f.min_clearance_time_s.toFixed(2)}</td>` + arm;
     return tr;
   }));
 }
@@ -315,6 +391,15 @@ async function loadModels() {
   }
 }
 
+async function loadRobots() {
+  try {
+    const listing = await getJSON("/v1/robots");
+    state.robots = Object.fromEntries(listing.robots.map((r) => [r.name, r]));
+  } catch (error) {
+    state.robots = {};  // the arm is then not drawn; the forecasts still are
+  }
+}
+
 async function loadExamples() {
   const select = $("episode");
   const listing = await getJSON("/ui/examples/");
@@ -332,6 +417,8 @@ function wire() {
   $("step").addEventListener("click", () => { state.playing = false; $("play").textContent = "Play"; tick(true); });
   $("episode").addEventListener("change", async (e) => setEpisode(fromCompact(await getJSON(e.target.value))));
   $("model").addEventListener("change", () => schedule(0));
+  $("arm").checked = params.get("arm") === "1";
+  $("arm").addEventListener("change", () => schedule(0));
   $("upload").addEventListener("change", (e) => {
     const file = e.target.files[0];
     if (!file) return;
@@ -363,7 +450,7 @@ function wire() {
 function start() {
   $("model").replaceChildren();
   $("episode").replaceChildren();
-  return loadModels().then(loadExamples).then(() => schedule(0))
+  return loadModels().then(loadRobots).then(loadExamples).then(() => schedule(0))
     .catch((error) => status(String(error.message || error), true));
 }
 
