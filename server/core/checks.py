@@ -7,6 +7,7 @@ its candidates under ``candidate_set.candidates``. Pure: nothing here changes st
 
 from __future__ import annotations
 
+import time
 from typing import Callable, Sequence
 
 import numpy as np
@@ -32,6 +33,9 @@ from server.model_store import ModelVersion
 N_ARM_JOINTS = 7  # the bundled Franka arms'; a request's robot description says its own
 MAX_DEADLINE_MS = 60_000.0
 MAX_SAFETY_MARGIN_M = 10.0
+# Inverse kinematics of a request's flange-pose candidates runs on the event loop: past this much of
+# it, the remaining pose candidates keep an unknown arm (their arm fields are null) rather than stall.
+IK_BUDGET_S = 0.05
 COORDINATES = "coordinates (x, y, z)"
 
 
@@ -98,7 +102,7 @@ class RequestChecks:
     ) -> ArmState | None:
         """The arm for the whole-arm clearance: None unless its last joints are known; flange-pose
         candidates are solved by inverse kinematics seeded from those joints (InvalidInput naming the
-        candidate when a pose is out of reach)."""
+        candidate when a pose is out of reach), within ``IK_BUDGET_S`` per request."""
         if last_joints is None or goals is None:
             return None
         if not goals.pose_rows and np.isnan(goals.joints[:, 0]).all():
@@ -107,7 +111,10 @@ class RequestChecks:
         from server.kinematics.arm import base_transform  # importable once for_card built the arm
 
         joints = goals.joints.copy()
+        started = time.perf_counter()
         for row, i in enumerate(goals.pose_rows):
+            if time.perf_counter() - started > IK_BUDGET_S:
+                break
             joints[i] = kinematics.joints_for_flange_pose(
                 goals.positions[row], goals.quaternions[row], last_joints, field=f"{field}[{i}].ee_pose"
             )

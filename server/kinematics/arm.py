@@ -28,9 +28,12 @@ MIN_QUATERNION_NORM = 1e-6
 # Inverse kinematics: a solution puts the flange this close to the asked pose (metres, radians).
 IK_POSITION_TOLERANCE_M = 1e-4
 IK_ANGLE_TOLERANCE_RAD = 1e-3
-IK_ITERATIONS = 200
+IK_ITERATIONS = 100
 IK_DAMPING = 1e-4
 IK_CACHE_SIZE = 4096
+# Further starts when the seed's descent ends in a local minimum: the middle of the joint ranges, then
+# fixed pseudo-random configurations (the same every run, so answers are reproducible).
+IK_RESTARTS = 6
 
 
 # --- small numpy helpers -------------------------------------------------------------------------
@@ -201,6 +204,9 @@ class ArmKinematics:
         self._chain()
         self._capsules()
         self._ik_cache: OrderedDict[bytes, np.ndarray] = OrderedDict()
+        middle = 0.5 * (self.lower + self.upper)
+        spread = np.random.default_rng(0).uniform(self.lower, self.upper, size=(IK_RESTARTS, self.dof))
+        self._restarts = [middle, *(0.5 * (middle + row) for row in spread)]
 
     def __repr__(self) -> str:
         return f"{type(self).__name__}(robot={self.robot!r})"
@@ -318,11 +324,8 @@ class ArmKinematics:
                 self._ik_cache.move_to_end(key)
                 return cached.copy()
             target = pin.SE3(quaternions_to_matrices(quaternions)[0], positions[0])
-            best = None
-            for start in (seed, 0.5 * (self.lower + self.upper)):
+            for start in (seed, *self._restarts):
                 q, position_error, angle_error = self._solve(target, start)
-                if best is None or position_error + angle_error < best[1] + best[2]:
-                    best = (q, position_error, angle_error)
                 if position_error <= IK_POSITION_TOLERANCE_M and angle_error <= IK_ANGLE_TOLERANCE_RAD:
                     self._ik_cache[key] = q
                     if len(self._ik_cache) > IK_CACHE_SIZE:
@@ -330,8 +333,9 @@ class ArmKinematics:
                     return q.copy()
         raise InvalidInput(
             field,
-            f"is out of reach of the {self.robot.upper()} within its joint limits: the nearest flange pose found "
-            f"is {best[1]:.3f} m and {best[2]:.3f} rad away",
+            f"is out of reach of the {self.robot.upper()} within its joint limits: inverse kinematics from the "
+            f"last observed joints and {len(self._restarts)} other starts found no configuration within "
+            f"{IK_POSITION_TOLERANCE_M * 1e3:g} mm and {IK_ANGLE_TOLERANCE_RAD:g} rad of it",
         )
 
     def _solve(self, target: "pin.SE3", start: np.ndarray) -> tuple[np.ndarray, float, float]:
