@@ -203,7 +203,7 @@ class ArmKinematics:
         self._lock = threading.Lock()
         self._chain()
         self._capsules()
-        self._ik_cache: OrderedDict[bytes, np.ndarray] = OrderedDict()
+        self._ik_cache: OrderedDict[bytes, np.ndarray | None] = OrderedDict()
         middle = 0.5 * (self.lower + self.upper)
         spread = np.random.default_rng(0).uniform(self.lower, self.upper, size=(IK_RESTARTS, self.dof))
         self._restarts = [middle, *(0.5 * (middle + row) for row in spread)]
@@ -319,24 +319,30 @@ class ArmKinematics:
         seed = np.clip(np.asarray(seed, dtype=np.float64).reshape(self.dof), self.lower, self.upper)
         key = positions[0].tobytes() + quaternions[0].tobytes() + seed.tobytes()
         with self._lock:
-            cached = self._ik_cache.get(key)
-            if cached is not None:
+            if key in self._ik_cache:
                 self._ik_cache.move_to_end(key)
-                return cached.copy()
-            target = pin.SE3(quaternions_to_matrices(quaternions)[0], positions[0])
-            for start in (seed, *self._restarts):
-                q, position_error, angle_error = self._solve(target, start)
-                if position_error <= IK_POSITION_TOLERANCE_M and angle_error <= IK_ANGLE_TOLERANCE_RAD:
-                    self._ik_cache[key] = q
-                    if len(self._ik_cache) > IK_CACHE_SIZE:
-                        self._ik_cache.popitem(last=False)
-                    return q.copy()
+                solution = self._ik_cache[key]
+            else:
+                solution = self._solved(pin.SE3(quaternions_to_matrices(quaternions)[0], positions[0]), seed)
+                self._ik_cache[key] = solution  # None too: a pose out of reach is refused at once next time
+                if len(self._ik_cache) > IK_CACHE_SIZE:
+                    self._ik_cache.popitem(last=False)
+        if solution is not None:
+            return solution.copy()
         raise InvalidInput(
             field,
             f"is out of reach of the {self.robot.upper()} within its joint limits: inverse kinematics from the "
             f"last observed joints and {len(self._restarts)} other starts found no configuration within "
             f"{IK_POSITION_TOLERANCE_M * 1e3:g} mm and {IK_ANGLE_TOLERANCE_RAD:g} rad of it",
         )
+
+    def _solved(self, target: "pin.SE3", seed: np.ndarray) -> np.ndarray | None:
+        """The first descent, from the seed then the fixed starts, that reaches ``target``; None if none."""
+        for start in (seed, *self._restarts):
+            q, position_error, angle_error = self._solve(target, start)
+            if position_error <= IK_POSITION_TOLERANCE_M and angle_error <= IK_ANGLE_TOLERANCE_RAD:
+                return q
+        return None
 
     def _solve(self, target: "pin.SE3", start: np.ndarray) -> tuple[np.ndarray, float, float]:
         """One damped least-squares descent (the caller holds the lock)."""
