@@ -132,3 +132,23 @@ def test_configured_folders_add_robots_and_the_default_must_be_known(tmp_path):
         RobotKinematics("kuka", 100.0)
     with pytest.raises(DescriptionError, match="not a robot description folder"):
         RobotKinematics("fr3", 100.0, str(tmp_path / "missing"))
+
+
+def test_capsule_distances_against_brute_force():
+    from server.core.arm import capsule_distances
+
+    rng = np.random.default_rng(6)
+    links, points, frames = 5, 4, 7
+    ends = rng.normal(size=(links, 2, 3, frames))
+    ends[2, 1] = ends[2, 0]  # a capsule whose ends coincide: a sphere
+    radii = rng.uniform(0.02, 0.3, size=links)
+    human = rng.normal(size=(3, points, frames))
+    human[:, 0, 0] = ends[1, 0, :, 0]  # a joint on a segment's end: inside by the radius
+    got = capsule_distances(human, ends, radii)
+    for j in range(points):
+        for l in range(links):
+            for n in range(frames):
+                a, b, p = ends[l, 0, :, n], ends[l, 1, :, n], human[:, j, n]
+                t = 0.0 if np.allclose(a, b) else np.clip((p - a) @ (b - a) / ((b - a) @ (b - a)), 0.0, 1.0)
+                assert got[j, l, n] == pytest.approx(np.linalg.norm(p - a - t * (b - a)) - radii[l], abs=1e-9)
+    assert got[0, 1, 0] == pytest.approx(-radii[1])
