@@ -27,12 +27,12 @@ import numpy as np
 from server import validation as v
 from server.errors import InvalidInput, ModelNotFound, NotReady, ServiceError
 from server.core import Forecaster
-from server.core.types import CandidatesGiven
+from server.core.checks import MAX_SAFETY_MARGIN_M
+from server.core.types import ArmGoals, CandidatesGiven
 from server.grpc_api import convert
 from server.grpc_api.interceptors import MalformedMessage
 from forecast_proto.interact.v1 import forecast_pb2 as pb
 from server.grpc_api.metrics import StreamMetrics
-from server.kinematics.franka import N_ARM_JOINTS
 from server.model_card import ModelCard
 from server.grpc_api.history import (
     History,
@@ -63,6 +63,8 @@ class StreamConfig:
     max_rate_hz: float
     max_gap_s: float
     base_pose: Any = None  # checked (``RequestChecks.base_pose``); None: the server's default
+    robot: str | None = None  # a known robot description; None: the server's default
+    safety_margin_m: float | None = None
 
 
 @dataclass(frozen=True)
@@ -72,6 +74,7 @@ class CandidateSet:
     given: CandidatesGiven
     ids: list[str]
     keypoints: np.ndarray  # [K, P, 3] float32, world frame
+    goals: ArmGoals | None = None  # what they say of the arm's joints
 
 
 @dataclass(frozen=True)
@@ -140,7 +143,9 @@ class StreamSession:
             if candidates is None and config is not self.config and self.candidates is not None:
                 candidates = self._recheck(self.candidates, config)
             history = self.history
-            if config is not self.config and _window_of(config.card) != _window_of(self.config.card):
+            if config is not self.config and (
+                _window_of(config.card) != _window_of(self.config.card) or self._dof(config) != self._dof(self.config)
+            ):
                 history = self._history_for(config)
             observation = self._observation(request.observation, config) if request.HasField("observation") else None
             reset = False
@@ -187,6 +192,10 @@ class StreamSession:
             given = convert.pose_given(settings.robot_base_pose)
             base_pose = self.service.checks.base_pose(given, "settings.robot_base_pose")
         model = self.service.resolve(settings.model or None, version)
+        robot = self.service.checks.robot_name(settings.robot or None, "settings.robot")
+        margin = None
+        if settings.HasField("safety_margin_m"):
+            margin = v.positive_number(settings.safety_margin_m, "settings.safety_margin_m", maximum=MAX_SAFETY_MARGIN_M)
         return StreamConfig(
             model=settings.model or None,
             version=version,
@@ -194,6 +203,8 @@ class StreamSession:
             max_rate_hz=settings.max_rate_hz,
             max_gap_s=settings.max_gap_s or self.default_max_gap_s,
             base_pose=base_pose,
+            robot=robot,
+            safety_margin_m=margin,
         )
 
     def _candidate_set(self, candidate_set: pb.CandidateSet, config: StreamConfig) -> CandidateSet:
@@ -211,10 +222,11 @@ class StreamSession:
     def _checked(self, given: CandidatesGiven, config: StreamConfig) -> CandidateSet:
         """Candidates checked once, on arrival, by the unary request's own checks (same reasons)."""
         base_pose = self.service.checks.base_pose(None) if config.base_pose is None else config.base_pose
-        ids, keypoints = self.service.checks.candidates(
-            given, config.card, base_pose, field=CANDIDATES_FIELD, base_field="settings.robot_base_pose"
+        checked = self.service.checks.candidate_set(
+            given, config.card, base_pose, field=CANDIDATES_FIELD, base_field="settings.robot_base_pose",
+            robot=config.robot,
         )
-        return CandidateSet(given, ids, keypoints)
+        return CandidateSet(given, checked.ids, checked.keypoints, checked.goals)
 
     def _observation(self, observation: pb.Observation, config: StreamConfig):
         """(t, human, robot, robot kind): shapes and values checked like a unary request's."""
@@ -237,7 +249,7 @@ class StreamSession:
             robot = v.array(robot, (len(card.robot_keypoints), 3), field,
                             names=("keypoints", "coordinates (x, y, z)"), bound=bound)
         else:
-            robot = v.array(robot, (N_ARM_JOINTS,), field, names=("joint positions (rad)",), dtype=np.float64)
+            robot = v.array(robot, (self._dof(config),), field, names=("joint positions (rad)",), dtype=np.float64)
         return observation.t, human, robot, ROBOT_KINDS[which]
 
     def _usual_observation(self, observation: pb.Observation, config: StreamConfig):
@@ -252,7 +264,7 @@ class StreamSession:
         if which == "robot_keypoints":
             if robot.shape != [len(card.robot_keypoints), 3]:
                 return None
-        elif robot.shape != [N_ARM_JOINTS]:
+        elif robot.shape != [self._dof(config)]:
             return None
         human_values = np.array(human.data, dtype=np.float64)
         robot_values = np.array(robot.data, dtype=np.float64)
@@ -287,7 +299,11 @@ class StreamSession:
             self.metrics.skipped.inc()
 
     def _history_for(self, config: StreamConfig) -> History:
-        return History.for_card(config.card, N_ARM_JOINTS, config.max_gap_s)
+        return History.for_card(config.card, self._dof(config), config.max_gap_s)
+
+    def _dof(self, config: StreamConfig) -> int:
+        """How many joint angles an observation of the stream's robot carries."""
+        return self.service.robot.description(config.robot).dof
 
     # --- the responder ----------------------------------------------------------------------------
 
@@ -315,6 +331,8 @@ class StreamSession:
             result = await self.service.forecast_window(
                 config.model, config.version, window.human, window.robot_kind, window.robot,
                 candidates.ids, candidates.keypoints, config.base_pose, protocol="grpc",
+                goals=candidates.goals, robot=config.robot, safety_margin_m=config.safety_margin_m,
+                candidates_field=CANDIDATES_FIELD,
             )
         except ServiceError as error:
             return self._error_response(error, job.index, t, skipped)
