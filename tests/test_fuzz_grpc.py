@@ -46,12 +46,6 @@ def server():
         yield srv
 
 
-@pytest.fixture(scope="module")
-def channel(server):
-    with grpc.insecure_channel(f"127.0.0.1:{server.grpc_port}") as ch:
-        yield ch
-
-
 def raw_call(channel, method: str, payload: bytes) -> grpc.StatusCode:
     try:
         channel.unary_unary(method)(payload, timeout=10)

@@ -108,7 +108,7 @@ class RequestChecks:
         if not goals.pose_rows and np.isnan(goals.joints[:, 0]).all():
             return None
         kinematics = self.robot.for_card(card, "robot_history.joint_positions", robot)
-        from server.kinematics.arm import base_transform  # importable once for_card built the arm
+        from server.kinematics.poses import base_transform  # importable once for_card built the arm
 
         joints = goals.joints.copy()
         started = time.perf_counter()

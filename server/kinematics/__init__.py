@@ -1,4 +1,5 @@
-"""Arm kinematics: joint states or flange poses to the model's robot keypoints, link capsules, IK."""
+"""Arm kinematics: joint states or flange poses to the model's robot keypoints, link capsules, IK;
+poses and base placements as requests give them (poses.py)."""
 
 from server.kinematics.arm import ArmKinematics
 from server.kinematics.franka import (
@@ -8,9 +9,9 @@ from server.kinematics.franka import (
     ROBOT_KEYPOINT_OFFSETS_M,
     ROBOTS,
     FrankaKinematics,
-    base_transform,
     urdf_path,
 )
+from server.kinematics.poses import base_transform
 
 __all__ = [
     "ArmKinematics",

@@ -13,14 +13,8 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Sequence
 
-from server.kinematics.arm import (  # noqa: F401  (the helpers' historical home)
-    LIMIT_TOLERANCE_RAD,
-    MIN_QUATERNION_NORM,
-    ArmKinematics,
-    base_transform,
-    matrices_to_quaternions,
-    quaternions_to_matrices,
-)
+from server.kinematics.arm import ArmKinematics
+from server.kinematics.poses import base_transform
 from server.robots import BUNDLED_DIR, load_description
 
 # Must match ROBOT_KEYPOINT_OFFSETS_M of the model card's contract (and the bundled descriptions):
