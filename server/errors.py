@@ -80,8 +80,10 @@ class NotReady(ServiceError, RuntimeError, code="not_ready", http=503, grpc="UNA
     """The server is not ready (warming up or shutting down)."""
 
 
-class PayloadTooLarge(ServiceError, code="payload_too_large", http=413, grpc="RESOURCE_EXHAUSTED"):
-    """The body (or its decompressed form) is over the configured limit."""
+class PayloadTooLarge(ServiceError, code="payload_too_large", http=413, grpc="INVALID_ARGUMENT"):
+    """The body (or its decompressed form) is over the configured limit. Over HTTP only (gRPC refuses a
+    message over its own limit before any code runs); the request is wrong, not the server busy, so
+    the status a client retries on (RESOURCE_EXHAUSTED) is not its status."""
 
     def __init__(self, limit: int, size: int | None = None):
         detail = f"{size} bytes" if size is not None else "more"

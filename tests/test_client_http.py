@@ -78,6 +78,40 @@ def test_errors_name_the_field_and_are_not_retried(client, comad_window):
     assert info.value.field.startswith("candidates[0]") and info.value.http_status == 422
 
 
+def test_an_error_says_its_grpc_status_and_the_client_reads_it(server, comad_window):
+    """Over HTTP every error of the service names the status its gRPC API gives the same request, and
+    the client takes its code from there: one taxonomy over both protocols, no HTTP-status table."""
+    import grpc
+    import httpx
+
+    from benchmarks import payloads
+    from forecast_proto.interact.v1 import forecast_pb2_grpc as pb_grpc
+    from interact_client.http_transport import STATUS_HEADER, error_from_response
+
+    bad_http = [payloads.forecast_document(2, model="no-such-model"), {**payloads.forecast_document(2), "human_history": [[0.0]]}]
+    bad_grpc = [payloads.grpc_request(2), payloads.grpc_request(2)]
+    bad_grpc[0].model = "no-such-model"
+    del bad_grpc[1].human_history.data[:]
+    with grpc.insecure_channel(f"127.0.0.1:{server.grpc_port}") as channel:
+        stub = pb_grpc.ForecastServiceStub(channel)
+        for document, message in zip(bad_http, bad_grpc):
+            response = httpx.post(server.url + "/v1/forecast", json=document)
+            with pytest.raises(grpc.RpcError) as failure:
+                stub.Forecast(message, timeout=5)
+            assert response.headers[STATUS_HEADER] == failure.value.code().name
+            assert error_from_response(response).code == failure.value.code().name
+    # a too-large body is the request's fault: not retried
+    from server.config import Settings
+
+    big = httpx.post(server.url + "/v1/forecast", content=b" " * (Settings().max_body_bytes + 1),
+                     headers={"content-type": "application/json"})
+    assert big.status_code == 413 and big.headers[STATUS_HEADER] == "INVALID_ARGUMENT"
+    assert not error_from_response(big).retryable
+    # the header decides, whatever the HTTP status says
+    forged = httpx.Response(400, headers={STATUS_HEADER: "UNAVAILABLE"}, json={"error": "x"})
+    assert error_from_response(forged).code == "UNAVAILABLE"
+
+
 def test_async_client_runs_concurrent_forecasts(server, comad_window):
     w = comad_window
 

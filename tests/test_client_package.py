@@ -81,11 +81,11 @@ def test_backoff_grows_and_honours_retry_after():
 def test_server_error_bodies_become_typed_errors():
     import httpx
 
-    overloaded = httpx.Response(503, headers={"Retry-After": "1"},
+    overloaded = httpx.Response(503, headers={"Retry-After": "1", "Interact-Status": "RESOURCE_EXHAUSTED"},
                                 json={"error": "server overloaded: queue full", "code": "overloaded", "retry_after_ms": 50.0})
     error = error_from_response(overloaded)
     assert isinstance(error, Overloaded) and error.retryable and error.retry_after_s == pytest.approx(0.05)
-    invalid = error_from_response(httpx.Response(422, json={
+    invalid = error_from_response(httpx.Response(422, headers={"Interact-Status": "INVALID_ARGUMENT"}, json={
         "error": "human_history: bad", "code": "invalid_input", "field": "human_history", "reason": "bad"}))
     assert invalid.code == "INVALID_ARGUMENT" and invalid.field == "human_history" and not invalid.retryable
 

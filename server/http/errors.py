@@ -6,7 +6,7 @@ from fastapi import FastAPI, Request
 from fastapi.exceptions import RequestValidationError
 from starlette.exceptions import HTTPException as StarletteHTTPException
 
-from server.errors import ServiceError
+from server.errors import InvalidInput, ServiceError
 from server.http.schemas import ErrorBody
 from server.http.wire import error_response, json_response
 
@@ -36,9 +36,7 @@ async def _request_validation_error(request: Request, error: RequestValidationEr
     first = error.errors()[0] if error.errors() else {}
     field = ".".join(str(part) for part in first.get("loc", ()) if part not in ("path", "query", "body"))
     reason = first.get("msg", "invalid")
-    return json_response(
-        {"error": f"{field}: {reason}", "code": "invalid_input", "field": field, "reason": reason}, status_code=422
-    )
+    return error_response(InvalidInput(field, reason))
 
 
 async def _unexpected_error(request: Request, error: Exception):

@@ -9,7 +9,7 @@ from __future__ import annotations
 
 from server import request_context
 from server.auth import OpenPaths, TokenSet
-from server.http.wire import json_response
+from server.http.wire import STATUS_HEADER, json_response
 
 REALM = 'Bearer realm="interact"'
 
@@ -18,7 +18,7 @@ def unauthenticated():
     return json_response(
         {"error": "unauthenticated", "code": "unauthenticated"},
         status_code=401,
-        headers={"WWW-Authenticate": REALM},
+        headers={"WWW-Authenticate": REALM, STATUS_HEADER: "UNAUTHENTICATED"},
     )
 
 

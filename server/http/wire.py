@@ -186,6 +186,11 @@ def json_response(document: Any, status_code: int = 200, headers: Mapping[str, s
 
 # --- errors --------------------------------------------------------------------------------------------
 
+# Every error answer names its outcome as the gRPC status a gRPC client would get for it, so that a
+# client reads one taxonomy over both protocols instead of mapping HTTP statuses.
+STATUS_HEADER = "Interact-Status"
+
+
 def error_response(error: BaseException) -> Response:
     """The JSON error body every route uses: KServe's ``error`` string, the code and the error's details.
 
@@ -194,8 +199,9 @@ def error_response(error: BaseException) -> Response:
     """
     if not isinstance(error, ServiceError):
         log.error("unexpected error", exc_info=error)
-        return json_response({"error": "internal server error", "code": "internal"}, status_code=500)
-    headers = {}
+        return json_response({"error": "internal server error", "code": "internal"}, status_code=500,
+                             headers={STATUS_HEADER: ServiceError.grpc_status})
+    headers = {STATUS_HEADER: error.grpc_status}
     if error.http_status == 503:  # queue full or not ready: when to come back
         headers["Retry-After"] = str(max(1, math.ceil(getattr(error, "retry_after_s", 1.0))))
     body = {"error": error.message, "code": error.code, **error.details()}

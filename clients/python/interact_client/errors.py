@@ -1,7 +1,9 @@
 """One error family for both transports, so a planner handles "overloaded" or "bad field" once.
 
-`code` is the gRPC status name (HTTP statuses are mapped onto the same names); `field` names the
-offending request field when the server said which.
+`code` is the gRPC status name: over HTTP the service says it in its `Interact-Status` header (the
+status its gRPC API gives the same request); HTTP answers without it (a proxy, an older server) are
+mapped by their status with `HTTP_TO_CODE`. `field` names the offending request field when the server
+said which.
 """
 
 from __future__ import annotations

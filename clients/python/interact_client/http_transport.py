@@ -35,24 +35,15 @@ def parse_retry_after(value: str | None) -> float | None:
     return max(0.0, when.timestamp() - time.time())
 
 
-# The server's error `code` values, as gRPC status names.
-SERVER_CODES = {
-    "invalid_input": "INVALID_ARGUMENT",
-    "malformed_body": "INVALID_ARGUMENT",
-    "payload_too_large": "INVALID_ARGUMENT",
-    "unsupported_encoding": "INVALID_ARGUMENT",
-    "model_not_found": "NOT_FOUND",
-    "overloaded": "RESOURCE_EXHAUSTED",
-    "not_ready": "UNAVAILABLE",
-    "deadline_exceeded": "DEADLINE_EXCEEDED",
-    "unauthenticated": "UNAUTHENTICATED",
-    "internal": "INTERNAL",
-}
+# The service names every error's outcome as a gRPC status in this header (the same taxonomy as its
+# gRPC API); answers without it (a proxy, a server too old to send it) fall back to the HTTP status.
+STATUS_HEADER = "Interact-Status"
 
 
 def error_from_response(response: httpx.Response) -> ForecastError:
-    """The server's error body: `{"error": text, "code", "field", "reason", "retry_after_ms"}`
-    (FastAPI's own `{"detail": ...}` is understood too)."""
+    """The server's error: its status from the `Interact-Status` header, the body's
+    `{"error": text, "code", "field", "reason", "retry_after_ms"}` (FastAPI's own `{"detail": ...}`
+    is understood too)."""
     try:
         body = response.json()
     except ValueError:
@@ -64,8 +55,8 @@ def error_from_response(response: httpx.Response) -> ForecastError:
         first = message[0]
         field = field or ".".join(str(p) for p in first.get("loc", []) if p != "body") or None
         message = first.get("msg")
-    status = HTTP_TO_CODE.get(response.status_code, "UNKNOWN" if response.status_code < 500 else "INTERNAL")
-    status = SERVER_CODES.get(str(body.get("code", "")).lower(), status)
+    status = response.headers.get(STATUS_HEADER) or \
+        HTTP_TO_CODE.get(response.status_code, "UNKNOWN" if response.status_code < 500 else "INTERNAL")
     # The body's milliseconds are more precise than the header's whole seconds.
     retry_after = body.get("retry_after_ms")
     retry_after_s = float(retry_after) / 1000.0 if isinstance(retry_after, (int, float)) else \
