@@ -228,6 +228,11 @@ def test_openapi_documents_the_request(client):
     body = document["paths"]["/v1/forecast"]["post"]["requestBody"]["content"]["application/json"]
     assert body["schema"]["$ref"] == "#/components/schemas/ForecastRequest" and body["example"]["candidates"]
     assert client.get("/docs").status_code == 200
+    # every documented error answer names its gRPC status in a header, as it is sent
+    errors = document["paths"]["/v1/forecast"]["post"]["responses"]
+    assert all("Interact-Status" in errors[code]["headers"] for code in ("400", "404", "413", "422", "503", "504"))
+    refused = client.post("/v1/forecast", json={"human_history": []})
+    assert refused.status_code == 422 and refused.headers["Interact-Status"] == "INVALID_ARGUMENT"
 
 
 def test_example_in_the_docs_is_served(client):

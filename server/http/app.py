@@ -124,7 +124,10 @@ def _without_framework_telemetry() -> dict:
 
 
 def _response(model, description: str) -> dict:
-    return {"description": description, "content": {"application/json": {"schema": {"$ref": f"#/components/schemas/{model.__name__}"}}}}
+    answer = {"description": description, "content": {"application/json": {"schema": {"$ref": f"#/components/schemas/{model.__name__}"}}}}
+    if model is ErrorBody:
+        answer["headers"] = errors.ERROR_HEADERS
+    return answer
 
 
 def _document_every_answer(document: dict) -> None:

@@ -8,16 +8,21 @@ from starlette.exceptions import HTTPException as StarletteHTTPException
 
 from server.errors import InvalidInput, ServiceError
 from server.http.schemas import ErrorBody
-from server.http.wire import error_response, json_response
+from server.http.wire import STATUS_HEADER, error_response, json_response
 
+# every error answer names its outcome as a gRPC status (wire.STATUS_HEADER)
+ERROR_HEADERS = {STATUS_HEADER: {"description": "the outcome as the gRPC status the gRPC API gives the same "
+                                              "request (INVALID_ARGUMENT, NOT_FOUND, RESOURCE_EXHAUSTED, ...)",
+                               "schema": {"type": "string"}}}
 ERROR_RESPONSES = {
-    400: {"model": ErrorBody, "description": "The body is not JSON (or not the binary KServe layout)"},
-    404: {"model": ErrorBody, "description": "Unknown model or version"},
-    413: {"model": ErrorBody, "description": "Body over the size limit"},
-    422: {"model": ErrorBody, "description": "A field is wrong: `field` gives its path, `reason` why"},
-    503: {"model": ErrorBody, "description": "Queue full or not ready; see Retry-After"},
-    504: {"model": ErrorBody, "description": "The request's deadline passed; nothing was computed"},
+    400: {"model": ErrorBody, "description": "The body is not JSON (or not the binary KServe layout)", "headers": ERROR_HEADERS},
+    404: {"model": ErrorBody, "description": "Unknown model or version", "headers": ERROR_HEADERS},
+    413: {"model": ErrorBody, "description": "Body over the size limit", "headers": ERROR_HEADERS},
+    422: {"model": ErrorBody, "description": "A field is wrong: `field` gives its path, `reason` why", "headers": ERROR_HEADERS},
+    503: {"model": ErrorBody, "description": "Queue full or not ready; see Retry-After", "headers": ERROR_HEADERS},
+    504: {"model": ErrorBody, "description": "The request's deadline passed; nothing was computed", "headers": ERROR_HEADERS},
 }
+
 
 async def _domain_error(request: Request, error: Exception):
     return error_response(error)
