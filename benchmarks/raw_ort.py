@@ -37,17 +37,19 @@ def latency(model: Path, k: int, repeats: int = 300, intra_threads: int = 1, gap
     feeds = _feeds(sess, k)
     for _ in range(warmup):
         sess.run(None, feeds)
-    samples = []
+    samples, cpu_s = [], 0.0
     for _ in range(repeats):
         if gap_s:
             time.sleep(gap_s)
-        started = time.perf_counter()
+        cpu_started, started = time.process_time(), time.perf_counter()
         sess.run(None, feeds)
         samples.append(time.perf_counter() - started)
+        cpu_s += time.process_time() - cpu_started
     ms = np.asarray(samples) * 1e3
     p50, p90, p99 = np.percentile(ms, [50, 90, 99])
     return {"k": k, "intra_threads": intra_threads, "gap_s": gap_s, "calls": repeats,
-            "p50_ms": float(p50), "p90_ms": float(p90), "p99_ms": float(p99)}
+            "p50_ms": float(p50), "p90_ms": float(p90), "p99_ms": float(p99),
+            "cpu_us_per_call": cpu_s / repeats * 1e6}
 
 
 def throughput(model: Path, k: int, callers: int, duration_s: float = 2.0, intra_threads: int = 1) -> dict:

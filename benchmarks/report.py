@@ -455,16 +455,18 @@ def client_targets(results: dict) -> list[dict]:
                         "measured": f"{over:+.3f} ms ({ours['p50_ms']:.3f} vs floor {floor['p50_ms']:.3f} + raw {raw8:.3f})",
                         "goal": "<= 0.5 ms", "met": over <= 0.5, "detail": ""})
     ours, peer = at("service", "http-v1", "httpx", 16), at("strong-peers", "http-v1", "httpx", 16)
+    floor16 = at("floor", "http-v1", "httpx", 16)
     if ours and peer and peer["throughput_rps"] > 0:
         ratio = ours["throughput_rps"] / peer["throughput_rps"]
         out.append({"target": "HTTP /v1/forecast, K=8, c=16, httpx: throughput / the strong peer's",
                     "measured": f"{ratio:.2f}x ({ours['throughput_rps']:.0f}/s vs {peer['throughput_rps']:.0f}/s)",
-                    "goal": ">= 1.5x", "met": ratio >= 1.5, "detail": ""})
+                    "goal": ">= 1.5x", "met": ratio >= 1.5,
+                    "detail": _throughput_bound(results, floor16, 1.5 * peer["throughput_rps"])})
         cpu, peer_cpu = ours.get("server_cpu_us_per_request"), peer.get("server_cpu_us_per_request")
         if cpu and peer_cpu:
             out.append({"target": "HTTP /v1/forecast, K=8, c=16, httpx: server CPU per request / the strong peer's",
                         "measured": f"{cpu / peer_cpu:.2f} ({cpu:.0f} vs {peer_cpu:.0f} us)", "goal": "<= 0.5",
-                        "met": cpu / peer_cpu <= 0.5, "detail": ""})
+                        "met": cpu / peer_cpu <= 0.5, "detail": _cpu_bound(results, floor16, 0.5 * peer_cpu)})
     ours, floor, peer = at("service", "grpc", "aio", 1), at("floor", "grpc", "aio", 1), at("strong-peers", "grpc", "aio", 1)
     if ours and floor:
         over = ours["p50_ms"] - floor["p50_ms"] - raw8
@@ -474,6 +476,34 @@ def client_targets(results: dict) -> list[dict]:
                                 f"peer {_ms(peer and peer['p50_ms'])})",
                     "goal": "<= 0.3 ms, below the peer", "met": over <= 0.3 and beaten, "detail": ""})
     return out
+
+
+def _raw_cpu_us(results: dict) -> float | None:
+    return results["raw"]["8"].get("cpu_us_per_call")
+
+
+def _cpu_bound(results: dict, floor: dict | None, goal_us: float) -> str:
+    """The least CPU per request any server can spend with this client: the floor's plus the model's."""
+    raw_cpu = _raw_cpu_us(results)
+    if not floor or not floor.get("server_cpu_us_per_request") or raw_cpu is None:
+        return ""
+    least = floor["server_cpu_us_per_request"] + raw_cpu
+    verdict = "out of reach for any server" if least > goal_us else "within reach"
+    return (f"{verdict}: the floor's CPU per request with this client ({floor['server_cpu_us_per_request']:.0f} us) "
+            f"+ the raw ORT call's ({raw_cpu:.0f} us) = {least:.0f} us, against the goal's {goal_us:.0f} us")
+
+
+def _throughput_bound(results: dict, floor: dict | None, goal_rps: float) -> str:
+    """The most requests per second any server can answer with this client on these cores: the
+    floor's machine time per request (client and server, the cores saturated) plus the model's CPU."""
+    raw_cpu = _raw_cpu_us(results)
+    cores = results["machine"]["cpus"]
+    if not floor or not floor.get("throughput_rps") or raw_cpu is None:
+        return ""
+    most = cores / (cores / floor["throughput_rps"] + raw_cpu * 1e-6)
+    verdict = "out of reach for any server" if most < goal_rps else "within reach"
+    return (f"{verdict}: the floor answers {floor['throughput_rps']:.0f}/s with this client on {cores} cores; adding "
+            f"only the raw ORT call's CPU ({raw_cpu:.0f} us) leaves at most {most:.0f}/s, against the goal's {goal_rps:.0f}/s")
 
 
 def clients_section(results: dict) -> list[str]:

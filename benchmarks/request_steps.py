@@ -1,6 +1,7 @@
 """What each step of one forecast costs, in process: the HTTP and gRPC paths taken apart, warm.
 
     python benchmarks/request_steps.py        # ~15 s; prints one JSON object (microseconds per step)
+    python benchmarks/request_steps.py --candidates 64
 
 The benchmark's K = 8 request goes through the functions the adapters and the core call, one step
 at a time, each timed as the best of five rounds (the machine's noise only adds):
@@ -20,6 +21,7 @@ is the service's latency minus the sum of these; ``make bench`` measures that en
 
 from __future__ import annotations
 
+import argparse
 import asyncio
 import json
 import sys
@@ -32,7 +34,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from benchmarks import payloads  # noqa: E402
 
 
-def measure(number: int = 300, repeat: int = 5) -> dict:
+def measure(candidates: int = 8, number: int = 300, repeat: int = 5) -> dict:
     from server.config import Settings
     from server.core import Forecaster
     from server.core.scoring import score
@@ -41,8 +43,8 @@ def measure(number: int = 300, repeat: int = 5) -> dict:
     from server.http.wire import dumps, parse_json
 
     service = Forecaster(Settings.from_env({"INTERACT_WARMUP_RUNS": "1"}))
-    body = payloads.forecast_body(8)
-    message = payloads.grpc_request(8)
+    body = payloads.forecast_body(candidates)
+    message = payloads.grpc_request(candidates)
 
     async def run() -> dict:
         await service.start()
@@ -77,7 +79,7 @@ def measure(number: int = 300, repeat: int = 5) -> dict:
             "feeds": best(lambda: request.feeds()),
             "model": await best_awaited(lambda: service.executor.run(model, feeds, deadline=None, alone=alone)),
             "score": best(lambda: score(request, future, execution.queue_s, execution.compute_s, received)),
-            "record": best(lambda: service.recorder.success(model, "http", 0.002, 0.0, 0.001, 8)),
+            "record": best(lambda: service.recorder.success(model, "http", 0.002, 0.0, 0.001, candidates)),
             "encode": best(lambda: dumps(codec.result_document(result))),
         }
         grpc = {
@@ -95,7 +97,11 @@ def measure(number: int = 300, repeat: int = 5) -> dict:
 
 
 def main() -> None:
-    print(json.dumps(measure()))
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--candidates", type=int, default=8, help="K, the candidates in the request")
+    parser.add_argument("--number", type=int, default=300, help="calls per round")
+    args = parser.parse_args()
+    print(json.dumps(measure(args.candidates, number=args.number)))
 
 
 if __name__ == "__main__":

@@ -300,3 +300,28 @@ def test_two_checkouts_are_compared_under_the_same_load(tmp_path):
             assert row["calls"] == 20 and 0 < row["p50_ms"] <= row["p99_ms"]
     assert all(len(figures["streams"][side]) == 1 and figures["streams"][side][0]["forecasts"] > 0
                for side in ("base", "head"))
+
+
+def _client_row(server, rps, cpu_us, client="httpx", concurrency=16):
+    return {"server": server, "target": "http-v1", "client": client, "k": 8, "concurrency": concurrency,
+            "p50_ms": 16 / rps * 1e3, "p90_ms": 20.0, "p99_ms": 30.0, "throughput_rps": rps,
+            "server_cpu_us_per_request": cpu_us}
+
+
+@pytest.mark.parametrize("floor_rps, floor_cpu_us, reachable", [(1300.0, 130.0, False), (20000.0, 20.0, True)])
+def test_targets_against_the_peer_say_whether_the_floor_forbids_them(floor_rps, floor_cpu_us, reachable):
+    """A throughput or CPU goal that even a server adding only the model to the floor cannot reach is
+    reported as such, from the floor and the raw call's CPU measured in the same run."""
+    results = {"raw": {"8": {"p50_ms": 0.6, "cpu_us_per_call": 600.0}}, "machine": {"cpus": 2},
+               "clients": [_client_row("service", 700.0, 1500.0), _client_row("strong-peers", 800.0, 1400.0),
+                           _client_row("floor", floor_rps, floor_cpu_us)]}
+    found = {t["target"]: t for t in report.client_targets(results)}
+    throughput = found["HTTP /v1/forecast, K=8, c=16, httpx: throughput / the strong peer's"]
+    cpu = found["HTTP /v1/forecast, K=8, c=16, httpx: server CPU per request / the strong peer's"]
+    assert not throughput["met"] and not cpu["met"]
+    # at most 2 / (2 / floor + 600 us) requests per second against the 1.5 x 800 = 1200/s asked for
+    most = 2 / (2 / floor_rps + 600e-6)
+    assert f"at most {most:.0f}/s, against the goal's 1200/s" in throughput["detail"]
+    assert f"= {floor_cpu_us + 600:.0f} us, against the goal's 700 us" in cpu["detail"]
+    verdict = "within reach" if reachable else "out of reach for any server"
+    assert throughput["detail"].startswith(verdict) and cpu["detail"].startswith(verdict)

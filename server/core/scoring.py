@@ -22,20 +22,18 @@ def clearance(
     Returns (metres [K], seconds [K]).
     """
     k, horizon, joints = human_future.shape[:3]
-    # Coordinate-major float32: each step is one pass over a contiguous [K*H, J] array, about twice as
-    # fast as broadcasting over a trailing axis of 3 (float32 is exact to ~1e-7 m at these distances).
-    human = np.ascontiguousarray(np.moveaxis(human_future.astype(np.float32, copy=False), -1, 0))
-    human = human.reshape(3, k * horizon, joints)  # [3, K*H, J]
+    # Coordinate-major float32 with the candidates' frames on the last axis: every step, the nearest
+    # joint included, is a pass over contiguous rows of K*H values rather than a reduction over a short
+    # trailing axis (float32 is exact to ~1e-7 m at these distances).
+    human = np.ascontiguousarray(human_future.astype(np.float32, copy=False).transpose(3, 2, 0, 1))
+    human = human.reshape(3, 1, joints, k * horizon)  # [3, 1, J, K*H]
     start = robot_last.astype(np.float32)  # [P, 3]
     step = candidates.astype(np.float32) - start  # [K, P, 3]
     fraction = np.arange(1, horizon + 1, dtype=np.float32) / horizon  # [H]
-    squared = None
-    for p in range(start.shape[0]):
-        robot = start[p][:, None, None] + step[:, p, :].T[:, :, None] * fraction  # [3, K, H]
-        gaps = human - robot.reshape(3, k * horizon, 1)
-        gaps *= gaps
-        nearest = gaps.sum(axis=0).min(axis=1)  # [K*H]: the closest joint to keypoint p
-        squared = nearest if squared is None else np.minimum(squared, nearest)
+    robot = start.T[:, :, None, None] + step.transpose(2, 1, 0)[:, :, :, None] * fraction  # [3, P, K, H]
+    gaps = human - robot.reshape(3, -1, 1, k * horizon)  # [3, P, J, K*H]
+    gaps *= gaps
+    squared = gaps.sum(axis=0).reshape(-1, k * horizon).min(axis=0)  # [K*H]: nearest joint-keypoint pair
     squared = squared.reshape(k, horizon)
     frame = squared.argmin(axis=1)
     return np.sqrt(squared[np.arange(k), frame].astype(np.float64)), (frame + 1) / float(rate_hz)

@@ -91,17 +91,38 @@ def pose_given(pose: pb.Pose) -> PoseGiven:
 
 
 def candidates_given(candidates, field: str = "candidates") -> CandidatesGiven:
-    ids, kinds, values = [], [], []
-    for i, candidate in enumerate(candidates):
-        kind = candidate.WhichOneof("action")
+    ids = [candidate.id for candidate in candidates]
+    kinds = [candidate.WhichOneof("action") for candidate in candidates]
+    if kinds and kinds.count("keypoints") == len(kinds):
+        same = _same_shape_values([candidate.keypoints for candidate in candidates])
+        if same is not None:
+            return CandidatesGiven(ids, kinds, list(same))
+    values = []
+    for i, (candidate, kind) in enumerate(zip(candidates, kinds)):
         if kind == "ee_pose":
-            value = pose_given(candidate.ee_pose)
+            values.append(pose_given(candidate.ee_pose))
         else:
-            value = None if kind is None else tensor_to_array(getattr(candidate, kind), f"{field}[{i}].{kind}")
-        ids.append(candidate.id)
-        kinds.append(kind)
-        values.append(value)
+            values.append(None if kind is None else tensor_to_array(getattr(candidate, kind), f"{field}[{i}].{kind}"))
     return CandidatesGiven(ids, kinds, values)
+
+
+def _same_shape_values(tensors) -> np.ndarray | None:
+    """[N, *shape] float32 from N small tensors whose serialisations are all the first one's head
+    (its shape, then its data's tag and length) plus packed floats: one join and one array view for
+    the usual candidate set, instead of a conversion per tensor. None when any tensor differs (another
+    shape, a data count that does not fit it, unknown fields): those are read one by one."""
+    shape = tuple(tensors[0].shape)
+    if not shape:
+        return None
+    head = _tensor_head(shape)
+    width = len(head) + 4 * math.prod(shape)
+    joined = b"".join([tensor.SerializeToString() for tensor in tensors])
+    if len(joined) != width * len(tensors):
+        return None
+    rows = np.frombuffer(joined, np.uint8).reshape(len(tensors), width)
+    if not (rows[:, : len(head)] == np.frombuffer(head, np.uint8)).all():
+        return None
+    return rows[:, len(head) :].copy().view("<f4").reshape(len(tensors), *shape)
 
 
 def version_of(version: int, field: str = "version") -> int | None:
