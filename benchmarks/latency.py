@@ -42,7 +42,7 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from benchmarks import codecs, loadgen, model_latency, payloads, quantized, raw_ort, report, servers  # noqa: E402
+from benchmarks import codecs, loadgen, model_latency, paired_clients, payloads, quantized, raw_ort, report, servers  # noqa: E402
 
 REPO = Path(__file__).resolve().parents[1]
 MODEL = REPO / "model_store" / "interact" / "1" / "model.onnx"
@@ -259,6 +259,10 @@ def run(args: argparse.Namespace) -> dict:
     if not args.skip_peer:
         log("strong peers, with the clients people use")
         results["clients"] = clients_section(bench, args.peer_duration)
+        log("what httpx costs each server, call by call")
+        with servers.start_service() as service, servers.start_strong_peers() as peer, servers.start_floor() as floor:
+            results["client_penalty"] = paired_clients.measure(
+                {"service": service.http, "strong-peers": peer.http, "floor": floor.http})
 
     results["load_average_end"] = load_average()
     results["finished"] = time.strftime("%Y-%m-%d %H:%M:%S")

@@ -453,7 +453,8 @@ def client_targets(results: dict) -> list[dict]:
             over = ours["p50_ms"] - floor["p50_ms"] - raw8
             out.append({"target": f"HTTP /v1/forecast, K=8, c=1, {CLIENT_NAMES[client]}: p50 over the floor + raw ORT",
                         "measured": f"{over:+.3f} ms ({ours['p50_ms']:.3f} vs floor {floor['p50_ms']:.3f} + raw {raw8:.3f})",
-                        "goal": "<= 0.5 ms", "met": over <= 0.5, "detail": ""})
+                        "goal": "<= 0.5 ms", "met": over <= 0.5,
+                        "detail": _penalty_detail(results) if client == "httpx" else ""})
     ours, peer = at("service", "http-v1", "httpx", 16), at("strong-peers", "http-v1", "httpx", 16)
     floor16 = at("floor", "http-v1", "httpx", 16)
     if ours and peer and peer["throughput_rps"] > 0:
@@ -476,6 +477,14 @@ def client_targets(results: dict) -> list[dict]:
                                 f"peer {_ms(peer and peer['p50_ms'])})",
                     "goal": "<= 0.3 ms, below the peer", "met": over <= 0.3 and beaten, "detail": ""})
     return out
+
+
+def _penalty_detail(results: dict) -> str:
+    penalty = results.get("client_penalty") or {}
+    if "service" not in penalty or "floor" not in penalty:
+        return ""
+    return ("httpx over the raw loop, call by call: "
+            + ", ".join(f"{SERVERS.get(name, name)} {row['penalty_ms']:+.3f} ms" for name, row in penalty.items()))
 
 
 def _raw_cpu_us(results: dict) -> float | None:
@@ -538,6 +547,22 @@ def clients_section(results: dict) -> list[str]:
                 f"{_rps(many and many['throughput_rps'])} | {_ms(many and many.get('p99_ms'))} | "
                 f"{_rps(many and many.get('server_cpu_us_per_request'))} |"
             )
+    return lines + penalty_lines(results)
+
+
+def penalty_lines(results: dict) -> list[str]:
+    """``benchmarks/paired_clients.py``: what httpx costs over the raw loop on each server, call by call."""
+    penalty = results.get("client_penalty")
+    if not penalty:
+        return []
+    lines = ["", "What httpx costs each server over the raw-socket loop, measured call by call (every call to the "
+             "next server and client in turn, so all see the same moments; `benchmarks/paired_clients.py`, "
+             f"{next(iter(penalty.values()))['calls']} calls each). A penalty far above the floor's would be a "
+             "stall only ordinary clients trigger; the same penalty everywhere is httpx's own work.", "",
+             "| server | raw loop p50 | httpx p50 | httpx penalty |", "|---|---|---|---|"]
+    for server, row in penalty.items():
+        lines.append(f"| {SERVERS.get(server, server)} | {_ms(row['raw_p50_ms'])} | {_ms(row['httpx_p50_ms'])} | "
+                     f"{row['penalty_ms']:+.3f} |")
     return lines
 
 

@@ -314,8 +314,15 @@ def test_targets_against_the_peer_say_whether_the_floor_forbids_them(floor_rps, 
     reported as such, from the floor and the raw call's CPU measured in the same run."""
     results = {"raw": {"8": {"p50_ms": 0.6, "cpu_us_per_call": 600.0}}, "machine": {"cpus": 2},
                "clients": [_client_row("service", 700.0, 1500.0), _client_row("strong-peers", 800.0, 1400.0),
-                           _client_row("floor", floor_rps, floor_cpu_us)]}
+                           _client_row("floor", floor_rps, floor_cpu_us),
+                           _client_row("service", 500.0, 1500.0, concurrency=1),
+                           _client_row("floor", 900.0, 100.0, concurrency=1)]}
+    results["client_penalty"] = {name: {"raw_p50_ms": 1.0, "httpx_p50_ms": 1.0 + extra, "penalty_ms": extra, "calls": 9}
+                                 for name, extra in (("service", 0.5), ("floor", 0.6))}
     found = {t["target"]: t for t in report.client_targets(results)}
+    httpx1 = found["HTTP /v1/forecast, K=8, c=1, httpx: p50 over the floor + raw ORT"]
+    assert httpx1["detail"] == "httpx over the raw loop, call by call: this service +0.500 ms, transport floor +0.600 ms"
+    assert "| transport floor | 1.000 | 1.600 | +0.600 |" in report.penalty_lines(results)
     throughput = found["HTTP /v1/forecast, K=8, c=16, httpx: throughput / the strong peer's"]
     cpu = found["HTTP /v1/forecast, K=8, c=16, httpx: server CPU per request / the strong peer's"]
     assert not throughput["met"] and not cpu["met"]
