@@ -2,13 +2,16 @@
 
 Decoding checks the document's structure (objects, their keys, which kind of robot input each part
 gives) and hands the values on unchecked; ``server.core.checks`` checks the values, with the same
-field paths for every protocol. Encoding keeps arrays as numpy (``wire.dumps`` writes them).
+field paths for every protocol. Encoding keeps arrays as numpy (``wire.dumps`` writes them); the compact answer carries the forecasts
+as raw float32 bytes after a JSON header instead.
 """
 
 from __future__ import annotations
 
 import time
 from typing import Any, Mapping
+
+from fastapi.responses import Response
 
 from server import validation as v
 from server.core.types import (
@@ -23,6 +26,8 @@ from server.core.types import (
     Timing,
 )
 from server.errors import InvalidInput
+from server.http.tensors import HEADER_LENGTH
+from server.http.wire import OCTET_STREAM, dumps
 
 REQUEST_FIELDS = (
     "model", "version", "human_history", "robot_history", "robot_base_pose", "candidates", "deadline_ms", "robot",
@@ -132,6 +137,26 @@ def result_document(result: ForecastResult) -> dict[str, Any]:
         "ranking": result.ranking,
         "timing_ms": timing_document(result.timing),
     }
+
+
+def compact_document(result: ForecastResult) -> dict[str, Any]:
+    """The compact answer's JSON header: the usual document with every forecast's ``human_future``
+    moved to the bytes after it, and their layout under a top-level ``human_future``."""
+    document = result_document(result)
+    for forecast in document["forecasts"]:
+        del forecast["human_future"]
+    document["human_future"] = {"shape": list(result.human_future.shape), "datatype": "FP32"}
+    return document
+
+
+def compact_response(result: ForecastResult) -> Response:
+    """The answer for ``Accept: application/octet-stream``: the JSON header (its length in
+    ``Inference-Header-Content-Length``, as in the KServe binary extension), then the forecasts
+    [K, H, J, 3] as little-endian float32, in one copy: writing ~26,000 floats as JSON text at K = 64
+    costs more than the model."""
+    header = dumps(compact_document(result))
+    futures = result.human_future.astype("<f4", copy=False).tobytes()
+    return Response(header + futures, media_type=OCTET_STREAM, headers={HEADER_LENGTH: str(len(header))})
 
 
 def _nullable(values, count: int) -> list:

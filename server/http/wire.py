@@ -25,6 +25,7 @@ from server.errors import MalformedBody, PayloadTooLarge, ServiceError, Unsuppor
 log = logging.getLogger("server.http")
 
 JSON = "application/json"
+OCTET_STREAM = "application/octet-stream"
 _DUMPS_OPTIONS = orjson.OPT_SERIALIZE_NUMPY
 
 # The deepest nesting of arrays and objects a body may have. The deepest valid request is a KServe
@@ -174,6 +175,30 @@ def _holds_lone_surrogate(document: Any) -> bool:
 
 
 # --- writing -------------------------------------------------------------------------------------------
+
+
+def accepts_octet_stream(accept: str | None) -> bool:
+    """Whether an Accept header names ``application/octet-stream`` with q > 0: the opt-in to an
+    answer's arrays as raw bytes. Wildcards do not count, so clients that send ``*/*`` keep JSON."""
+    if accept is None or OCTET_STREAM not in accept.lower():
+        return False
+    for item in accept.lower().split(","):
+        media_type, _, parameters = item.partition(";")
+        if media_type.strip() == OCTET_STREAM:
+            return _quality(parameters) > 0
+    return False
+
+
+def _quality(parameters: str) -> float:
+    """The ``q`` of a media range's parameters (1 without one; 0, refusing it, when it is no number)."""
+    for parameter in parameters.split(";"):
+        name, _, value = parameter.partition("=")
+        if name.strip() == "q":
+            try:
+                return float(value)
+            except ValueError:
+                return 0.0
+    return 1.0
 
 
 def dumps(document: Any) -> bytes:

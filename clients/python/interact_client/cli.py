@@ -7,7 +7,8 @@
     interact-client plot request.json -o scene.png   or an episode: plot EPISODE_DIR --gif replay.gif
 
 Connection options go before or after the command: `--url` (HTTP, default $INTERACT_URL or
-http://127.0.0.1:8000), `--grpc TARGET` (use gRPC instead), `--token` ($INTERACT_TOKEN).
+http://127.0.0.1:8000), `--grpc TARGET` (use gRPC instead), `--token` ($INTERACT_TOKEN), `--compact`
+(HTTP: forecasts as raw float32 bytes instead of JSON text).
 """
 
 from __future__ import annotations
@@ -31,6 +32,7 @@ CONNECTION = {
     "token": lambda: os.environ.get("INTERACT_TOKEN") or None,
     "timeout": lambda: 10.0,
     "retries": lambda: 5,
+    "compact": lambda: False,
 }
 
 
@@ -42,6 +44,8 @@ def _connection_options(parser: argparse.ArgumentParser, suppress: bool) -> None
     group.add_argument("--token", default=default, help="bearer token (default $INTERACT_TOKEN)")
     group.add_argument("--timeout", type=float, default=default, help="seconds per call (default 10)")
     group.add_argument("--retries", type=int, default=default, help="attempts on overload (default 5)")
+    group.add_argument("--compact", action="store_true", default=default,
+                       help="HTTP: ask for the forecasts as raw float32 bytes after a JSON header (cheaper at large K)")
 
 
 def _option(args, name):
@@ -55,7 +59,8 @@ def make_client(args) -> ForecastClient:
     target = _option(args, "grpc")
     if target:
         return ForecastClient.grpc(target, token=token, timeout_s=timeout, retry=retry)
-    return ForecastClient.http(_option(args, "url"), token=token, timeout_s=timeout, retry=retry)
+    return ForecastClient.http(_option(args, "url"), token=token, timeout_s=timeout, retry=retry,
+                               compact=_option(args, "compact"))
 
 
 # --- request files ------------------------------------------------------------------------------

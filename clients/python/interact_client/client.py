@@ -37,8 +37,12 @@ class ForecastClient:
 
     @classmethod
     def http(cls, url: str = DEFAULT_HTTP_URL, *, token: str | None = None, timeout_s: float = 10.0,
-             retry: RetryPolicy | None = None, deadline_s: float | None = None) -> "ForecastClient":
-        return cls(HttpTransport(url, token=token, timeout_s=timeout_s), retry=retry, deadline_s=deadline_s)
+             retry: RetryPolicy | None = None, deadline_s: float | None = None,
+             compact: bool = False) -> "ForecastClient":
+        """``compact``: ask for forecasts as raw float32 bytes instead of JSON text (the same result,
+        float32 arrays; cheaper for both sides at large K)."""
+        transport = HttpTransport(url, token=token, timeout_s=timeout_s, compact=compact)
+        return cls(transport, retry=retry, deadline_s=deadline_s)
 
     @classmethod
     def grpc(cls, target: str = DEFAULT_GRPC_TARGET, *, token: str | None = None, timeout_s: float = 10.0,
@@ -118,8 +122,10 @@ class AsyncForecastClient:
 
     @classmethod
     def http(cls, url: str = DEFAULT_HTTP_URL, *, token: str | None = None, timeout_s: float = 10.0,
-             retry: RetryPolicy | None = None, deadline_s: float | None = None) -> "AsyncForecastClient":
-        return cls(AsyncHttpTransport(url, token=token, timeout_s=timeout_s), retry=retry, deadline_s=deadline_s)
+             retry: RetryPolicy | None = None, deadline_s: float | None = None,
+             compact: bool = False) -> "AsyncForecastClient":
+        transport = AsyncHttpTransport(url, token=token, timeout_s=timeout_s, compact=compact)
+        return cls(transport, retry=retry, deadline_s=deadline_s)
 
     @classmethod
     def grpc(cls, target: str = DEFAULT_GRPC_TARGET, *, token: str | None = None, timeout_s: float = 10.0,

@@ -18,6 +18,9 @@ from .types import ForecastRequest, ForecastResult, Health, ModelInfo
 
 # The server refuses deadlines longer than this; a longer client budget is simply not sent.
 MAX_SERVER_DEADLINE_MS = 60_000.0
+# The compact forecast answer: asked for by this media type, its JSON header's length in this header.
+OCTET_STREAM = "application/octet-stream"
+HEADER_LENGTH = "Inference-Header-Content-Length"
 
 
 def parse_retry_after(value: str | None) -> float | None:
@@ -77,12 +80,16 @@ def error_from_exception(error: httpx.HTTPError) -> ForecastError:
 
 
 class _Base:
-    def __init__(self, url: str, token: str | None, timeout_s: float):
+    """``compact``: forecasts come back as raw float32 bytes after a JSON header, which at K = 64
+    spares the server writing, and the client parsing, ~26,000 floats as text."""
+
+    def __init__(self, url: str, token: str | None, timeout_s: float, compact: bool = False):
         self.url = url.rstrip("/")
         self.timeout_s = timeout_s
         self.headers = {"Accept": "application/json"}
         if token:
             self.headers["Authorization"] = f"Bearer {token}"
+        self.forecast_headers = {**self.headers, "Accept": OCTET_STREAM} if compact else self.headers
 
     def _timeout(self, deadline: Deadline) -> float:
         remaining = deadline.remaining()
@@ -98,12 +105,22 @@ class _Base:
             body["deadline_ms"] = round(max(1.0, remaining * 1000.0), 3)
         return body
 
+    @staticmethod
+    def _result(response: httpx.Response) -> ForecastResult:
+        """The answer as sent: compact where the server says so, else JSON (a server without the
+        compact answer ignores the Accept header)."""
+        header_length = response.headers.get(HEADER_LENGTH)
+        if header_length is None:
+            return wire_json.forecast_result(response.json())
+        return wire_json.compact_forecast_result(response.content, int(header_length))
+
 
 class HttpTransport(_Base):
     """Synchronous calls over one pooled httpx client (keep-alive saves the TCP handshake)."""
 
-    def __init__(self, url: str, token: str | None = None, timeout_s: float = 10.0, client: httpx.Client | None = None):
-        super().__init__(url, token, timeout_s)
+    def __init__(self, url: str, token: str | None = None, timeout_s: float = 10.0, client: httpx.Client | None = None,
+                 compact: bool = False):
+        super().__init__(url, token, timeout_s, compact)
         self._client = client or httpx.Client(base_url=self.url)
 
     def _send(self, method: str, path: str, deadline: Deadline, **kwargs) -> httpx.Response:
@@ -117,9 +134,9 @@ class HttpTransport(_Base):
 
     def forecast(self, request: ForecastRequest, deadline: Deadline) -> ForecastResult:
         response = self._send(
-            "POST", "/v1/forecast", deadline, json=self._body(request, deadline), headers=self.headers,
+            "POST", "/v1/forecast", deadline, json=self._body(request, deadline), headers=self.forecast_headers,
         )
-        return wire_json.forecast_result(response.json())
+        return self._result(response)
 
     def health(self, deadline: Deadline) -> Health:
         live, detail = self._probe("/v2/health/live", deadline)
@@ -146,8 +163,8 @@ class AsyncHttpTransport(_Base):
     """The same calls on an httpx.AsyncClient, for planners that run an event loop."""
 
     def __init__(self, url: str, token: str | None = None, timeout_s: float = 10.0,
-                 client: httpx.AsyncClient | None = None):
-        super().__init__(url, token, timeout_s)
+                 client: httpx.AsyncClient | None = None, compact: bool = False):
+        super().__init__(url, token, timeout_s, compact)
         self._client = client or httpx.AsyncClient(base_url=self.url)
 
     async def _send(self, method: str, path: str, deadline: Deadline, **kwargs) -> httpx.Response:
@@ -161,9 +178,9 @@ class AsyncHttpTransport(_Base):
 
     async def forecast(self, request: ForecastRequest, deadline: Deadline) -> ForecastResult:
         response = await self._send(
-            "POST", "/v1/forecast", deadline, json=self._body(request, deadline), headers=self.headers,
+            "POST", "/v1/forecast", deadline, json=self._body(request, deadline), headers=self.forecast_headers,
         )
-        return wire_json.forecast_result(response.json())
+        return self._result(response)
 
     async def health(self, deadline: Deadline) -> Health:
         live, detail = await self._probe("/v2/health/live", deadline)

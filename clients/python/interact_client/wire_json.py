@@ -1,6 +1,9 @@
-"""The HTTP API's JSON bodies, to and from the client's dataclasses."""
+"""The HTTP API's JSON bodies, to and from the client's dataclasses, and the compact forecast answer
+(a JSON header, then the forecasts as raw float32 bytes)."""
 
 from __future__ import annotations
+
+import json
 
 import numpy as np
 
@@ -43,8 +46,12 @@ def _number(value) -> float | None:
     return None if value is None else float(value)
 
 
-def forecast_result(body: dict, round_trip_ms: float = 0.0, attempts: int = 1) -> ForecastResult:
+def forecast_result(body: dict, round_trip_ms: float = 0.0, attempts: int = 1,
+                    futures: np.ndarray | None = None) -> ForecastResult:
+    """The typed answer of a JSON body, or of a compact answer's header with its ``futures`` [K, H, J, 3]."""
     timing = body.get("timing_ms") or {}
+    if futures is None:
+        futures = [np.asarray(f["human_future"], dtype=np.float64) for f in body["forecasts"]]
     return ForecastResult(
         model=body["model"],
         version=int(body["version"]),
@@ -53,7 +60,7 @@ def forecast_result(body: dict, round_trip_ms: float = 0.0, attempts: int = 1) -
         forecasts=tuple(
             CandidateForecast(
                 id=str(f["id"]),
-                human_future=np.asarray(f["human_future"], dtype=np.float64),
+                human_future=future,
                 min_clearance_m=float(f["min_clearance_m"]),
                 min_clearance_time_s=float(f["min_clearance_time_s"]),
                 arm_min_clearance_m=_number(f.get("arm_min_clearance_m")),
@@ -61,7 +68,7 @@ def forecast_result(body: dict, round_trip_ms: float = 0.0, attempts: int = 1) -
                 arm_closest_link=f.get("arm_closest_link"),
                 unsafe=f.get("unsafe"),
             )
-            for f in body["forecasts"]
+            for f, future in zip(body["forecasts"], futures)
         ),
         ranking=tuple(map(str, body.get("ranking", ()))),
         timing=Timing(
@@ -73,6 +80,20 @@ def forecast_result(body: dict, round_trip_ms: float = 0.0, attempts: int = 1) -
         attempts=attempts,
         robot=body.get("robot"),
     )
+
+
+def compact_forecast_result(body: bytes, header_length: int) -> ForecastResult:
+    """The typed answer of ``Accept: application/octet-stream``: the JSON header's fields, and the
+    bytes after it as float32 forecasts in the shape the header gives (no per-value parsing)."""
+    if not 0 < header_length <= len(body):
+        raise ValueError(f"the answer's header length {header_length} does not fit its {len(body)} bytes")
+    header = json.loads(body[:header_length])
+    layout = header["human_future"]
+    if layout.get("datatype") != "FP32":
+        raise ValueError(f"the forecasts are {layout.get('datatype')!r}, not FP32")
+    shape = tuple(int(n) for n in layout["shape"])
+    futures = np.frombuffer(body, dtype="<f4", offset=header_length).astype(np.float32).reshape(shape)
+    return forecast_result(header, futures=futures)
 
 
 def model_info(m: dict) -> ModelInfo:
