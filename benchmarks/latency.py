@@ -13,7 +13,8 @@ One command, one machine, every figure side by side:
    server, so the chosen defaults are measured choices; the int8 graph and the codecs in process.
 4. Service level, K = 8 (and first one request's steps in process, ``request_steps.py``): HTTP ``/v1/forecast``, KServe JSON and binary, gRPC ``Forecast``, at
    several concurrencies, from a load generator in its own process (``loadgen.py``); K swept at
-   concurrency 1; the HTTP figures cross-checked with ``wrk``.
+   concurrency 1, over HTTP also with the compact answer (``Accept: application/octet-stream``);
+   the HTTP figures cross-checked with ``wrk``.
 5. Streams: N ``StreamForecast`` streams at 120 Hz in, 15 Hz out (``stream_load.py``); the same
    unary and stream loads against the transport floor (``floor_service.py``), and against one
    server process per core beside one process (``INTERACT_PROCESSES``; the one-process figures are
@@ -225,6 +226,7 @@ def run(args: argparse.Namespace) -> dict:
         service = [bench.load(server, target, 8, c) for target in TARGETS for c in args.concurrency]
         for target in ("http-v1", "grpc"):
             service += [bench.load(server, target, k, 1) for k in args.ks if k != 8]
+        service += [bench.load(server, "http-v1-binary", k, 1) for k in args.ks]
         results["service"] = service
         results["wrk"] = [r for r in (wrk(server, 8, c, args.duration) for c in (1, 16)) if r]
         log("streams")

@@ -39,7 +39,9 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from benchmarks import payloads  # noqa: E402
 
-TARGETS = ("http-v1", "http-kserve-json", "http-kserve-binary", "grpc")
+TARGETS = ("http-v1", "http-v1-binary", "http-kserve-json", "http-kserve-binary", "grpc")
+# http-v1-binary: the same /v1/forecast request, asking for the compact answer (forecasts as raw float32)
+COMPACT_ANSWER = {"Accept": "application/octet-stream"}
 CLIENTS = ("raw", "httpx", "stub", "aio")  # raw: the prebuilt-bytes HTTP loop; stub/aio: gRPC
 # every (target, client) pair the benchmark compares servers with
 CLIENT_RUNS = (("http-v1", "raw"), ("http-v1", "httpx"), ("grpc", "stub"), ("grpc", "aio"))
@@ -250,8 +252,9 @@ async def _run_grpc_async(address: str, request, concurrency: int, window: Windo
 
 
 def http_request_for(target: str, k: int, model: str = "interact") -> bytes:
-    if target == "http-v1":
-        return payloads.http_request("POST", "/v1/forecast", payloads.forecast_body(k))
+    if target in ("http-v1", "http-v1-binary"):
+        headers = COMPACT_ANSWER if target == "http-v1-binary" else None
+        return payloads.http_request("POST", "/v1/forecast", payloads.forecast_body(k), headers)
     if target == "http-kserve-json":
         return payloads.http_request("POST", f"/v2/models/{model}/infer", payloads.kserve_json_body(k))
     if target == "http-kserve-binary":

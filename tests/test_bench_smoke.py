@@ -129,6 +129,7 @@ def test_report_writes_tables_targets_and_plot(tmp_path):
 
     service = [run(t, 8, c, 1.0 + 0.5 * c, 900 + c) for t in loadgen.TARGETS for c in (1, 16)]
     service += [run(t, k, 1, 1.0 + k / 100, 800) for t in ("http-v1", "grpc") for k in (1, 64)]
+    service += [run("http-v1-binary", k, 1, 1.0 + k / 200, 900) for k in (1, 64)]
     latency = {"p50_ms": 0.3, "p90_ms": 0.4, "p99_ms": 0.5}
     results = {
         "command": "python benchmarks/latency.py", "wall_s": 1.0, "started": "now",
@@ -173,6 +174,9 @@ def test_report_writes_tables_targets_and_plot(tmp_path):
     text = out.read_text()
     assert "## Targets" in text and "## Streams" in text and "## What we tried" in text
     assert "| HTTP /v1/forecast | 1 | 0.200 |" in text and "| 0.500 |" in text  # floor row: 1.5 - 0.2 - 0.3 ms over it
+    assert "| HTTP /v1/forecast: K=64 / K=1 end to end (p50, c=1) | JSON 1.62 (1.640 / 1.010 ms); binary answer " \
+           "1.31 (1.320 / 1.005 ms) | < 2 (with the binary opt-in) | yes |" in text
+    assert "| 64 | 0.300 | 1.640 | 5.47x | 1.62x | 1.320 | 4.40x | 1.31x | 1.640 | 5.47x | 1.62x | - | - |" in text
     assert "| 1450 (1400-1500) |" in text  # a sweep cell: the mean over the rounds and their range
     assert out.with_suffix(".png").stat().st_size > 10_000
     saved = json.loads(out.with_suffix(".json").read_text())
