@@ -61,6 +61,19 @@ def test_forecast_from_json(server, capsys, request_json):
     assert np.asarray(answer["forecasts"][0]["human_future"]).shape == (15, 9, 3)
 
 
+def test_forecast_with_the_compact_answer(server, capsys, request_json):
+    answers = []
+    for flags in ((), ("--compact",)):
+        code, out = run(capsys, "--url", server.url, *flags, "forecast", request_json, "--json")
+        assert code == 0
+        answers.append(json.loads(out))
+    plain, compact = answers
+    assert [f["id"] for f in compact["forecasts"]] == [f["id"] for f in plain["forecasts"]] == ["goal", "hold", "home"]
+    assert compact["ranking"] == plain["ranking"]
+    np.testing.assert_allclose([f["human_future"] for f in compact["forecasts"]],
+                               [f["human_future"] for f in plain["forecasts"]], atol=2e-5)
+
+
 def test_forecast_from_npz(server, capsys, tmp_path, comad_window):
     w = comad_window
     request = tmp_path / "request.npz"
