@@ -6,15 +6,19 @@ from __future__ import annotations
 
 import asyncio
 import json
+import sys
+from pathlib import Path
 
 import httpx
 import numpy as np
 import pytest
 
-from benchmarks.payloads import forecast_document
-from interact_client import AsyncForecastClient, ForecastClient, InvalidRequest, KeypointCandidate, NotFound
-from server.http.tensors import HEADER_LENGTH
-from server.http.wire import accepts_octet_stream
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "clients" / "python"))
+
+from benchmarks.payloads import forecast_document  # noqa: E402
+from interact_client import AsyncForecastClient, ForecastClient, InvalidRequest, KeypointCandidate, NotFound  # noqa: E402
+from server.http.tensors import HEADER_LENGTH  # noqa: E402
+from server.http.wire import accepts_octet_stream  # noqa: E402
 
 OCTET_STREAM = "application/octet-stream"
 FORECAST_SHAPE = (15, 9, 3)

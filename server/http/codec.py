@@ -2,8 +2,8 @@
 
 Decoding checks the document's structure (objects, their keys, which kind of robot input each part
 gives) and hands the values on unchecked; ``server.core.checks`` checks the values, with the same
-field paths for every protocol. Encoding keeps arrays as numpy (``wire.dumps`` writes them); the compact answer carries the forecasts
-as raw float32 bytes after a JSON header instead.
+field paths for every protocol. Encoding keeps arrays as numpy (``wire.dumps`` writes them); the
+compact answer carries the forecasts as raw float32 bytes after a JSON header instead.
 """
 
 from __future__ import annotations
