@@ -139,6 +139,18 @@ def clients_section(bench: Bench, duration_s: float) -> list[dict]:
     return rows
 
 
+def raw_with_client_gaps(rows: list[dict], repeats: int) -> dict:
+    """The raw ORT call, K = 8, with a pause before each call as long as the floor's c=1 round trip
+    with each client: what a server answering one such client at a time gets from the model, whose
+    caches and core go cold while it waits (the back-to-back call is the best case)."""
+    out = {}
+    for row in rows:
+        if row.get("server") == "floor" and row["concurrency"] == 1:
+            gap_s = row["p50_ms"] / 1000.0
+            out[f"{row['target']}/{row['client']}"] = raw_ort.latency(MODEL, 8, repeats, gap_s=gap_s)
+    return out
+
+
 def wrk(server: servers.Server, k: int, concurrency: int, duration_s: float) -> dict | None:
     """The HTTP figure again, measured by wrk (POSTing the same body from a Lua script)."""
     if shutil.which("wrk") is None:
@@ -261,6 +273,8 @@ def run(args: argparse.Namespace) -> dict:
     if not args.skip_peer:
         log("strong peers, with the clients people use")
         results["clients"] = clients_section(bench, args.peer_duration)
+        log("the raw call with the idle gaps a c=1 client leaves")
+        results["raw_gapped"] = raw_with_client_gaps(results["clients"], args.raw_repeats)
         log("what httpx costs each server, call by call")
         with servers.start_service() as service, servers.start_strong_peers() as peer, servers.start_floor() as floor:
             results["client_penalty"] = paired_clients.measure(

@@ -475,7 +475,8 @@ def client_targets(results: dict) -> list[dict]:
             out.append({"target": f"HTTP /v1/forecast, K=8, c=1, {CLIENT_NAMES[client]}: p50 over the floor + raw ORT",
                         "measured": f"{over:+.3f} ms ({ours['p50_ms']:.3f} vs floor {floor['p50_ms']:.3f} + raw {raw8:.3f})",
                         "goal": "<= 0.5 ms", "met": over <= 0.5,
-                        "detail": _penalty_detail(results) if client == "httpx" else ""})
+                        "detail": "; ".join(filter(None, [_gapped_detail(results, ours, floor, "http-v1", client),
+                                                          _penalty_detail(results) if client == "httpx" else ""]))})
     ours, peer = at("service", "http-v1", "httpx", 16), at("strong-peers", "http-v1", "httpx", 16)
     floor16 = at("floor", "http-v1", "httpx", 16)
     if ours and peer and peer["throughput_rps"] > 0:
@@ -496,8 +497,19 @@ def client_targets(results: dict) -> list[dict]:
         out.append({"target": "gRPC Forecast, K=8, c=1, grpc.aio: p50 over the floor + raw ORT, and below the plain peer",
                     "measured": f"{over:+.3f} ms ({ours['p50_ms']:.3f} vs floor {floor['p50_ms']:.3f} + raw {raw8:.3f}; "
                                 f"peer {_ms(peer and peer['p50_ms'])})",
-                    "goal": "<= 0.3 ms, below the peer", "met": over <= 0.3 and beaten, "detail": ""})
+                    "goal": "<= 0.3 ms, below the peer", "met": over <= 0.3 and beaten,
+                    "detail": _gapped_detail(results, ours, floor, "grpc", "aio")})
     return out
+
+
+def _gapped_detail(results: dict, ours: dict, floor: dict, target: str, client: str) -> str:
+    """The same comparison against the raw call made with the idle gaps this client leaves."""
+    gapped = (results.get("raw_gapped") or {}).get(f"{target}/{client}")
+    if not gapped:
+        return ""
+    over = ours["p50_ms"] - floor["p50_ms"] - gapped["p50_ms"]
+    return (f"the raw call after a {gapped['gap_s'] * 1e3:.3f} ms pause (the floor's round trip with this client) takes "
+            f"{gapped['p50_ms']:.3f} ms: {over:+.3f} ms over the floor + that")
 
 
 def _penalty_detail(results: dict) -> str:

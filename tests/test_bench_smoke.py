@@ -326,6 +326,11 @@ def test_targets_against_the_peer_say_whether_the_floor_forbids_them(floor_rps, 
     found = {t["target"]: t for t in report.client_targets(results)}
     httpx1 = found["HTTP /v1/forecast, K=8, c=1, httpx: p50 over the floor + raw ORT"]
     assert httpx1["detail"] == "httpx over the raw loop, call by call: this service +0.500 ms, transport floor +0.600 ms"
+    # with the raw call also measured after pauses as long as the floor's round trip (32 - 17.778 - 1.0 ms)
+    results["raw_gapped"] = {"http-v1/httpx": {"gap_s": 0.0012, "p50_ms": 1.0}}
+    httpx1 = {t["target"]: t for t in report.client_targets(results)}[httpx1["target"]]
+    assert httpx1["detail"].startswith("the raw call after a 1.200 ms pause (the floor's round trip with this client) "
+                                       "takes 1.000 ms: +13.222 ms over the floor + that; httpx over the raw loop")
     assert "| transport floor | 1.000 | 1.600 | +0.600 |" in report.penalty_lines(results)
     throughput = found["HTTP /v1/forecast, K=8, c=16, httpx: throughput / the strong peer's"]
     cpu = found["HTTP /v1/forecast, K=8, c=16, httpx: server CPU per request / the strong peer's"]
