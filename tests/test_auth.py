@@ -115,6 +115,9 @@ def test_grpc_refuses_without_a_valid_token(channel, metadata):
     with pytest.raises(grpc.RpcError) as error:
         stub.ListModels(pb.ListModelsRequest(), metadata=metadata, timeout=10)
     assert error.value.code() == grpc.StatusCode.UNAUTHENTICATED
+    with pytest.raises(grpc.RpcError) as error:
+        stub.ListRobots(pb.ListRobotsRequest(), metadata=metadata, timeout=10)
+    assert error.value.code() == grpc.StatusCode.UNAUTHENTICATED
 
 
 def test_grpc_accepts_tokens_and_health_is_open(channel):
@@ -122,6 +125,8 @@ def test_grpc_accepts_tokens_and_health_is_open(channel):
     for token in (ENV_TOKENS[1], FILE_TOKENS[0]):
         response = stub.Forecast(still_grpc_request(), metadata=(("authorization", f"Bearer {token}"),), timeout=10)
         assert response.forecasts[0].id == "a"
+    robots = stub.ListRobots(pb.ListRobotsRequest(), metadata=(("authorization", f"Bearer {ENV_TOKENS[0]}"),), timeout=10)
+    assert robots.default_robot == "fr3"
     health = health_pb2_grpc.HealthStub(channel)
     assert health.Check(health_pb2.HealthCheckRequest(), timeout=10).status == health_pb2.HealthCheckResponse.SERVING
 

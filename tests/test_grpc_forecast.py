@@ -263,7 +263,9 @@ def test_reflection_lists_the_services(channel):
     } <= services
     forecast = database.FindFileContainingSymbol("interact.v1.ForecastService")
     assert forecast.name == "interact/v1/forecast.proto"
-    assert {m.name for m in forecast.service[0].method} == {"Forecast", "StreamForecast", "ListModels", "GetModel"}
+    assert {m.name for m in forecast.service[0].method} == {
+        "Forecast", "StreamForecast", "ListModels", "GetModel", "ListRobots"
+    }
 
 
 def test_grpc_requests_are_counted_as_grpc(server, stub, comad_window):

@@ -61,6 +61,17 @@ class RobotKinematics:
                 self._built[key] = {"joint_limits_rad": limits, "chain": arm.chain()}
             return self._built[key]
 
+    def listing(self) -> dict:
+        """Every description with its limits and chain, and the default: the one answer ``GET /v1/robots``
+        and gRPC ``ListRobots`` both encode, so the two protocols cannot disagree."""
+        listed = []
+        for name in self.names():
+            entry = self.description(name).public()
+            entry["default"] = name == self.robot
+            entry.update(self.drawing(name) or {"joint_limits_rad": None, "chain": None})
+            listed.append(entry)
+        return {"default_robot": self.robot, "robots": listed}
+
     def for_card(self, card: ModelCard, field: str, robot: str | None = None):
         """The arm's kinematics for this card's keypoints; InvalidInput (on ``field``) if unavailable."""
         description = self.description(robot)

@@ -51,6 +51,29 @@ def model_info(entry: ModelVersion, versions: list[int]) -> pb.ModelInfo:
     )
 
 
+def robot_info(entry: dict) -> pb.RobotInfo:
+    """One entry of ``RobotKinematics.listing()`` as its message (limits 0 and unknown without kinematics)."""
+    limits = entry["joint_limits_rad"]
+    bounds = limits if limits is not None else [(0.0, 0.0)] * len(entry["joints"])
+    keypoints = entry["keypoints"]
+    return pb.RobotInfo(
+        name=entry["name"],
+        title=entry["title"],
+        is_default=entry["default"],
+        dof=len(entry["joints"]),
+        joints=[pb.RobotJoint(name=n, lower_rad=lo, upper_rad=up) for n, (lo, up) in zip(entry["joints"], bounds)],
+        limits_known=limits is not None,
+        base_frame=entry["base_frame"],
+        flange_frame=entry["flange_frame"],
+        keypoints=pb.RobotKeypoints(names=keypoints["names"], axis=keypoints["axis"], offsets_m=keypoints["offsets_m"]),
+        capsules=[
+            pb.LinkCapsule(link=c["link"], frame=c["frame"], start=c["from"], end=c["to"], radius_m=c["radius_m"])
+            for c in entry["capsules"]
+        ],
+        sources=entry["sources"],
+    )
+
+
 class ForecastServicer(pb_grpc.ForecastServiceServicer):
     def __init__(self, service: Forecaster, metrics: StreamMetrics):
         self.service = service
@@ -118,3 +141,10 @@ class ForecastServicer(pb_grpc.ForecastServiceServicer):
     async def GetModel(self, request: pb.GetModelRequest, context) -> pb.ModelInfo:
         entry = self.service.resolve(request.name, convert.version_of(request.version), serving=False)
         return model_info(entry, [e.version for e in self.service.store.versions(entry.name) if e.ready])
+
+    @handle_errors
+    async def ListRobots(self, request: pb.ListRobotsRequest, context) -> pb.ListRobotsResponse:
+        listing = self.service.robot.listing()
+        return pb.ListRobotsResponse(
+            robots=[robot_info(entry) for entry in listing["robots"]], default_robot=listing["default_robot"]
+        )

@@ -55,6 +55,11 @@ class ForecastServiceStub:
                 request_serializer=interact_dot_v1_dot_forecast__pb2.GetModelRequest.SerializeToString,
                 response_deserializer=interact_dot_v1_dot_forecast__pb2.ModelInfo.FromString,
                 _registered_method=True)
+        self.ListRobots = channel.unary_unary(
+                '/interact.v1.ForecastService/ListRobots',
+                request_serializer=interact_dot_v1_dot_forecast__pb2.ListRobotsRequest.SerializeToString,
+                response_deserializer=interact_dot_v1_dot_forecast__pb2.ListRobotsResponse.FromString,
+                _registered_method=True)
 
 
 class ForecastServiceServicer:
@@ -87,6 +92,13 @@ class ForecastServiceServicer:
         context.set_details('Method not implemented!')
         raise NotImplementedError('Method not implemented!')
 
+    def ListRobots(self, request, context):
+        """Every robot description the server knows and which is the default: the same as HTTP `GET /v1/robots`.
+        """
+        context.set_code(grpc.StatusCode.UNIMPLEMENTED)
+        context.set_details('Method not implemented!')
+        raise NotImplementedError('Method not implemented!')
+
 
 def add_ForecastServiceServicer_to_server(servicer, server):
     rpc_method_handlers = {
@@ -109,6 +121,11 @@ def add_ForecastServiceServicer_to_server(servicer, server):
                     servicer.GetModel,
                     request_deserializer=interact_dot_v1_dot_forecast__pb2.GetModelRequest.FromString,
                     response_serializer=interact_dot_v1_dot_forecast__pb2.ModelInfo.SerializeToString,
+            ),
+            'ListRobots': grpc.unary_unary_rpc_method_handler(
+                    servicer.ListRobots,
+                    request_deserializer=interact_dot_v1_dot_forecast__pb2.ListRobotsRequest.FromString,
+                    response_serializer=interact_dot_v1_dot_forecast__pb2.ListRobotsResponse.SerializeToString,
             ),
     }
     generic_handler = grpc.method_handlers_generic_handler(
@@ -219,6 +236,33 @@ class ForecastService:
             '/interact.v1.ForecastService/GetModel',
             interact_dot_v1_dot_forecast__pb2.GetModelRequest.SerializeToString,
             interact_dot_v1_dot_forecast__pb2.ModelInfo.FromString,
+            options,
+            channel_credentials,
+            insecure,
+            call_credentials,
+            compression,
+            wait_for_ready,
+            timeout,
+            metadata,
+            _registered_method=True)
+
+    @staticmethod
+    def ListRobots(request,
+            target,
+            options=(),
+            channel_credentials=None,
+            call_credentials=None,
+            insecure=False,
+            compression=None,
+            wait_for_ready=None,
+            timeout=None,
+            metadata=None):
+        return grpc.experimental.unary_unary(
+            request,
+            target,
+            '/interact.v1.ForecastService/ListRobots',
+            interact_dot_v1_dot_forecast__pb2.ListRobotsRequest.SerializeToString,
+            interact_dot_v1_dot_forecast__pb2.ListRobotsResponse.FromString,
             options,
             channel_credentials,
             insecure,
