@@ -62,3 +62,14 @@ def test_ur5e_joints_come_from_its_folder(served):
     assert [robots["fr3"].joints[3].lower_rad, robots["fr3"].joints[3].upper_rad] == [-3.0421, -0.1518]
     if "ur5e" in names:
         assert robots["ur5e"].dof == 6 and robots["ur5e"].joints[0].name == "shoulder_pan_joint"
+
+
+def test_a_server_without_kinematics_says_its_limits_are_unknown():
+    from server.core.robot import RobotKinematics
+    from server.grpc_api.forecast_service import robot_info
+
+    entry = RobotKinematics("fr3", 10.0).listing()["robots"][0]
+    entry.update(joint_limits_rad=None, chain=None)
+    info = robot_info(entry)
+    assert not info.limits_known and info.dof == 7 and [j.name for j in info.joints] == entry["joints"]
+    assert all(j.lower_rad == j.upper_rad == 0.0 for j in info.joints)
