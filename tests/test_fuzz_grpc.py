@@ -27,6 +27,7 @@ METHODS = (
     "/interact.v1.ForecastService/Forecast",
     "/interact.v1.ForecastService/ListModels",
     "/interact.v1.ForecastService/GetModel",
+    "/interact.v1.ForecastService/ListRobots",
     "/inference.GRPCInferenceService/ModelInfer",
     "/inference.GRPCInferenceService/ModelMetadata",
     "/inference.GRPCInferenceService/ModelReady",
