@@ -2,6 +2,7 @@
 
     python benchmarks/hr_recipe.py time_scaling   # ~15 min on 2 cores; writes benchmarks/results/time_scaling.{md,json}
     python benchmarks/hr_recipe.py seeds          # ~15 min; writes benchmarks/results/seeds.{md,json}
+    python benchmarks/hr_recipe.py size           # ~15 min; writes benchmarks/results/size.{md,json}
 
 Each row trains InteRACT's ``hr_only`` stage (H-R data and the rehearsed mocap clips, the ``make
 accuracy`` budget; the stage the bundled model comes from), fits the shrink factors on the selection
@@ -12,6 +13,8 @@ flatters every row alike).
 - ``time_scaling``: the training episodes also played faster (``[data] time_scales``,
   ``interact.data.windows.time_scaled``), since generated H-R people travel about half as far in a
   second as recorded ones (``accuracy.md``, "generated vs recorded motion");
+- ``size``: the bundled width and depth (d_model 64, 2 layers) against the paper's (128, 3), chosen
+  by recorded error rather than by generated test error;
 - ``seeds``: the same recipe with other training seeds (initial weights, batches, augmentation,
   rehearsal draw; the generated episodes stay the same): how much of a figure is the recipe and how
   much the draw.
@@ -37,7 +40,9 @@ SELECTION = "selection clip (mocap_climb_seq_3)"
 TEXT = ("Each row trains InteRACT's `hr_only` stage at the `make accuracy` budget ({what}), fits the shrink factors on "
         "the selection clip, and is measured on recorded motion: FDE at 1 s in mm, the ratio to zero velocity in "
         "brackets; the conditioning gain on the cabinet windows where the robot moves.")
-# name -> (title, what varies, first column, rows of (label, [data] overrides, seed))
+# the paper's width and depth (configs/accuracy.toml trains a narrower model to fit the CPU budget)
+PAPER_SIZE = {"d_model": 128, "d_inner": 1024, "n_layers": 3, "n_heads": 8, "d_k": 64, "d_v": 64}
+# name -> (title, what varies, first column, rows of (label, [data] overrides, seed[, [model] overrides]))
 STUDIES = {
     "time_scaling": ("Time scaling: generated episodes played faster, measured on recorded motion",
                      "with the training episodes also played at the speeds named", "training data",
@@ -47,6 +52,10 @@ STUDIES = {
     "seeds": ("The bundled recipe with other seeds, measured on recorded motion",
               "the bundled recipe; seed 0 is the bundled model's", "training seed",
               [(f"seed {seed}", {}, seed) for seed in (0, 1, 2)]),
+    "size": ("The model's size, measured on recorded motion",
+             "at the bundled size and at the paper's", "model",
+             [("d_model 64, 2 layers (the bundled size)", {}, 0),
+              ("d_model 128, 3 layers (the paper's size)", {}, 0, PAPER_SIZE)]),
 }
 
 
@@ -67,13 +76,15 @@ def main() -> int:
     t0 = time.perf_counter()
     models = {}
     title, what, first_column, rows = STUDIES[args.study]
-    for label, data, seed in rows:
+    for label, data, seed, *model_over in rows:
         row = copy.deepcopy(raw)
         row["data"].update(data)
+        row["model"].update(*model_over)
         row["seed"] = seed
         cfg = A.variant_config(row, "interact")
         cfg.stages = [s for s in cfg.stages if s.name == "hr_only"]
-        folder = Path(args.runs) / ("-".join(f"{k}{v}" for k, v in sorted(data.items())) or "recipe") / f"seed{seed}"
+        changes = {**data, **(model_over[0] if model_over else {})}
+        folder = Path(args.runs) / ("-".join(f"{k}{v}" for k, v in sorted(changes.items())) or "recipe") / f"seed{seed}"
         model, _ = load_checkpoint(run(cfg, folder, progress=False)["hr_only"])
         real.calibrate_shrink(model, selection)
         models[label] = real.torch_forecaster(model)

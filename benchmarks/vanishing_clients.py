@@ -161,10 +161,23 @@ def _settled(server, timeout_s: float = 15.0) -> dict:
         time.sleep(0.05)
 
 
+def _back_to(pid: int, before: dict, timeout_s: float = 5.0) -> dict:
+    """The process's threads and descriptors once they are back to ``before`` (a transient helper
+    thread or a socket closing may take a moment), or as they are after ``timeout_s``: a leak stays."""
+    end = time.monotonic() + timeout_s
+    time.sleep(0.5)
+    while True:
+        now = proc_stats(pid)
+        if (now["threads"] <= before["threads"] and now["fds"] <= before["fds"]) or time.monotonic() > end:
+            return now
+        time.sleep(0.2)
+
+
 def run(clients: int = 1000, concurrency: int = 16) -> dict:
     with start_server({"INTERACT_MAX_QUEUE": "64", "INTERACT_MAX_STREAMS": "256"}) as server, \
             event_loop_runner() as runner:
-        runner.run(_vanish(server.http_port, server.grpc, 3 * len(KINDS), 4))  # warm-up: lazy threads
+        # warm-up at the measured concurrency: threads created lazily under load exist before counting
+        runner.run(_vanish(server.http_port, server.grpc, max(3 * len(KINDS), 2 * concurrency), concurrency))
         _settled(server)
         time.sleep(0.5)
         before = proc_stats(server.pid)
@@ -172,8 +185,7 @@ def run(clients: int = 1000, concurrency: int = 16) -> dict:
         result = runner.run(_vanish(server.http_port, server.grpc, clients, concurrency))
         elapsed = time.perf_counter() - started
         gauges = _settled(server)
-        time.sleep(0.5)
-        after = proc_stats(server.pid)
+        after = _back_to(server.pid, before)
         status = server.status("/v2/health/ready")
         import urllib.request
 
