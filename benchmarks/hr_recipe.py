@@ -3,6 +3,7 @@
     python benchmarks/hr_recipe.py time_scaling   # ~15 min on 2 cores; writes benchmarks/results/time_scaling.{md,json}
     python benchmarks/hr_recipe.py seeds          # ~15 min; writes benchmarks/results/seeds.{md,json}
     python benchmarks/hr_recipe.py size           # ~15 min; writes benchmarks/results/size.{md,json}
+    python benchmarks/hr_recipe.py placement      # ~12 min; writes benchmarks/results/placement.{md,json}
 
 Each row trains InteRACT's ``hr_only`` stage (H-R data and the rehearsed mocap clips, the ``make
 accuracy`` budget; the stage the bundled model comes from), fits the shrink factors on the selection
@@ -13,6 +14,8 @@ flatters every row alike).
 - ``time_scaling``: the training episodes also played faster (``[data] time_scales``,
   ``interact.data.windows.time_scaled``), since generated H-R people travel about half as far in a
   second as recorded ones (``accuracy.md``, "generated vs recorded motion");
+- ``placement``: the robot of half the H-R training windows moved farther from the person, since the
+  recorded cabinet scene has it about twice as far as the generated ones (``benchmarks/cabinet_probe.py``);
 - ``size``: the bundled width and depth (d_model 64, 2 layers) against the paper's (128, 3), chosen
   by recorded error rather than by generated test error;
 - ``seeds``: the same recipe with other training seeds (initial weights, batches, augmentation,
@@ -40,9 +43,12 @@ SELECTION = "selection clip (mocap_climb_seq_3)"
 TEXT = ("Each row trains InteRACT's `hr_only` stage at the `make accuracy` budget ({what}), fits the shrink factors on "
         "the selection clip, and is measured on recorded motion: FDE at 1 s in mm, the ratio to zero velocity in "
         "brackets; the conditioning gain on the cabinet windows where the robot moves.")
+# half the H-R training windows with the robot up to 1 m farther from the person
+PLACEMENT = {"robot_away_augment": 0.5, "robot_away_max_m": 1.0}
 # the paper's width and depth (configs/accuracy.toml trains a narrower model to fit the CPU budget)
 PAPER_SIZE = {"d_model": 128, "d_inner": 1024, "n_layers": 3, "n_heads": 8, "d_k": 64, "d_v": 64}
-# name -> (title, what varies, first column, rows of (label, [data] overrides, seed[, [model] overrides]))
+# name -> (title, what varies, first column,
+#          rows of (label, [data] overrides, seed[, [model] overrides[, run overrides]]))
 STUDIES = {
     "time_scaling": ("Time scaling: generated episodes played faster, measured on recorded motion",
                      "with the training episodes also played at the speeds named", "training data",
@@ -52,6 +58,16 @@ STUDIES = {
     "seeds": ("The bundled recipe with other seeds, measured on recorded motion",
               "the bundled recipe; seed 0 is the bundled model's", "training seed",
               [(f"seed {seed}", {}, seed) for seed in (0, 1, 2)]),
+    "placement": ("The robot placed farther in training, measured on recorded motion",
+                  "with half the H-R windows' robot moved up to the distance named farther from the person "
+                  "(`robot_away_augment`, `robot_away_max_m`), since the recorded cabinet scene has it about "
+                  "twice as far as the generated ones", "training data",
+                  [("no placement augmentation (the bundled recipe)", {}, 0),
+                   ("+ robot up to 1 m farther", {}, 0, {}, PLACEMENT),
+                   ("+ robot up to 1 m farther, seed 1", {}, 1, {}, PLACEMENT),
+                   ("+ robot up to 1 m farther, seed 2", {}, 2, {}, PLACEMENT),
+                   ("+ robot up to 2 m farther", {}, 0, {}, {**PLACEMENT, "robot_away_max_m": 2.0}),
+                   ("+ every H-R window's robot up to 1 m farther", {}, 0, {}, {**PLACEMENT, "robot_away_augment": 1.0})]),
     "size": ("The model's size, measured on recorded motion",
              "at the bundled size and at the paper's", "model",
              [("d_model 64, 2 layers (the bundled size)", {}, 0),
@@ -76,14 +92,17 @@ def main() -> int:
     t0 = time.perf_counter()
     models = {}
     title, what, first_column, rows = STUDIES[args.study]
-    for label, data, seed, *model_over in rows:
+    for label, data, seed, *more in rows:
+        model_over, run_over = (more + [{}, {}])[:2]
         row = copy.deepcopy(raw)
         row["data"].update(data)
-        row["model"].update(*model_over)
+        row["model"].update(model_over)
         row["seed"] = seed
         cfg = A.variant_config(row, "interact")
+        for key, value in run_over.items():
+            setattr(cfg, key, value)
         cfg.stages = [s for s in cfg.stages if s.name == "hr_only"]
-        changes = {**data, **(model_over[0] if model_over else {})}
+        changes = {**data, **model_over, **run_over}
         folder = Path(args.runs) / ("-".join(f"{k}{v}" for k, v in sorted(changes.items())) or "recipe") / f"seed{seed}"
         model, _ = load_checkpoint(run(cfg, folder, progress=False)["hr_only"])
         real.calibrate_shrink(model, selection)

@@ -67,6 +67,10 @@ class RunConfig:
     rotate_augment: bool = True  # random rotation of each scene about the vertical axis
     mirror_augment: bool = True  # half the scenes mirrored left-right (left and right joints swapped)
     stall_augment: float = 0.3  # share of windows whose frames repeat at random, as recordings stall
+    # share of H-R windows whose robot is moved up to robot_away_max_m farther from the person (the
+    # recorded CoMaD scene has it about twice as far as the generated ones); off unless asked for
+    robot_away_augment: float = 0.0
+    robot_away_max_m: float = 1.0
     # torch threads per process: these small models train fastest on one (on a busy 2-core machine,
     # two threads were 10x slower than one); scale out with more torchrun processes instead
     threads: int = 1
@@ -90,13 +94,15 @@ class RunConfig:
             seed=raw.get("seed", 0), data=raw.get("data", {}),
             rotate_augment=raw.get("rotate_augment", True), threads=raw.get("threads", 1),
             mirror_augment=raw.get("mirror_augment", True), stall_augment=raw.get("stall_augment", 0.3),
+            robot_away_augment=raw.get("robot_away_augment", 0.0), robot_away_max_m=raw.get("robot_away_max_m", 1.0),
         )
 
     def to_dict(self) -> dict:
         return {"name": self.name, "model": self.model.to_dict(),
                 "stages": [asdict(s) for s in self.stages], "seed": self.seed, "data": self.data,
                 "rotate_augment": self.rotate_augment, "threads": self.threads,
-                "mirror_augment": self.mirror_augment, "stall_augment": self.stall_augment}
+                "mirror_augment": self.mirror_augment, "stall_augment": self.stall_augment,
+                "robot_away_augment": self.robot_away_augment, "robot_away_max_m": self.robot_away_max_m}
 
 
 # ----------------------------------------------------------------------------------------------
@@ -193,6 +199,24 @@ def stall(batch: dict[str, torch.Tensor], generator: torch.Generator, share: flo
     return out
 
 
+def robot_away(batch: dict[str, torch.Tensor], generator: torch.Generator, share: float, max_m: float):
+    """In ``share`` of the H-R windows, the robot (its whole window) moved a uniform 0 to ``max_m``
+    metres farther from the person, horizontally, along the line from the person's last head position
+    to the robot's last keypoints; the person's motion stays as it was."""
+    if "other_is_robot" not in batch:
+        return batch
+    other, human = batch["other"], batch["human"]
+    n = other.shape[0]
+    chosen = (torch.rand(n, generator=generator) < share) & batch["other_is_robot"]
+    if not bool(chosen.any()):
+        return batch
+    away = other[:, T - 1].mean(dim=1) - human[:, T - 1, 0]  # [N, 3]
+    away[:, 2] = 0.0
+    away = away / away.norm(dim=-1, keepdim=True).clamp_min(1e-6)
+    distance = torch.rand(n, generator=generator) * max_m * chosen  # [N], 0 where not chosen
+    return {**batch, "other": other + (distance[:, None] * away)[:, None, None, :]}
+
+
 class TrainStep(torch.nn.Module):
     """The whole loss inside one forward, so DistributedDataParallel sees every parameter's use."""
 
@@ -257,7 +281,8 @@ def to_batch(windows, idx: np.ndarray) -> dict[str, torch.Tensor]:
 
 def train_stage(model: InteRACT, stage: StageConfig, windows, out_dir: Path, seed: int,
                 rotate_augment: bool = True, progress: bool = True, log=None,
-                mirror_augment: bool = False, stall_augment: float = 0.0) -> InteRACT:  # fmt: skip
+                mirror_augment: bool = False, stall_augment: float = 0.0,
+                robot_placement: tuple[float, float] = (0.0, 0.0)) -> InteRACT:  # fmt: skip
     """Train ``model`` in place on ``windows`` for one stage; resumes from the stage's last epoch."""
     rank, size = world()
     out_dir = Path(out_dir)
@@ -301,6 +326,8 @@ def train_stage(model: InteRACT, stage: StageConfig, windows, out_dir: Path, see
                 batch = mirror(batch, gen)
             if stall_augment > 0:
                 batch = stall(batch, gen, stall_augment)
+            if robot_placement[0] > 0:  # (share, farthest metres)
+                batch = robot_away(batch, gen, *robot_placement)
             loss, parts = step_module(batch)
             opt.zero_grad(set_to_none=True)
             loss.backward()
@@ -432,7 +459,8 @@ def run(cfg: RunConfig, out_dir: Path, sources=None, progress: bool = True) -> d
         windows = sources[stage.data]
         t0 = time.perf_counter()
         train_stage(model, stage, windows, out_dir, cfg.seed, cfg.rotate_augment, progress, log,
-                    mirror_augment=cfg.mirror_augment, stall_augment=cfg.stall_augment)
+                    mirror_augment=cfg.mirror_augment, stall_augment=cfg.stall_augment,
+                    robot_placement=(cfg.robot_away_augment, cfg.robot_away_max_m))
         history.append({**asdict(stage), "windows": int(len(windows.human)),
                         "seconds": round(time.perf_counter() - t0, 1)})
         best = out_dir / f"{stage.name}.best.pt"

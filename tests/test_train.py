@@ -243,6 +243,26 @@ def test_stalls_only_repeat_earlier_frames_and_hit_every_agent_alike():
     assert torch.equal(stall(batch, torch.Generator().manual_seed(2), share=0.0)["human"], batch["human"])
 
 
+def test_moving_the_robot_away_keeps_the_person_and_only_moves_chosen_robots_horizontally_away():
+    from interact.train import robot_away
+
+    batch = _scene_batch()
+    out = robot_away(batch, torch.Generator().manual_seed(3), share=0.5, max_m=1.0)
+    assert torch.equal(out["human"], batch["human"]) and torch.equal(out["teleop"], batch["teleop"])
+    shift = out["other"] - batch["other"]  # [N, 30, 2, 3]
+    assert torch.allclose(shift, shift[:, :1, :1].expand_as(shift), atol=1e-5)  # one offset for the whole window
+    offset = shift[:, 0, 0]  # [N, 3]
+    moved = offset.norm(dim=-1) > 0
+    assert not moved[~batch["other_is_robot"]].any()  # a human partner never moves
+    assert 5 < int(moved.sum()) < 32 and (offset.norm(dim=-1) <= 1.0 + 1e-6).all() and (offset[:, 2].abs() < 1e-6).all()
+    away = batch["other"][:, 14].mean(dim=1) - batch["human"][:, 14, 0]
+    away[:, 2] = 0
+    before = away.norm(dim=-1)
+    after = (away + offset).norm(dim=-1)
+    assert torch.allclose(after[moved], before[moved] + offset[moved].norm(dim=-1), atol=1e-5)  # straight away
+    assert torch.equal(robot_away(batch, torch.Generator().manual_seed(3), 0.0, 1.0)["other"], batch["other"])
+
+
 def test_a_stage_selected_on_recorded_motion_keeps_its_best_epoch(tiny, sources, tmp_path):
     pytest.importorskip("holosoma_retargeting")
     stage = StageConfig(name="sel", data="hr", partner="robot", epochs=3, lr=3e-3, batch_size=64, max_windows=256,
