@@ -27,6 +27,7 @@ sys.path.insert(0, str(REPO))
 from interact import contract as C, real  # noqa: E402
 from interact.checkpoint import load_checkpoint  # noqa: E402
 from interact.data import comad, generate, windows as W  # noqa: E402
+from interact.metrics import per_window_errors, zero_velocity  # noqa: E402
 
 T = C.HISTORY_FRAMES
 HANDS = list(C.WRIST_HAND_JOINTS)
@@ -69,9 +70,9 @@ def hands(forecast, windows: W.Windows) -> dict:
 
 def fde_ratio(forecast, windows: W.Windows) -> float:
     human = np.asarray(windows.human)
-    fde = np.linalg.norm(real.forecasts(forecast, windows)[:, -1] - human[:, -1], axis=-1).mean()
-    zero = np.linalg.norm(human[:, T - 1] - human[:, -1], axis=-1).mean()
-    return float(fde / zero)
+    truth = human[:, T:]
+    fde = per_window_errors(real.forecasts(forecast, windows), truth)["fde_mm"].mean()
+    return float(fde / per_window_errors(zero_velocity(human[:, :T]), truth)["fde_mm"].mean())
 
 
 def main(argv: list[str] | None = None) -> int:

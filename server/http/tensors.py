@@ -15,7 +15,7 @@ from typing import Any, Mapping
 import numpy as np
 
 from server.errors import InvalidInput, MalformedBody
-from server.http.wire import dumps, parse_json
+from server.http.wire import OCTET_STREAM, dumps, parse_json
 from server.model_card import DATATYPES
 from server.model_store import ModelVersion
 from server.validation import describe, obj, tensor_size
@@ -182,4 +182,4 @@ def encode_response(
     encoded = dumps(header)
     if not chunks:
         return encoded, {}, "application/json"
-    return encoded + b"".join(chunks), {HEADER_LENGTH: str(len(encoded))}, "application/octet-stream"
+    return encoded + b"".join(chunks), {HEADER_LENGTH: str(len(encoded))}, OCTET_STREAM
