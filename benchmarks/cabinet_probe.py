@@ -9,6 +9,10 @@ Two questions about the conditional model's loss to zero velocity on the CoMaD c
   t + 1 s, on the snapshot and on generated H-R scenes (whose robot stands about half as far away).
 - *Is it the person's speed?* The snapshot resampled 1.5x, 2x and 3x slower (linear interpolation at
   the capture rate, then the usual 15 Hz windows), so the same movement arrives at generated speeds.
+- *Does it fade with the robot's distance?* The snapshot's robot (its whole window) moved horizontally
+  towards or away from the person, along the line from the person's last ``BackTop`` to the robot's last
+  keypoints, as the training's placement augmentation (``interact.train.robot_away``) moves it. The
+  person's recorded motion no longer answers such a scene, so only the forecast is reported.
 """
 
 from __future__ import annotations
@@ -33,6 +37,7 @@ T = C.HISTORY_FRAMES
 HANDS = list(C.WRIST_HAND_JOINTS)
 MODELS = {"InteRACT, bundled": "interact-1.pt", "Marginal, bundled": "interact-marginal-1.pt"}
 SLOWER = (1.0, 1.5, 2.0, 3.0)
+MOVED_M = (-0.75, -0.5, 0.0, 0.5, 1.0)  # negative: towards the person
 
 
 def slowed(episode: comad.Episode, factor: float) -> comad.Episode:
@@ -48,6 +53,15 @@ def slowed(episode: comad.Episode, factor: float) -> comad.Episode:
     teleop = None if episode.teleop is None else resample(episode.teleop)
     return dataclasses.replace(episode, human=resample(episode.human), other=resample(episode.other),
                                teleop=teleop, markers=None)
+
+
+def robot_moved(windows: W.Windows, metres: float) -> W.Windows:
+    """Every window with its robot moved ``metres`` farther from the person (closer if negative)."""
+    human, other = np.asarray(windows.human), np.asarray(windows.other)
+    away = other[:, T - 1].mean(axis=1) - human[:, T - 1, 0]  # [N, 3]
+    away[:, 2] = 0.0
+    away /= np.maximum(np.linalg.norm(away, axis=-1, keepdims=True), 1e-6)
+    return dataclasses.replace(windows, other=(other + metres * away[:, None, None, :]).astype(np.float32))
 
 
 def _cosine(a: np.ndarray, b: np.ndarray) -> float:
@@ -75,6 +89,16 @@ def fde_ratio(forecast, windows: W.Windows) -> float:
     return float(fde / per_window_errors(zero_velocity(human[:, :T]), truth)["fde_mm"].mean())
 
 
+def _table(report: dict, part: str, columns: str, cells) -> list[str]:
+    """One markdown table: a row per model and entry of ``report[model][part]``; ``columns`` names the
+    columns after the model's, the entry's key first, ``cells(entry)`` writes the rest."""
+    count = columns.count("|") + 1
+    lines = [f"| model | {columns} |", "|---|---|" + "---:|" * (count - 1)]
+    for name, entry in report.items():
+        lines += [f"| {name} | {key} | {cells(values)} |" for key, values in entry[part].items()]
+    return lines
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--out", type=Path, default=REPO / "benchmarks" / "results")
@@ -91,22 +115,23 @@ def main(argv: list[str] | None = None) -> int:
             "hands": {"CoMaD cabinet H-R": hands(forecast, slow["as recorded"]), "generated H-R": hands(forecast, generated)},
             "slowed": {label: {"fde_over_zero_velocity": fde_ratio(forecast, w), **hands(forecast, w)}
                        for label, w in slow.items()},
+            "robot_moved": {f"{m:+.2f}": hands(forecast, robot_moved(slow["as recorded"], m)) for m in MOVED_M},
         }
     lines = ["# The cabinet snapshot: where the forecast hands go, and whether speed is the cause", "",
              "Command: `python benchmarks/cabinet_probe.py`. Wrists and hands, the forecast second: mean travel (m) "
-             "and the median cosine with the way to the robot's keypoints at t + 1 s.", "",
-             "| model | scenes | forecast travel | recorded travel | forecast towards the robot | recorded towards the robot | robot distance (m) |",
-             "|---|---|---:|---:|---:|---:|---:|"]
-    for name, entry in report.items():
-        for scenes, h in entry["hands"].items():
-            lines.append(f"| {name} | {scenes} | {h['forecast_travel_m']:.3f} | {h['true_travel_m']:.3f} | "
-                         f"{h['forecast_towards_robot_cos']:+.2f} | {h['true_towards_robot_cos']:+.2f} | {h['robot_distance_m']:.2f} |")
-    lines += ["", "The snapshot played slower (FDE at 1 s over zero velocity's on the same slowed windows):", "",
-              "| model | played | windows | FDE / zero velocity | forecast travel | recorded travel |", "|---|---|---:|---:|---:|---:|"]
-    for name, entry in report.items():
-        for label, s in entry["slowed"].items():
-            lines.append(f"| {name} | {label} | {s['windows']} | {s['fde_over_zero_velocity']:.3f} | "
-                         f"{s['forecast_travel_m']:.3f} | {s['true_travel_m']:.3f} |")
+             "and the median cosine with the way to the robot's keypoints at t + 1 s.", ""]
+    lines += _table(report, "hands", "scenes | forecast travel | recorded travel | forecast towards the robot | "
+                    "recorded towards the robot | robot distance (m)",
+                    lambda h: f"{h['forecast_travel_m']:.3f} | {h['true_travel_m']:.3f} | {h['forecast_towards_robot_cos']:+.2f} | "
+                              f"{h['true_towards_robot_cos']:+.2f} | {h['robot_distance_m']:.2f}")
+    lines += ["", "The snapshot played slower (FDE at 1 s over zero velocity's on the same slowed windows):", ""]
+    lines += _table(report, "slowed", "played | windows | FDE / zero velocity | forecast travel | recorded travel",
+                    lambda s: f"{s['windows']} | {s['fde_over_zero_velocity']:.3f} | {s['forecast_travel_m']:.3f} | "
+                              f"{s['true_travel_m']:.3f}")
+    lines += ["", "The snapshot's robot moved towards (-) or away from (+) the person (the forecast only: the "
+              "recorded person did not see that scene):", ""]
+    lines += _table(report, "robot_moved", "robot moved (m) | robot distance (m) | forecast travel | forecast towards the robot",
+                    lambda h: f"{h['robot_distance_m']:.2f} | {h['forecast_travel_m']:.3f} | {h['forecast_towards_robot_cos']:+.2f}")
     args.out.mkdir(parents=True, exist_ok=True)
     (args.out / "cabinet_probe.md").write_text("\n".join(lines) + "\n")
     (args.out / "cabinet_probe.json").write_text(json.dumps(report, indent=1) + "\n")

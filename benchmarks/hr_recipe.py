@@ -52,17 +52,17 @@ PAPER_SIZE = {"d_model": 128, "d_inner": 1024, "n_layers": 3, "n_heads": 8, "d_k
 STUDIES = {
     "time_scaling": ("Time scaling: generated episodes played faster, measured on recorded motion",
                      "with the training episodes also played at the speeds named", "training data",
-                     [("no time scaling (the bundled recipe)", {}, 0),
+                     [("no time scaling (the recipe before placement)", {}, 0),
                       ("+ every episode also at 1.25x", {"time_scales": [1.25]}, 0),
                       ("+ every episode also at 1.5x", {"time_scales": [1.5]}, 0)]),
-    "seeds": ("The bundled recipe with other seeds, measured on recorded motion",
-              "the bundled recipe; seed 0 is the bundled model's", "training seed",
+    "seeds": ("The recipe before placement with other seeds, measured on recorded motion",
+              "the recipe before placement augmentation joined it; seed 0 was the bundled model's", "training seed",
               [(f"seed {seed}", {}, seed) for seed in (0, 1, 2)]),
     "placement": ("The robot placed farther in training, measured on recorded motion",
                   "with half the H-R windows' robot moved up to the distance named farther from the person "
                   "(`robot_away_augment`, `robot_away_max_m`), since the recorded cabinet scene has it about "
                   "twice as far as the generated ones", "training data",
-                  [("no placement augmentation (the bundled recipe)", {}, 0),
+                  [("no placement augmentation (the recipe before it)", {}, 0),
                    ("+ robot up to 1 m farther", {}, 0, {}, PLACEMENT),
                    ("+ robot up to 1 m farther, seed 1", {}, 1, {}, PLACEMENT),
                    ("+ robot up to 1 m farther, seed 2", {}, 2, {}, PLACEMENT),
@@ -99,6 +99,7 @@ def main() -> int:
         row["model"].update(model_over)
         row["seed"] = seed
         cfg = A.variant_config(row, "interact")
+        cfg.robot_away_augment = 0.0  # every row starts from the recipe before placement joined it
         for key, value in run_over.items():
             setattr(cfg, key, value)
         cfg.stages = [s for s in cfg.stages if s.name == "hr_only"]

@@ -56,6 +56,7 @@ def row_config(raw: dict, data: dict, run_over: dict, model: dict, quick: bool):
     raw["model"].update(model)
     cfg = A.variant_config(raw, "interact")
     cfg.stages = [s for s in cfg.stages if s.name in ("pretrain", "hh", "hr_align")]
+    cfg.robot_away_augment = 0.0  # its own study: python benchmarks/hr_recipe.py placement
     for key, value in run_over.items():
         setattr(cfg, key, value)
     return cfg

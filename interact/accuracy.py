@@ -87,11 +87,15 @@ VARIANTS = ("interact", "marginal", "marginal_hist")
 HIDDEN = " (partner's future hidden)"
 
 
+# top-level keys of the config that are training options of every run (augmentation)
+RUN_OPTIONS = ("rotate_augment", "mirror_augment", "stall_augment", "robot_away_augment", "robot_away_max_m")
+
+
 def variant_config(raw: dict, variant: str) -> RunConfig:
     cfg = RunConfig.from_dict({
         "name": f"accuracy-{variant}", "seed": raw.get("seed", 0),
         "model": {**raw.get("model", {}), "variant": variant},
-        "data": raw["data"], "stages": [],
+        "data": raw["data"], "stages": [], **{k: raw[k] for k in RUN_OPTIONS if k in raw},
     })
     cfg.stages = stage_plan(variant, raw["budget"])
     return cfg

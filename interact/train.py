@@ -217,6 +217,13 @@ def robot_away(batch: dict[str, torch.Tensor], generator: torch.Generator, share
     return {**batch, "other": other + (distance[:, None] * away)[:, None, None, :]}
 
 
+def augmentation(cfg: RunConfig) -> dict:
+    """What the training windows went through on their way in, as a model card states it."""
+    return {"rotate_about_vertical": cfg.rotate_augment, "mirror_left_right": cfg.mirror_augment,
+            "stalled_frames_share": cfg.stall_augment,
+            "robot_moved_away_share": cfg.robot_away_augment, "robot_moved_away_max_m": cfg.robot_away_max_m}
+
+
 class TrainStep(torch.nn.Module):
     """The whole loss inside one forward, so DistributedDataParallel sees every parameter's use."""
 
@@ -315,6 +322,9 @@ def train_stage(model: InteRACT, stage: StageConfig, windows, out_dir: Path, see
         rng = np.random.default_rng([seed, epoch])
         perm = rng.permutation(total)[:n][rank::size]  # a fresh random subset each epoch when capped
         gen = torch.Generator().manual_seed(seed * 1000 + epoch * 10 + rank)
+        # the robot's placement draws from its own stream, so that switching it on leaves every other
+        # draw as it was (a model that ignores the robot trains exactly as without it)
+        placement_gen = torch.Generator().manual_seed(seed * 1000 + epoch * 10 + rank + 500_000)
         bar = _progress(steps_per_epoch, f"{stage.name} {epoch + 1}/{stage.epochs}", progress and rank == 0)
         t0, seen = time.perf_counter(), 0
         for step in range(steps_per_epoch):
@@ -327,7 +337,7 @@ def train_stage(model: InteRACT, stage: StageConfig, windows, out_dir: Path, see
             if stall_augment > 0:
                 batch = stall(batch, gen, stall_augment)
             if robot_placement[0] > 0:  # (share, farthest metres)
-                batch = robot_away(batch, gen, *robot_placement)
+                batch = robot_away(batch, placement_gen, *robot_placement)
             loss, parts = step_module(batch)
             opt.zero_grad(set_to_none=True)
             loss.backward()
@@ -472,7 +482,7 @@ def run(cfg: RunConfig, out_dir: Path, sources=None, progress: bool = True) -> d
             described = DataOptions.from_dict(cfg.data).describe() if cfg.data is not None else ""
             info = {"partner": stage.partner,
                     "training": {"run": cfg.name, "seed": cfg.seed, "data": described,
-                                 "data_options": cfg.data, "stages": history}}
+                                 "data_options": cfg.data, "augmentation": augmentation(cfg), "stages": history}}
             save_checkpoint(final, model, info)
         if dist.is_initialized():
             dist.barrier()

@@ -1,6 +1,7 @@
 """The bundled models: their graphs are what `interact export` makes of their committed checkpoints."""
 
 import json
+import tomllib
 
 import pytest
 
@@ -32,6 +33,10 @@ def test_cards_say_what_the_models_were_trained_on(name, version):
     training = card["training"]
     assert training["data"].startswith("procedurally generated")  # not CoMaD: said plainly
     assert [s["name"] for s in training["stages"]][-1].startswith("hr")
+    # trained as configs/accuracy.toml says, the robot placement included
+    accuracy = tomllib.loads((REPO / "configs" / "accuracy.toml").read_text())
+    assert training["augmentation"]["robot_moved_away_share"] == accuracy["robot_away_augment"]
+    assert training["augmentation"]["robot_moved_away_max_m"] == accuracy["robot_away_max_m"]
     methods = card["metrics"]["methods"]
     assert {"zero velocity", "constant velocity"} <= set(methods)
     assert card["variant"] == ("interact" if name == "interact" else "marginal")

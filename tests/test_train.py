@@ -46,6 +46,10 @@ def test_every_stage_writes_a_checkpoint_with_its_history(trained):
     stages = info["training"]["stages"]
     assert [s["name"] for s in stages] == ["pretrain", "hh", "hr"]
     assert stages[-1]["align"] is True and stages[-1]["windows"] > 0
+    # the card states how the windows were augmented, as configured
+    tiny = RunConfig.from_toml(TINY)
+    assert info["training"]["augmentation"]["robot_moved_away_share"] == tiny.robot_away_augment
+    assert info["training"]["augmentation"]["mirror_left_right"] == tiny.mirror_augment
     log = [json.loads(line) for line in (out / "log.jsonl").read_text().splitlines()]
     assert {r["stage"] for r in log} == {"pretrain", "hh", "hr"}
     assert all("mpjpe" in r and "windows_per_s" in r for r in log)
@@ -261,6 +265,21 @@ def test_moving_the_robot_away_keeps_the_person_and_only_moves_chosen_robots_hor
     after = (away + offset).norm(dim=-1)
     assert torch.allclose(after[moved], before[moved] + offset[moved].norm(dim=-1), atol=1e-5)  # straight away
     assert torch.equal(robot_away(batch, torch.Generator().manual_seed(3), 0.0, 1.0)["other"], batch["other"])
+
+
+def test_the_robot_placement_leaves_a_model_that_ignores_the_robot_training_as_without_it(tiny, sources, tmp_path):
+    """Its draws have their own stream: switching it on changes what a conditional model sees, and
+    nothing else (the Marginal model, which never sees the robot, ends with the same weights)."""
+    stage = StageConfig(name="hr", data="hr", partner="robot", epochs=1, lr=3e-3, batch_size=32, max_windows=128)
+    weights = {}
+    for variant in ("marginal", "interact"):
+        for share in (0.0, 0.5):
+            cfg = replace(tiny, model=replace(tiny.model, variant=variant), stages=[stage], robot_away_augment=share)
+            final = run(cfg, tmp_path / f"{variant}-{share}", sources=sources, progress=False)["hr"]
+            weights[variant, share] = load_state(final)["model"]
+    same = lambda a, b: all(torch.equal(a[k], b[k]) for k in a)  # noqa: E731
+    assert same(weights["marginal", 0.0], weights["marginal", 0.5])
+    assert not same(weights["interact", 0.0], weights["interact", 0.5])
 
 
 def test_a_stage_selected_on_recorded_motion_keeps_its_best_epoch(tiny, sources, tmp_path):
