@@ -4,6 +4,7 @@
     python benchmarks/hr_recipe.py seeds          # ~15 min; writes benchmarks/results/seeds.{md,json}
     python benchmarks/hr_recipe.py size           # ~15 min; writes benchmarks/results/size.{md,json}
     python benchmarks/hr_recipe.py placement      # ~12 min; writes benchmarks/results/placement.{md,json}
+    python benchmarks/hr_recipe.py placement_speed  # ~10 min; writes benchmarks/results/placement_speed.{md,json}
 
 Each row trains InteRACT's ``hr_only`` stage (H-R data and the rehearsed mocap clips, the ``make
 accuracy`` budget; the stage the bundled model comes from), fits the shrink factors on the selection
@@ -68,6 +69,12 @@ STUDIES = {
                    ("+ robot up to 1 m farther, seed 2", {}, 2, {}, PLACEMENT),
                    ("+ robot up to 2 m farther", {}, 0, {}, {**PLACEMENT, "robot_away_max_m": 2.0}),
                    ("+ every H-R window's robot up to 1 m farther", {}, 0, {}, {**PLACEMENT, "robot_away_augment": 1.0})]),
+    "placement_speed": ("The robot placed farther and the episodes also played faster, measured on recorded motion",
+                        "with half the H-R windows' robot moved up to 1 m farther from the person, and in the last three "
+                        "rows every training episode also played at 1.25x (`[data] time_scales`)", "training data",
+                        [*[(f"robot up to 1 m farther, seed {seed}", {}, seed, {}, PLACEMENT) for seed in (0, 1, 2)],
+                         *[(f"+ every episode also at 1.25x, seed {seed}", {"time_scales": [1.25]}, seed, {}, PLACEMENT)
+                           for seed in (0, 1, 2)]]),
     "size": ("The model's size, measured on recorded motion",
              "at the bundled size and at the paper's", "model",
              [("d_model 64, 2 layers (the bundled size)", {}, 0),
