@@ -1,6 +1,6 @@
 """What the bundled models do on the recorded cabinet scene, against generated H-R scenes and slowed copies.
 
-    python benchmarks/cabinet_probe.py     # ~1 min on 2 cores; writes benchmarks/results/cabinet_probe.{md,json}
+    python benchmarks/cabinet_probe.py     # ~2 min on 2 cores; writes benchmarks/results/cabinet_probe.{md,json}
 
 Two questions about the conditional model's loss to zero velocity on the CoMaD cabinet snapshot:
 
@@ -13,6 +13,12 @@ Two questions about the conditional model's loss to zero velocity on the CoMaD c
   towards or away from the person, along the line from the person's last ``BackTop`` to the robot's last
   keypoints, as the training's placement augmentation (``interact.train.robot_away``) moves it. The
   person's recorded motion no longer answers such a scene, so only the forecast is reported.
+- *Does the mocap figure lean on its still robot?* The held-out mocap windows come with a robot that
+  stands still 1.2 m in front (``interact.real.static_robot``), as do the mocap windows rehearsed in
+  training. The same windows with that robot moving as generated H-R robots move (each window takes
+  the motion of a generated window whose robot travels more than 10 cm, turned to the person's
+  heading, around the still robot's place): a model that has learnt "a still robot means a person
+  on their own" forecasts differently there.
 """
 
 from __future__ import annotations
@@ -64,6 +70,27 @@ def robot_moved(windows: W.Windows, metres: float) -> W.Windows:
     return dataclasses.replace(windows, other=(other + metres * away[:, None, None, :]).astype(np.float32))
 
 
+def _heading(human: np.ndarray, other: np.ndarray) -> np.ndarray:
+    """[N]: the horizontal angle from each window's last BackTop to its robot's last keypoints."""
+    way = other[:, T - 1].mean(axis=1) - human[:, T - 1, 0]
+    return np.arctan2(way[:, 1], way[:, 0])
+
+
+def robot_moving(windows: W.Windows, donors: W.Windows) -> W.Windows:
+    """``windows`` with the robot's motion of ``donors`` (cycled) added around each window's robot."""
+    human, other = np.asarray(windows.human), np.asarray(windows.other)
+    d_human, d_other = np.asarray(donors.human), np.asarray(donors.other)
+    travel = np.linalg.norm(d_other[:, -1] - d_other[:, 0], axis=-1).max(axis=-1)
+    keep = np.flatnonzero(travel > 0.1)
+    pick = keep[np.arange(len(human)) % len(keep)]
+    motion = d_other[pick] - d_other[pick, T - 1].mean(axis=1)[:, None, None]  # [N, 30, 2, 3], 0 at "now"
+    turn = _heading(human, other) - _heading(d_human[pick], d_other[pick])
+    c, s = np.cos(turn)[:, None, None], np.sin(turn)[:, None, None]
+    turned = np.stack([c * motion[..., 0] - s * motion[..., 1], s * motion[..., 0] + c * motion[..., 1],
+                       motion[..., 2]], axis=-1)
+    return dataclasses.replace(windows, other=(other + turned).astype(np.float32))
+
+
 def _cosine(a: np.ndarray, b: np.ndarray) -> float:
     return float(np.median((a * b).sum(-1) / (np.linalg.norm(a, axis=-1) * np.linalg.norm(b, axis=-1) + 1e-9)))
 
@@ -105,6 +132,7 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     episode = comad.load_episode(real.SNAPSHOT)
     generated = W.make_windows(generate.generate_episodes("HR", n_per_task=2, seed=1234))
+    mocap = real.sequence_windows(real.mocap_clips("report")) if real.mocap_available() else None
     report = {}
     for name, file in MODELS.items():
         model, _ = load_checkpoint(REPO / "checkpoints" / file)
@@ -117,6 +145,10 @@ def main(argv: list[str] | None = None) -> int:
                        for label, w in slow.items()},
             "robot_moved": {f"{m:+.2f}": hands(forecast, robot_moved(slow["as recorded"], m)) for m in MOVED_M},
         }
+        if mocap is not None:
+            report[name]["mocap_robot"] = {
+                robot: {"windows": len(w.human), "fde_over_zero_velocity": fde_ratio(forecast, w), **hands(forecast, w)}
+                for robot, w in (("still (as reported)", mocap), ("moving", robot_moving(mocap, generated)))}
     lines = ["# The cabinet snapshot: where the forecast hands go, and whether speed is the cause", "",
              "Command: `python benchmarks/cabinet_probe.py`. Wrists and hands, the forecast second: mean travel (m) "
              "and the median cosine with the way to the robot's keypoints at t + 1 s.", ""]
@@ -132,6 +164,12 @@ def main(argv: list[str] | None = None) -> int:
               "recorded person did not see that scene):", ""]
     lines += _table(report, "robot_moved", "robot moved (m) | robot distance (m) | forecast travel | forecast towards the robot",
                     lambda h: f"{h['robot_distance_m']:.2f} | {h['forecast_travel_m']:.3f} | {h['forecast_towards_robot_cos']:+.2f}")
+    if mocap is not None:
+        lines += ["", "The held-out mocap windows with their robot still (as `accuracy.md` reports them) and moving as "
+                  "generated H-R robots move:", ""]
+        lines += _table(report, "mocap_robot", "robot | windows | FDE / zero velocity | forecast travel | recorded travel",
+                        lambda s: f"{s['windows']} | {s['fde_over_zero_velocity']:.3f} | {s['forecast_travel_m']:.3f} | "
+                                  f"{s['true_travel_m']:.3f}")
     args.out.mkdir(parents=True, exist_ok=True)
     (args.out / "cabinet_probe.md").write_text("\n".join(lines) + "\n")
     (args.out / "cabinet_probe.json").write_text(json.dumps(report, indent=1) + "\n")
