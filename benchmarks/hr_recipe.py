@@ -5,6 +5,7 @@
     python benchmarks/hr_recipe.py size           # ~15 min; writes benchmarks/results/size.{md,json}
     python benchmarks/hr_recipe.py placement      # ~12 min; writes benchmarks/results/placement.{md,json}
     python benchmarks/hr_recipe.py placement_speed  # ~10 min; writes benchmarks/results/placement_speed.{md,json}
+    python benchmarks/hr_recipe.py placement_share  # ~15 min; writes benchmarks/results/placement_share.{md,json}
 
 Each row trains InteRACT's ``hr_only`` stage (H-R data and the rehearsed mocap clips, the ``make
 accuracy`` budget; the stage the bundled model comes from), fits the shrink factors on the selection
@@ -75,6 +76,11 @@ STUDIES = {
                         [*[(f"robot up to 1 m farther, seed {seed}", {}, seed, {}, PLACEMENT) for seed in (0, 1, 2)],
                          *[(f"+ every episode also at 1.25x, seed {seed}", {"time_scales": [1.25]}, seed, {}, PLACEMENT)
                            for seed in (0, 1, 2)]]),
+    "placement_share": ("How many windows get the robot placed farther, measured on recorded motion",
+                        "with the share of H-R windows named having their robot moved up to 1 m farther from the person; "
+                        "the bundled recipe moves half of them (`python benchmarks/hr_recipe.py placement`)", "training data",
+                        [(f"{share:.0%} of the windows, seed {seed}", {}, seed, {}, {**PLACEMENT, "robot_away_augment": share})
+                         for share in (0.25, 0.75) for seed in (0, 1, 2)]),
     "size": ("The model's size, measured on recorded motion",
              "at the bundled size and at the paper's", "model",
              [("d_model 64, 2 layers (the bundled size)", {}, 0),
