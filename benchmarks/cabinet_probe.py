@@ -2,7 +2,7 @@
 
     python benchmarks/cabinet_probe.py     # ~2 min on 2 cores; writes benchmarks/results/cabinet_probe.{md,json}
 
-Two questions about the conditional model's loss to zero velocity on the CoMaD cabinet snapshot:
+Four questions about the conditional model's loss to zero velocity on the CoMaD cabinet snapshot, and about its figures:
 
 - *Where do its forecast hands go?* The mean distance the wrists and hands travel in the forecast second
   and in the recording, and the median cosine between each and the way to the robot's keypoints at
@@ -61,18 +61,24 @@ def slowed(episode: comad.Episode, factor: float) -> comad.Episode:
                                teleop=teleop, markers=None)
 
 
+def _way_to_robot(human: np.ndarray, other: np.ndarray) -> np.ndarray:
+    """[N, 3]: from each window's last BackTop to its robot's last keypoints, horizontal."""
+    way = other[:, T - 1].mean(axis=1) - human[:, T - 1, 0]
+    way[:, 2] = 0.0
+    return way
+
+
 def robot_moved(windows: W.Windows, metres: float) -> W.Windows:
     """Every window with its robot moved ``metres`` farther from the person (closer if negative)."""
     human, other = np.asarray(windows.human), np.asarray(windows.other)
-    away = other[:, T - 1].mean(axis=1) - human[:, T - 1, 0]  # [N, 3]
-    away[:, 2] = 0.0
+    away = _way_to_robot(human, other)
     away /= np.maximum(np.linalg.norm(away, axis=-1, keepdims=True), 1e-6)
     return dataclasses.replace(windows, other=(other + metres * away[:, None, None, :]).astype(np.float32))
 
 
 def _heading(human: np.ndarray, other: np.ndarray) -> np.ndarray:
-    """[N]: the horizontal angle from each window's last BackTop to its robot's last keypoints."""
-    way = other[:, T - 1].mean(axis=1) - human[:, T - 1, 0]
+    """[N]: the horizontal angle of ``_way_to_robot``."""
+    way = _way_to_robot(human, other)
     return np.arctan2(way[:, 1], way[:, 0])
 
 

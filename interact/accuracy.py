@@ -27,7 +27,7 @@ from interact.checkpoint import load_checkpoint
 from interact.datasets import DataOptions, build_sources
 from interact.evaluate import T, errors_by_method, predict, table
 from interact.metrics import per_window_errors
-from interact.train import RunConfig, StageConfig, run
+from interact.train import RUN_OPTIONS, RunConfig, StageConfig, run
 
 # (label, run, stage) of every model in each table, in display order
 HH_ROWS = [
@@ -87,15 +87,11 @@ VARIANTS = ("interact", "marginal", "marginal_hist")
 HIDDEN = " (partner's future hidden)"
 
 
-# top-level keys of the config that are training options of every run (augmentation)
-RUN_OPTIONS = ("rotate_augment", "mirror_augment", "stall_augment", "robot_away_augment", "robot_away_max_m")
-
-
 def variant_config(raw: dict, variant: str) -> RunConfig:
+    """One architecture's run: the config's model, data and run options (seed, augmentation)."""
     cfg = RunConfig.from_dict({
-        "name": f"accuracy-{variant}", "seed": raw.get("seed", 0),
-        "model": {**raw.get("model", {}), "variant": variant},
-        "data": raw["data"], "stages": [], **{k: raw[k] for k in RUN_OPTIONS if k in raw},
+        **{k: raw[k] for k in RUN_OPTIONS if k in raw}, "name": f"accuracy-{variant}",
+        "model": {**raw.get("model", {}), "variant": variant}, "data": raw["data"], "stages": [],
     })
     cfg.stages = stage_plan(variant, raw["budget"])
     return cfg

@@ -89,13 +89,10 @@ class RunConfig:
             if unknown:
                 raise ValueError(f"stage {s.get('name')!r}: unknown keys {sorted(unknown)}")
             stages.append(StageConfig(**s))
-        return RunConfig(
-            name=raw["name"], model=ModelConfig(**raw.get("model", {})), stages=stages,
-            seed=raw.get("seed", 0), data=raw.get("data", {}),
-            rotate_augment=raw.get("rotate_augment", True), threads=raw.get("threads", 1),
-            mirror_augment=raw.get("mirror_augment", True), stall_augment=raw.get("stall_augment", 0.3),
-            robot_away_augment=raw.get("robot_away_augment", 0.0), robot_away_max_m=raw.get("robot_away_max_m", 1.0),
-        )
+        # the plain options keep the dataclass's defaults where the config is silent
+        options = {k: raw[k] for k in RUN_OPTIONS if k in raw}
+        return RunConfig(name=raw["name"], model=ModelConfig(**raw.get("model", {})), stages=stages,
+                         data=raw.get("data", {}), **options)
 
     def to_dict(self) -> dict:
         return {"name": self.name, "model": self.model.to_dict(),
@@ -103,6 +100,11 @@ class RunConfig:
                 "rotate_augment": self.rotate_augment, "threads": self.threads,
                 "mirror_augment": self.mirror_augment, "stall_augment": self.stall_augment,
                 "robot_away_augment": self.robot_away_augment, "robot_away_max_m": self.robot_away_max_m}
+
+
+# the RunConfig fields a config gives as plain top-level values
+RUN_OPTIONS = ("seed", "rotate_augment", "mirror_augment", "stall_augment", "robot_away_augment",
+               "robot_away_max_m", "threads")
 
 
 # ----------------------------------------------------------------------------------------------
