@@ -6,9 +6,10 @@
     python benchmarks/hr_recipe.py placement      # ~12 min; writes benchmarks/results/placement.{md,json}
     python benchmarks/hr_recipe.py placement_speed  # ~10 min; writes benchmarks/results/placement_speed.{md,json}
     python benchmarks/hr_recipe.py placement_share  # ~15 min; writes benchmarks/results/placement_share.{md,json}
+    python benchmarks/hr_recipe.py stalls         # ~10 min; writes benchmarks/results/stalls.{md,json}
 
-Each row trains InteRACT's ``hr_only`` stage (H-R data and the rehearsed mocap clips, the ``make
-accuracy`` budget; the stage the bundled model comes from), fits the shrink factors on the selection
+Each row trains InteRACT's ``hr_only`` stage (H-R data and the rehearsed mocap clips, at ``LONGER``,
+the budget ``make accuracy`` had when these studies were made; the stage the bundled model came from), fits the shrink factors on the selection
 clip as ``make accuracy`` does, and measures it on the recorded motion of ``interact.real``: the report
 sets, and the selection clip itself (named as such: it chose the epoch and the shrink factors, so it
 flatters every row alike).
@@ -42,7 +43,11 @@ from interact.train import run  # noqa: E402
 from benchmarks.sim_to_real import write_table  # noqa: E402
 
 SELECTION = "selection clip (mocap_climb_seq_3)"
-TEXT = ("Each row trains InteRACT's `hr_only` stage at the `make accuracy` budget ({what}), fits the shrink factors on "
+# the budget these studies were measured at: make accuracy's until benchmarks/budget.py chose a shorter one
+LONGER = {"epochs": 6, "max_windows": 10000, "pretrain_max_windows": 16000}
+LONGER_TEXT = ("at the budget `make accuracy` had when these studies were made (6 epochs of at most 10000 windows; "
+               "`benchmarks/budget.py` chose a shorter one since)")
+TEXT = ("Each row trains InteRACT's `hr_only` stage " + LONGER_TEXT + " ({what}), fits the shrink factors on "
         "the selection clip, and is measured on recorded motion: FDE at 1 s in mm, the ratio to zero velocity in "
         "brackets; the conditioning gain on the cabinet windows where the robot moves.")
 # half the H-R training windows with the robot up to 1 m farther from the person
@@ -81,6 +86,14 @@ STUDIES = {
                         "the bundled recipe moves half of them (`python benchmarks/hr_recipe.py placement`)", "training data",
                         [(f"{share:.0%} of the windows, seed {seed}", {}, seed, {}, {**PLACEMENT, "robot_away_augment": share})
                          for share in (0.25, 0.75) for seed in (0, 1, 2)]),
+    "stalls": ("More stalled windows in training, measured on recorded motion",
+               "with the robot placed farther as bundled, and the share of training windows whose frames repeat at "
+               "random (`stall_augment`) as named: CoMaD's recorder repeats 42% of the cabinet snapshot's samples, "
+               "the generated episodes 20%, the mocap clips none (`accuracy.md`, \"generated vs recorded motion\")",
+               "training data",
+               [(f"{share:.0%} of the windows stalled{' (bundled)' if share == 0.3 else ''}, seed {seed}", {}, seed, {},
+                 {**PLACEMENT, **({} if share == 0.3 else {"stall_augment": share})})
+                for share in (0.3, 0.6) for seed in (0, 1, 2)]),
     "size": ("The model's size, measured on recorded motion",
              "at the bundled size and at the paper's", "model",
              [("d_model 64, 2 layers (the bundled size)", {}, 0),
@@ -97,6 +110,7 @@ def main() -> int:
     p.add_argument("--quick", action="store_true", help="a smoke run: tiny budget, meaningless numbers")
     args = p.parse_args()
     raw = A.load_config(Path(args.config))
+    raw["budget"].update(LONGER)
     if args.quick:
         raw["budget"].update(raw["quick"]["budget"])
         raw["data"].update(raw["quick"]["data"], mocap_rehearsal=256, pretrain_mocap_pairs=256)

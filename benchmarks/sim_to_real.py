@@ -5,7 +5,8 @@
 Each row trains the bundled conditional model's stages (pre-training -> H-H -> H-R with alignment) at
 a small budget with one more change switched on than the row above, and measures the result on the
 recorded motion of ``interact.real`` (the CoMaD cabinet snapshot and the held-out mocap clips),
-beside zero velocity. The budget is smaller than ``make accuracy``'s, so rows compare with each other,
+beside zero velocity. The budget is ``make accuracy``'s since ``benchmarks/budget.py`` chose it; these rows
+were measured before the robot placement and other later changes, so they compare with each other,
 not with the bundled model. ``--quick`` is a smoke run of the same code (seconds, meaningless numbers).
 """
 
@@ -115,7 +116,7 @@ def main() -> int:
                 "From generated to recorded motion: which change moved the error", "sim_to_real", args.quick,
                 (time.perf_counter() - t0) / 60,
                 f"Each row trains pre-training -> H-H -> H-R with alignment at {json.dumps(QUICK if args.quick else BUDGET)} "
-                "(smaller than `make accuracy`), one change more than the row above; FDE at 1 s in mm on recorded motion "
+                "(the budget `make accuracy` now has too), one change more than the row above; FDE at 1 s in mm on recorded motion "
                 "(`interact/real.py`), the ratio to zero velocity in brackets, and the conditioning gain on the cabinet "
                 "windows where the robot moves.", Path(args.out))
     return 0

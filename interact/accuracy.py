@@ -144,7 +144,7 @@ def evaluate_all(finals, raw: dict) -> tuple[dict, dict]:
 
 
 # the models that are bundled (make export): of each architecture's H-R stages, the one with the lowest
-# error on the recorded selection clip, with its shrink factors then fitted on that clip
+# error on the recorded selection clip as it is shipped (its shrink factors fitted on that clip)
 BUNDLED = {"InteRACT, bundled": ("interact", ("hr_align", "hr", "hr_only")),
            "Marginal, bundled": ("marginal", ("hr", "hr_only"))}
 # the paper's recipe for the conditional model, step by step, each measured on recorded motion
@@ -161,7 +161,7 @@ def calibrated(checkpoint: Path) -> Path:
     if out.exists() and out.stat().st_mtime >= checkpoint.stat().st_mtime:
         return out
     model, info = load_checkpoint(checkpoint)
-    selection = real.sequence_windows(real.mocap_clips("select"))
+    selection = real.selection_windows()
     factors = real.calibrate_shrink(model, selection, partner=info.get("partner", "robot"))
     info["calibration"] = {"data": "holosoma-retargeting " + ", ".join(real.MOCAP_ROLES["select"]) +
                            f" ({len(selection)} windows at 15 Hz, a still robot)",
@@ -170,12 +170,27 @@ def calibrated(checkpoint: Path) -> Path:
     return out
 
 
-def bundled(finals, variant: str, stages: tuple[str, ...]) -> Path:
-    """``{variant}/bundled.pt``: the stage of ``stages`` whose selected epoch scored lowest on the
-    selection clip, calibrated, with the choice recorded in its info."""
-    from interact.checkpoint import load_state, save_checkpoint
+def selection_scores(checkpoints: dict[str, Path], stages: tuple[str, ...]) -> dict[str, float]:
+    """Each stage's FDE (mm) on the selection clip as it would be shipped: its selected epoch, with its
+    shrink factors fitted on that clip."""
+    from interact import real
 
-    scores = {s: load_state(finals[variant][s])["info"]["training"]["stages"][-1]["selected"]["fde_mm"] for s in stages}
+    selection = real.selection_windows()
+    truth = np.asarray(selection.human[:, T:])
+    scores = {}
+    for stage in stages:
+        model, info = load_checkpoint(calibrated(checkpoints[stage]))
+        pred = real.forecasts(real.torch_forecaster(model, info.get("partner", "robot")), selection)
+        scores[stage] = round(float(per_window_errors(pred, truth)["fde_mm"].mean()), 2)
+    return scores
+
+
+def bundled(finals, variant: str, stages: tuple[str, ...]) -> Path:
+    """``{variant}/bundled.pt``: the stage of ``stages`` that scores lowest on the selection clip as
+    shipped (``selection_scores``), calibrated, with the choice recorded in its info."""
+    from interact.checkpoint import save_checkpoint
+
+    scores = selection_scores(finals[variant], stages)
     best = min(scores, key=scores.get)
     model, info = load_checkpoint(calibrated(finals[variant][best]))
     info["calibration"] = {**info["calibration"], "stage": best, "selection_fde_mm_by_stage": scores}

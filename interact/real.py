@@ -20,6 +20,7 @@ run by ONNX Runtime (``onnx_forecaster``), so the bundled models are measured as
 
 from __future__ import annotations
 
+import functools
 from pathlib import Path
 from typing import Callable
 
@@ -54,6 +55,13 @@ def mocap_clips(role: str) -> list[amass.Sequence]:
     """The holosoma clips of one role ("train", "select", "report"), each at its own rate."""
     prefixes = MOCAP_ROLES[role]
     return [c for c in amass.load_holosoma_clips() if c.name.startswith(prefixes)]
+
+
+@functools.lru_cache(maxsize=1)
+def selection_windows() -> W.Windows:
+    """The selection clip's windows (``sequence_windows`` of the "select" role), read once per process
+    (a few seconds each time otherwise); shared, so not to be changed by callers."""
+    return sequence_windows(mocap_clips("select"))
 
 
 def static_robot(human: np.ndarray) -> np.ndarray:

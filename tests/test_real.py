@@ -97,3 +97,28 @@ def test_the_still_robot_of_single_person_clips_stands_in_front_and_does_not_mov
     gap = np.linalg.norm(robot[:, 0, 0, :2] - snapshot.human[:, T - 1, 0, :2], axis=-1)
     assert np.allclose(gap, 1.2, atol=1e-5)
     assert np.allclose(robot[:, 0, 0] - robot[:, 0, 1], [0, 0, 0.14], atol=1e-6)
+
+
+def test_the_bundled_stage_is_the_one_that_scores_lowest_on_the_selection_clip_as_shipped(tmp_path):
+    """make accuracy ships, of a run's stages, the one whose calibrated model (shrink fitted on the
+    selection clip) has the lowest FDE there, and the shipped checkpoint scores what its info says."""
+    from interact import accuracy
+    from interact.checkpoint import load_checkpoint, save_checkpoint
+
+    stages = {}
+    for i, name in enumerate(("a", "b", "c")):
+        torch.manual_seed(i)
+        model = InteRACT(ModelConfig(d_model=16, d_inner=32, n_layers=1, n_heads=2, d_k=8, d_v=8))
+        torch.nn.init.normal_(model.head_out.weight, std=0.05 * (i + 1))  # three models that move differently
+        stages[name] = tmp_path / "run" / f"{name}.pt"
+        save_checkpoint(stages[name], model, {"partner": "robot"})
+    scores = accuracy.selection_scores(stages, ("a", "b", "c"))
+    assert len(set(scores.values())) == 3
+    shipped = accuracy.bundled({"interact": stages}, "interact", ("a", "b", "c"))
+    model, info = load_checkpoint(shipped)
+    assert info["calibration"]["stage"] == min(scores, key=scores.get)
+    assert info["calibration"]["selection_fde_mm_by_stage"] == scores
+    selection = real.selection_windows()
+    pred = real.forecasts(real.torch_forecaster(model), selection)
+    fde = per_window_errors(pred, np.asarray(selection.human[:, T:]))["fde_mm"].mean()
+    assert fde == pytest.approx(min(scores.values()), abs=0.01)

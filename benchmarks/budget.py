@@ -1,0 +1,93 @@
+"""The training budget, measured on recorded motion: the bundled recipe's stages at two budgets.
+
+    python benchmarks/budget.py                      # ~40 min on 2 cores; writes benchmarks/results/budget.{md,json}
+    python benchmarks/budget.py --train-only --budgets longer --seeds 1   # one run (several side by side)
+
+Every run trains the conditional model's stages as ``make accuracy`` does (pre-training -> H-H ->
+H-R with and without alignment, and H-R from scratch), with the bundled recipe (placement included),
+at the budget named:
+
+- ``bundled``: ``configs/accuracy.toml``'s (3 epochs of at most 6000 windows, 10000 in pre-training);
+- ``longer``: the budget bundled before it, 6 epochs of at most 10000 windows (16000 in pre-training).
+
+Each run then picks its model as ``make accuracy`` picks the bundled one (``accuracy.bundled``): of
+the H-R stages, the one that scores lowest on the selection clip as shipped, its shrink factors fitted
+on that clip. The table has every H-R stage of every run, so the choice can be checked against the
+report sets.
+"""
+
+from __future__ import annotations
+
+import argparse
+import copy
+import sys
+import time
+from pathlib import Path
+
+REPO = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(REPO))
+
+from interact import accuracy as A, real  # noqa: E402
+from interact.checkpoint import load_checkpoint  # noqa: E402
+from interact.train import run  # noqa: E402
+from benchmarks.sim_to_real import write_table  # noqa: E402
+
+BUDGETS = {"bundled": {}, "longer": {"epochs": 6, "max_windows": 10000, "pretrain_max_windows": 16000}}
+QUICK = {"epochs": 1, "max_windows": 256, "pretrain_max_windows": 256}
+STAGES = ("pretrain", "hh", "hr", "hr_align", "hr_only")
+CHOICES = A.BUNDLED["InteRACT, bundled"][1]  # the H-R stages the bundled model is chosen from
+SELECTION = "selection clip (mocap_climb_seq_3)"
+
+
+def train(raw: dict, budget: str, seed: int, runs: Path, quick: bool) -> dict[str, Path]:
+    row = copy.deepcopy(raw)
+    row["budget"].update(QUICK if quick else BUDGETS[budget])
+    row["seed"] = seed
+    cfg = A.variant_config(row, "interact")
+    cfg.stages = [s for s in cfg.stages if s.name in STAGES]
+    return run(cfg, runs / budget / f"seed{seed}", progress=False)
+
+
+def main() -> int:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--config", default=str(REPO / "configs" / "accuracy.toml"))
+    p.add_argument("--out", default=str(REPO / "benchmarks" / "results"))
+    p.add_argument("--runs", default=str(REPO / "runs" / "budget"))
+    p.add_argument("--budgets", default="bundled,longer")
+    p.add_argument("--seeds", default="0,1,2")
+    p.add_argument("--train-only", action="store_true", help="train the runs named, measure nothing")
+    p.add_argument("--quick", action="store_true", help="a smoke run: tiny budget, meaningless numbers")
+    args = p.parse_args()
+    raw = A.load_config(Path(args.config), quick=args.quick)
+    runs = Path(args.runs)
+    t0 = time.perf_counter()
+    plan = [(b, int(s)) for b in args.budgets.split(",") for s in args.seeds.split(",")]
+    finals = {(b, s): train(raw, b, s, runs, args.quick) for b, s in plan}
+    if args.train_only:
+        return 0
+    selection = real.sequence_windows(real.mocap_clips("select"))
+    sets = {**real.real_sets(), SELECTION: selection}
+    models = {}
+    for (budget, seed), stages in finals.items():
+        scores = A.selection_scores(stages, CHOICES)
+        chosen = min(scores, key=scores.get)
+        for stage in CHOICES:
+            model, _ = load_checkpoint(stages[stage])
+            real.calibrate_shrink(model, selection)
+            mark = " (chosen)" if stage == chosen else ""
+            models[f"{budget} budget, seed {seed}, {stage}{mark}"] = real.torch_forecaster(model)
+    report = real.evaluate(models, sets, conditional=set(models))
+    budgets = "; ".join(f"{b}: {BUDGETS[b] or 'as configs/accuracy.toml'}" for b in BUDGETS)
+    text = ("Each row is one H-R stage of a run of the bundled recipe at the budget named "
+            f"({budgets}), its shrink factors fitted on the selection clip; *chosen*: the stage that scores lowest "
+            "on the selection clip so, as `make accuracy` chooses the bundled model. FDE at 1 s "
+            "in mm on recorded motion, the ratio to zero velocity in brackets; the conditioning gain on the "
+            "cabinet windows where the robot moves.")
+    write_table(report, ["zero velocity"] + list(models), sets, ("all",), "run and stage",
+                "The training budget, measured on recorded motion", "budget", args.quick,
+                (time.perf_counter() - t0) / 60, text, Path(args.out))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
