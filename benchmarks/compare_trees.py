@@ -41,11 +41,11 @@ REPO = Path(__file__).resolve().parents[1]
 class HttpClient:
     """``POST /v1/forecast`` on one keep-alive connection; the answer read to its last byte."""
 
-    def __init__(self, address: str, k: int):
+    def __init__(self, address: str, k: int, headers: dict[str, str] | None = None):
         host, port = address.rsplit(":", 1)
         self.sock = socket.create_connection((host, int(port)))
         self.sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
-        self.request = payloads.http_request("POST", "/v1/forecast", payloads.forecast_body(k))
+        self.request = payloads.http_request("POST", "/v1/forecast", payloads.forecast_body(k), headers)
 
     def __call__(self) -> None:
         self.sock.sendall(self.request)

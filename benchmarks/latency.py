@@ -43,7 +43,9 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from benchmarks import codecs, loadgen, model_latency, paired_clients, payloads, quantized, raw_ort, report, servers  # noqa: E402
+from benchmarks import (  # noqa: E402
+    codecs, k_scaling, loadgen, model_latency, paired_clients, payloads, quantized, raw_ort, report, servers,
+)
 
 REPO = Path(__file__).resolve().parents[1]
 MODEL = REPO / "model_store" / "interact" / "1" / "model.onnx"
@@ -240,6 +242,9 @@ def run(args: argparse.Namespace) -> dict:
             service += [bench.load(server, target, k, 1) for k in args.ks if k != 8]
         service += [bench.load(server, "http-v1-binary", k, 1) for k in args.ks]
         results["service"] = service
+        if 1 in args.ks and 64 in args.ks:
+            log("K=64 against K=1, in alternating blocks")
+            results["k_scaling"] = k_scaling.measure(server.http, server.grpc, rounds=4 if args.quick else 16)
         results["wrk"] = [r for r in (wrk(server, 8, c, args.duration) for c in (1, 16)) if r]
         log("streams")
         results["streams"] = [bench.streams(server, n) for n in args.streams]

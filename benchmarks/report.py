@@ -93,13 +93,18 @@ def ort_alone_rps(results: dict) -> float:
     return max(r["throughput_rps"] for r in results["raw_throughput"])
 
 
-def k_ratio(service: list[dict], target: str) -> tuple[float, str] | None:
-    """K=64 over K=1 at c=1 (p50) for one target, and how the report writes it; None if not measured."""
-    k1, k64 = _find(service, target=target, k=1, concurrency=1), _find(service, target=target, k=64, concurrency=1)
-    if not (k1 and k64):
-        return None
-    ratio = k64["p50_ms"] / k1["p50_ms"]
-    return ratio, f"{ratio:.2f} ({k64['p50_ms']:.3f} / {k1['p50_ms']:.3f} ms)"
+def k_ratio(results: dict, target: str) -> tuple[float, str] | None:
+    """K=64 over K=1 at c=1 (p50) for one target, and how the report writes it; None if not measured.
+    Measured in alternating blocks (``k_scaling``) where the run has it, else from the K rows."""
+    paired = (results.get("k_scaling") or {}).get(target)
+    if paired:
+        k1, k64 = paired["k1_p50_ms"], paired["k64_p50_ms"]
+    else:
+        rows = [_find(results["service"], target=target, k=k, concurrency=1) for k in (1, 64)]
+        if not all(rows):
+            return None
+        k1, k64 = (row["p50_ms"] for row in rows)
+    return k64 / k1, f"{k64 / k1:.2f} ({k64:.3f} / {k1:.3f} ms)"
 
 
 def targets(results: dict) -> list[dict]:
@@ -125,16 +130,19 @@ def targets(results: dict) -> list[dict]:
         add("gRPC Forecast, K=8, c=1: p50 over the raw ORT call", f"{over:.3f} ms "
             f"({grpc1['p50_ms']:.3f} vs {raw8:.3f})", "<= 0.5 ms", over <= 0.5,
             f"grpc.aio alone, answering prebuilt bytes: p50 {floor['p50_ms']:.3f} ms" if floor else "")
-    http_k = [k_ratio(service, target) for target in ("http-v1", "http-v1-binary")]
+    http_k = [k_ratio(results, target) for target in ("http-v1", "http-v1-binary")]
+    paired = results.get("k_scaling")
+    how = (f"K=1 and K=64 in alternating blocks of {next(iter(paired.values()))['block']} calls, so both see the "
+           "same moments (`benchmarks/k_scaling.py`); the table of K below measures one K after another") if paired else ""
     if http_k[0]:
         json_answer, binary_answer = http_k
         measured = f"JSON {json_answer[1]}" + (f"; binary answer {binary_answer[1]}" if binary_answer else "")
         met = (binary_answer or json_answer)[0] < 2
         add("HTTP /v1/forecast: K=64 / K=1 end to end (p50, c=1)", measured,
-            "< 2 (with the binary opt-in)" if binary_answer else "< 2", met)
-    grpc_k = k_ratio(service, "grpc")
+            "< 2 (with the binary opt-in)" if binary_answer else "< 2", met, how)
+    grpc_k = k_ratio(results, "grpc")
     if grpc_k:
-        add(f"{INTERFACES['grpc']}: K=64 / K=1 end to end (p50, c=1)", grpc_k[1], "< 2", grpc_k[0] < 2)
+        add(f"{INTERFACES['grpc']}: K=64 / K=1 end to end (p50, c=1)", grpc_k[1], "< 2", grpc_k[0] < 2, how)
     alone = ort_alone_rps(results)
     # Runs of the processes section that the service level has not: several processes, or the one
     # process reached over a connection per client (its other rows are the service-level runs).

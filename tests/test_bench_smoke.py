@@ -193,6 +193,36 @@ def test_report_writes_tables_targets_and_plot(tmp_path):
     assert "more than 10 ms 1.2 times a second (longest 31.0 ms" in text
 
 
+def test_k_scaling_measures_both_candidate_counts_at_the_same_moments(server):
+    """Blocks of K=1 and K=64 calls alternate on every interface; the answers are real forecasts."""
+    from benchmarks import k_scaling
+
+    measured = k_scaling.measure(f"127.0.0.1:{server.port}", f"127.0.0.1:{server.grpc_port}", rounds=2, block=4, skip=1)
+    assert set(measured) == {"http-v1", "http-v1-binary", "grpc"}
+    for row in measured.values():
+        assert row["calls"] == 2 * 3 and row["k1_p50_ms"] > 0 and row["k64_p50_ms"] > 0
+        assert row["ratio"] == pytest.approx(row["k64_p50_ms"] / row["k1_p50_ms"])
+
+
+def test_the_k_target_is_judged_on_the_paired_measurement_where_the_run_has_it():
+    """The K ratio targets use the alternating blocks, not K rows measured minutes apart."""
+    def row(target, k, p50):
+        return {"target": target, "k": k, "concurrency": 1, "p50_ms": p50, "p90_ms": p50, "p99_ms": p50,
+                "throughput_rps": 100.0, "errors": {}}
+
+    service = [row(t, k, p50) for t in ("http-v1", "http-v1-binary", "grpc") for k, p50 in ((1, 1.0), (64, 2.5))]
+    results = {"service": service, "raw": {"8": {"p50_ms": 0.3}}, "raw_throughput": [{"callers": 1, "throughput_rps": 1000.0}], "streams": []}
+    sequential = {t["target"]: t for t in report.targets(results)}
+    assert not sequential["HTTP /v1/forecast: K=64 / K=1 end to end (p50, c=1)"]["met"]  # 2.5 from the K rows
+    paired = {target: {"k1_p50_ms": 2.0, "k64_p50_ms": 3.0, "ratio": 1.5, "calls": 10, "block": 25, "rounds": 2}
+              for target in ("http-v1", "http-v1-binary", "grpc")}
+    found = {t["target"]: t for t in report.targets({**results, "k_scaling": paired})}
+    http = found["HTTP /v1/forecast: K=64 / K=1 end to end (p50, c=1)"]
+    assert http["met"] and http["measured"].startswith("JSON 1.50 (3.000 / 2.000 ms)")
+    assert "alternating blocks of 25 calls" in http["detail"]
+    assert found["gRPC Forecast: K=64 / K=1 end to end (p50, c=1)"]["measured"] == "1.50 (3.000 / 2.000 ms)"
+
+
 def test_targets_consider_every_layout_the_processes_section_ran():
     """The one-process server reached over a connection per client counts too (not only several
     processes): its rows are runs the service level does not have."""
