@@ -133,8 +133,12 @@ def _expire(waiter: asyncio.Future) -> None:
 SETTLE_TURNS = 3
 # Longest model run a lone request may make on the event loop's thread, judged by the last run of a
 # job of the same model version and shapes (none yet: it goes to a worker): the loop is blocked
-# meanwhile, so a slow model or a very large request never stalls the rest of the server.
-INLINE_MAX_S = 0.002
+# meanwhile, so a slow model or a very large request never stalls the rest of the server. Inside a
+# server a lone K = 64 run takes 1.1-2.3 ms (the model's caches go cold between requests), so at 2 ms
+# most such requests took the worker hop, and its slower run kept them there; at 4 ms they compute
+# inline, 3-6% sooner (alternating A/B on one machine), and the loop is still never blocked for half
+# a 120 Hz stream's period.
+INLINE_MAX_S = 0.004
 _COST_ENTRIES = 4096  # bound on the remembered run times (model versions x request shapes)
 
 

@@ -13,7 +13,7 @@ import onnxruntime as ort
 import pytest
 
 from server.errors import DeadlineExceeded, NotReady, Overloaded
-from server.executor import Executor
+from server.executor import INLINE_MAX_S, Executor
 from server.metrics import Metrics
 from server.model_store import ModelStore
 
@@ -287,7 +287,7 @@ def test_a_caller_alone_runs_on_its_own_thread_and_not_when_something_is_in_flig
 
 class Slow(ThreadRecorder):
     def run(self, feeds):
-        time.sleep(0.005)
+        time.sleep(2.5 * INLINE_MAX_S)
         return super().run(feeds)
 
 
