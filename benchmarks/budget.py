@@ -80,7 +80,7 @@ def main() -> int:
     budgets = "; ".join(f"{b}: {BUDGETS[b] or 'as configs/accuracy.toml'}" for b in BUDGETS)
     text = ("Each row is one H-R stage of a run of the bundled recipe at the budget named "
             f"({budgets}), its shrink factors fitted on the selection clip; *chosen*: the stage that scores lowest "
-            "on the selection clip so, as `make accuracy` chooses the bundled model. FDE at 1 s "
+            "on the selection clip as shipped, as `make accuracy` chooses the bundled model. FDE at 1 s "
             "in mm on recorded motion, the ratio to zero velocity in brackets; the conditioning gain on the "
             "cabinet windows where the robot moves.")
     write_table(report, ["zero velocity"] + list(models), sets, ("all",), "run and stage",
