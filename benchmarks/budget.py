@@ -30,9 +30,10 @@ sys.path.insert(0, str(REPO))
 from interact import accuracy as A, real  # noqa: E402
 from interact.checkpoint import load_checkpoint  # noqa: E402
 from interact.train import run  # noqa: E402
+from benchmarks.hr_recipe import LONGER  # noqa: E402
 from benchmarks.sim_to_real import write_table  # noqa: E402
 
-BUDGETS = {"bundled": {}, "longer": {"epochs": 6, "max_windows": 10000, "pretrain_max_windows": 16000}}
+BUDGETS = {"bundled": {}, "longer": LONGER}
 QUICK = {"epochs": 1, "max_windows": 256, "pretrain_max_windows": 256}
 STAGES = ("pretrain", "hh", "hr", "hr_align", "hr_only")
 CHOICES = A.BUNDLED["InteRACT, bundled"][1]  # the H-R stages the bundled model is chosen from
@@ -65,15 +66,13 @@ def main() -> int:
     finals = {(b, s): train(raw, b, s, runs, args.quick) for b, s in plan}
     if args.train_only:
         return 0
-    selection = real.sequence_windows(real.mocap_clips("select"))
-    sets = {**real.real_sets(), SELECTION: selection}
+    sets = {**real.real_sets(), SELECTION: real.selection_windows()}
     models = {}
     for (budget, seed), stages in finals.items():
         scores = A.selection_scores(stages, CHOICES)
         chosen = min(scores, key=scores.get)
         for stage in CHOICES:
-            model, _ = load_checkpoint(stages[stage])
-            real.calibrate_shrink(model, selection)
+            model, _ = load_checkpoint(A.calibrated(stages[stage]))  # fitted once, by selection_scores
             mark = " (chosen)" if stage == chosen else ""
             models[f"{budget} budget, seed {seed}, {stage}{mark}"] = real.torch_forecaster(model)
     report = real.evaluate(models, sets, conditional=set(models))

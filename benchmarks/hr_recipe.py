@@ -114,7 +114,7 @@ def main() -> int:
     if args.quick:
         raw["budget"].update(raw["quick"]["budget"])
         raw["data"].update(raw["quick"]["data"], mocap_rehearsal=256, pretrain_mocap_pairs=256)
-    selection = real.sequence_windows(real.mocap_clips("select"))
+    selection = real.selection_windows()
     sets = {**real.real_sets(), SELECTION: selection}
     t0 = time.perf_counter()
     models = {}

@@ -99,7 +99,7 @@ def main() -> int:
     args = p.parse_args()
     raw = A.load_config(Path(args.config))
     sets = real.real_sets()
-    selection = real.sequence_windows(real.mocap_clips("select"))
+    selection = real.selection_windows()
     t0 = time.perf_counter()
     models, trained = {}, {}
     for i, (label, data, run_over, model_over, shrink) in enumerate(ROWS):

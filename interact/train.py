@@ -376,7 +376,7 @@ def _recorded_selection(partner: str):
     from interact import real
     from interact.metrics import per_window_errors
 
-    windows = real.sequence_windows(real.mocap_clips("select"))
+    windows = real.selection_windows()
     truth = np.asarray(windows.human[:, T:])
 
     def fde(model: InteRACT) -> float:
