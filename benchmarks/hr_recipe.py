@@ -10,8 +10,8 @@
 
 Each row trains InteRACT's ``hr_only`` stage (H-R data and the rehearsed mocap clips, at ``LONGER``,
 the budget ``make accuracy`` had when these studies were made; the stage the bundled model came from), fits the shrink factors on the selection
-clip as ``make accuracy`` does, and measures it on the recorded motion of ``interact.real``: the report
-sets, and the selection clip itself (named as such: it chose the epoch and the shrink factors, so it
+set as ``make accuracy`` does, and measures it on the recorded motion of ``interact.real``: the report
+sets, and the selection set itself (named as such: it chose the epoch and the shrink factors, so it
 flatters every row alike).
 
 - ``time_scaling``: the training episodes also played faster (``[data] time_scales``,
@@ -42,13 +42,13 @@ from interact.checkpoint import load_checkpoint  # noqa: E402
 from interact.train import run  # noqa: E402
 from benchmarks.sim_to_real import write_table  # noqa: E402
 
-SELECTION = "selection clip (mocap_climb_seq_3)"
+SELECTION = real.selection_name()
 # the budget these studies were measured at: make accuracy's until benchmarks/budget.py chose a shorter one
 LONGER = {"epochs": 6, "max_windows": 10000, "pretrain_max_windows": 16000}
 LONGER_TEXT = ("at the budget `make accuracy` had when these studies were made (6 epochs of at most 10000 windows; "
                "`benchmarks/budget.py` chose a shorter one since)")
 TEXT = ("Each row trains InteRACT's `hr_only` stage " + LONGER_TEXT + " ({what}), fits the shrink factors on "
-        "the selection clip, and is measured on recorded motion: FDE at 1 s in mm, the ratio to zero velocity in "
+        "the selection set, and is measured on recorded motion: FDE at 1 s in mm, the ratio to zero velocity in "
         "brackets; the conditioning gain on the cabinet windows where the robot moves.")
 # half the H-R training windows with the robot up to 1 m farther from the person
 PLACEMENT = {"robot_away_augment": 0.5, "robot_away_max_m": 1.0}

@@ -73,7 +73,7 @@ def forecasters() -> dict:
 def sets(episodes: int) -> dict[str, W.Windows]:
     out = real.real_sets()
     if real.mocap_available():
-        out["selection clip (mocap_climb_seq_3)"] = real.selection_windows()
+        out[real.selection_name()] = real.selection_windows()
         out["training clips"] = real.sequence_windows(real.mocap_clips("train"))
     for kind in ("HR", "HH"):
         out[f"generated {kind[0]}-{kind[1]}"] = W.make_windows(generate.generate_episodes(kind, n_per_task=episodes, seed=7))

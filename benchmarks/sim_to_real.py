@@ -39,7 +39,7 @@ ROWS = [
     ("+ recorded mocap in pre-training and rehearsal", {}, {"mirror_augment": False, "stall_augment": 0.0}, {"gate": False}, False),
     ("+ mirror and stall augmentation", {}, {}, {"gate": False}, False),
     ("+ learned gate", {}, {}, {}, False),
-    ("+ shrink factors fitted on the selection clip", {}, {}, {}, True),
+    ("+ shrink factors fitted on the selection set", {}, {}, {}, True),
 ]
 BUDGET = {"epochs": 3, "max_windows": 6000, "pretrain_max_windows": 10000}
 QUICK = {"epochs": 1, "max_windows": 256, "pretrain_max_windows": 256}
@@ -85,6 +85,7 @@ def write_table(report: dict, names: list[str], sets: dict, subsets: tuple[str, 
         g = report[first]["conditioning_gain_mm"].get(name)
         cells.append(f"{g['mean']:+.1f} ± {g['se']:.1f}" if g else "–")
         lines.append(f"| {name} | " + " | ".join(cells) + " |")
+    out.mkdir(parents=True, exist_ok=True)
     (out / f"{stem}.md").write_text("\n".join(lines) + "\n")
     (out / f"{stem}.json").write_text(json.dumps(report, indent=1) + "\n")
     print(out / f"{stem}.md")

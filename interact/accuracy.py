@@ -144,7 +144,7 @@ def evaluate_all(finals, raw: dict) -> tuple[dict, dict]:
 
 
 # the models that are bundled (make export): of each architecture's H-R stages, the one with the lowest
-# error on the recorded selection clip as it is shipped (its shrink factors fitted on that clip)
+# error on the recorded selection set as it is shipped (its shrink factors fitted on that set)
 BUNDLED = {"InteRACT, bundled": ("interact", ("hr_align", "hr", "hr_only")),
            "Marginal, bundled": ("marginal", ("hr", "hr_only"))}
 # the paper's recipe for the conditional model, step by step, each measured on recorded motion
@@ -153,7 +153,7 @@ STEPS = [("pre-training (generated + recorded pairs)", "interact", "pretrain"), 
 
 
 def calibrated(checkpoint: Path) -> Path:
-    """``X.pt`` with its shrink factors fitted on the selection clip, as ``X.calibrated.pt`` (once)."""
+    """``X.pt`` with its shrink factors fitted on the selection set, as ``X.calibrated.pt`` (once)."""
     from interact import real
     from interact.checkpoint import save_checkpoint
 
@@ -163,7 +163,8 @@ def calibrated(checkpoint: Path) -> Path:
     model, info = load_checkpoint(checkpoint)
     selection = real.selection_windows()
     factors = real.calibrate_shrink(model, selection, partner=info.get("partner", "robot"))
-    info["calibration"] = {"data": "holosoma-retargeting " + ", ".join(real.MOCAP_ROLES["select"]) +
+    clips = real.selection_name() if real.SELECT_TAIL else ", ".join(real.MOCAP_ROLES["select"])
+    info["calibration"] = {"data": "holosoma-retargeting " + clips +
                            f" ({len(selection)} windows at 15 Hz, a still robot)",
                            "shrink": [round(float(f), 3) for f in factors]}
     save_checkpoint(out, model, info)
@@ -171,8 +172,8 @@ def calibrated(checkpoint: Path) -> Path:
 
 
 def selection_scores(checkpoints: dict[str, Path], stages: tuple[str, ...]) -> dict[str, float]:
-    """Each stage's FDE (mm) on the selection clip as it would be shipped: its selected epoch, with its
-    shrink factors fitted on that clip."""
+    """Each stage's FDE (mm) on the selection set as it would be shipped: its selected epoch, with its
+    shrink factors fitted on that set."""
     from interact import real
 
     selection = real.selection_windows()
@@ -186,7 +187,7 @@ def selection_scores(checkpoints: dict[str, Path], stages: tuple[str, ...]) -> d
 
 
 def bundled(finals, variant: str, stages: tuple[str, ...]) -> Path:
-    """``{variant}/bundled.pt``: the stage of ``stages`` that scores lowest on the selection clip as
+    """``{variant}/bundled.pt``: the stage of ``stages`` that scores lowest on the selection set as
     shipped (``selection_scores``), calibrated, with the choice recorded in its info."""
     from interact.checkpoint import save_checkpoint
 
@@ -218,7 +219,7 @@ def evaluate_recorded(finals) -> tuple[dict, dict]:
     for label, variant, stage in STEPS:
         model, info = load_checkpoint(finals[variant][stage])
         steps[label] = real.torch_forecaster(model, info.get("partner", "robot"))
-    steps["+ shrink fitted on the selection clip"] = real.torch_forecaster(
+    steps["+ shrink fitted on the selection set"] = real.torch_forecaster(
         load_checkpoint(calibrated(finals["interact"]["hr_align"]))[0])
     return report, real.evaluate(steps, sets)
 
@@ -232,8 +233,10 @@ def recorded_markdown(report: dict, steps: dict) -> list[str]:
              "and the held-out motion-capture clips of holosoma-retargeting (" +
              ", ".join(real.MOCAP_ROLES["report"]) + "; one person, the marginal task, a still robot 1.2 m in "
              "front for the models that take one). Neither was used to train or select anything. The shrink "
-             "factors of the calibrated models were fitted on another clip (" + ", ".join(real.MOCAP_ROLES["select"]) +
-             "), the selection set; the pre-training clips are " + ", ".join(real.MOCAP_ROLES["train"]) + ". "
+             "factors of the calibrated models were fitted, and the shipped stages chosen, on the " +
+             real.selection_name() + "; the pre-training clips are " +
+             (f"the first {1 - real.SELECT_TAIL:.0%} of " if real.SELECT_TAIL else "") +
+             ", ".join(real.MOCAP_ROLES["train"]) + ". "
              "*vs zero velocity*: the paired per-window difference in FDE (mm, ± its standard error; negative is "
              "better) and the ratio of mean FDEs. Windows overlap (stride 1/15 s, 8 phases), so the standard errors "
              "treat strongly correlated windows as independent and understate the uncertainty.", ""]

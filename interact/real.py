@@ -6,8 +6,15 @@ tuned on the data it is reported on):
 - ``report``: the CoMaD cabinet H-R snapshot (``../shared/data/comad_snapshot``, one real person
   beside a real FR3, 3 s at 120 Hz, all 8 decimation phases: 128 windows) and two held-out
   motion-capture clips of ``holosoma-retargeting`` (climbing ``seq_4`` and OMOMO ``sub10``);
-- ``select``: the climbing clip ``seq_3``, on which the shrink factors (``calibrate_shrink``) are fitted;
-- ``train``: the other three climbing clips and OMOMO ``sub3``, used in single-person pre-training.
+- ``select``: the climbing clip ``seq_3``, on which the shrink factors are fitted (``calibrate_shrink``)
+  and the shipped stage is chosen;
+- ``train``: the other three climbing clips and OMOMO ``sub3``, used in single-person pre-training and
+  rehearsal.
+
+``SELECT_TAIL`` > 0 moves the end of every climbing training clip into the selection set (no frame in
+both), so that selection sees every climbing session, not one. It is 0: with a quarter moved, the
+selection set still preferred the longer budget that the held-out clips reject, and the cabinet got
+worse (``python benchmarks/budget.py --select-tail 0.25``, ``benchmarks/results/budget-select-tail.md``).
 
 Mocap clips have one person and no robot: a model that takes a robot is given one that stands still
 1.2 m in front of the person (the same keypoints over the history and as the candidate), so it is
@@ -41,6 +48,7 @@ MOCAP_ROLES = {
     "select": ("mocap_climb_seq_3",),
     "report": ("mocap_climb_seq_4", "sub10_largebox"),
 }
+SELECT_TAIL = 0.0  # the share of every climbing training clip, at its end, that is selection data instead
 
 Forecaster = Callable[[np.ndarray, np.ndarray, np.ndarray], np.ndarray]
 
@@ -52,15 +60,45 @@ def mocap_available() -> bool:
 
 
 def mocap_clips(role: str) -> list[amass.Sequence]:
-    """The holosoma clips of one role ("train", "select", "report"), each at its own rate."""
-    prefixes = MOCAP_ROLES[role]
-    return [c for c in amass.load_holosoma_clips() if c.name.startswith(prefixes)]
+    """The recorded motion of one role ("train", "select", "report"), each clip at its own rate: whole
+    clips, and with ``SELECT_TAIL`` the head of a training clip in "train" and its tail in "select"."""
+    clips = amass.load_holosoma_clips()
+    named = {r: [c for c in clips if c.name.startswith(prefixes)] for r, prefixes in MOCAP_ROLES.items()}
+    if role == "report":
+        return named["report"]
+    cuts = [(c, _tail_start(c)) for c in named["train"]]
+    if role == "train":
+        return [amass.Sequence(c.joints[:cut], c.rate_hz, c.name, c.source) for c, cut in cuts]
+    if role == "select":
+        return named["select"] + [amass.Sequence(c.joints[cut:], c.rate_hz, f"{c.name} (last {SELECT_TAIL:.0%})", c.source)
+                                  for c, cut in cuts if cut < len(c)]
+    raise ValueError(f"role must be one of {sorted(MOCAP_ROLES)}, got {role!r}")
 
 
-@functools.lru_cache(maxsize=1)
+def _tail_start(clip: amass.Sequence) -> int:
+    """Where a training clip's selection tail starts: ``len(clip)`` (no tail) where the tail would not
+    hold one window (the 6.5 s OMOMO clip), so that no training frame is given up for nothing."""
+    cut = int(round(len(clip) * (1.0 - SELECT_TAIL)))
+    window = int(np.ceil(C.WINDOW_FRAMES * clip.rate_hz / C.RATE_HZ))
+    return cut if SELECT_TAIL > 0 and len(clip) - cut >= window else len(clip)
+
+
+def selection_name() -> str:
+    """How reports name the selection set."""
+    if not SELECT_TAIL:
+        return "selection clip (" + ", ".join(MOCAP_ROLES["select"]) + ")"
+    return ("selection set (" + ", ".join(MOCAP_ROLES["select"]) +
+            f" and the last {SELECT_TAIL:.0%} of each climbing training clip)")
+
+
 def selection_windows() -> W.Windows:
-    """The selection clip's windows (``sequence_windows`` of the "select" role), read once per process
-    (a few seconds each time otherwise); shared, so not to be changed by callers."""
+    """The selection set's windows (``sequence_windows`` of the "select" role), read once per process
+    and ``SELECT_TAIL`` (a few seconds each time otherwise); shared, so not to be changed by callers."""
+    return _selection_windows(SELECT_TAIL)
+
+
+@functools.lru_cache(maxsize=2)
+def _selection_windows(tail: float) -> W.Windows:
     return sequence_windows(mocap_clips("select"))
 
 

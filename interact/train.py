@@ -52,7 +52,7 @@ class StageConfig:
     lambda_h: float = 0.1
     lambda_f: float = 0.1
     max_windows: int | None = None  # windows per epoch, drawn afresh each epoch (default: all)
-    # keep the epoch with the lowest FDE on the recorded selection clip (interact.real), not the last:
+    # keep the epoch with the lowest FDE on the recorded selection set (interact.real), not the last:
     # the training budget chosen on real motion rather than on generated validation data
     select_on_recorded: bool = False
 
@@ -372,7 +372,7 @@ def train_stage(model: InteRACT, stage: StageConfig, windows, out_dir: Path, see
 
 
 def _recorded_selection(partner: str):
-    """FDE (mm) on the recorded selection clip of interact.real, as a function of the model."""
+    """FDE (mm) on the recorded selection set of interact.real, as a function of the model."""
     from interact import real
     from interact.metrics import per_window_errors
 

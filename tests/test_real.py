@@ -24,13 +24,24 @@ def test_the_snapshot_gives_every_window_of_every_phase(snapshot):
     assert snapshot.other_is_robot.all()
 
 
-def test_the_mocap_roles_are_disjoint_and_cover_every_clip():
+@pytest.mark.parametrize("tail", [0.0, 0.25])
+def test_the_mocap_roles_share_no_frame_and_together_hold_every_frame_of_every_clip(tail, monkeypatch):
     pytest.importorskip("holosoma_retargeting")
-    names = [c.name for c in real.amass.load_holosoma_clips()]
-    roles = {role: {c.name for c in real.mocap_clips(role)} for role in real.MOCAP_ROLES}
-    assert set().union(*roles.values()) == set(names)
-    assert sum(len(r) for r in roles.values()) == len(names) == 7
-    assert roles["report"] and roles["select"] and not roles["report"] & roles["select"]
+    monkeypatch.setattr(real, "SELECT_TAIL", tail)
+    clips = {c.name: c.joints for c in real.amass.load_holosoma_clips()}
+    roles = {role: real.mocap_clips(role) for role in real.MOCAP_ROLES}
+    assert {c.name for c in roles["report"]} == {n for n in clips if n.startswith(real.MOCAP_ROLES["report"])}
+    # every frame of a clip outside the report set is in training or in selection, never in both
+    climbing_train = real.MOCAP_ROLES["train"][:3]
+    for name, joints in clips.items():
+        if name.startswith(real.MOCAP_ROLES["report"]):
+            assert not any(c.name.startswith(name) for c in roles["train"] + roles["select"])
+            continue
+        parts = [c.joints for c in roles["train"] + roles["select"] if c.name.startswith(name)]
+        assert np.array_equal(np.concatenate(parts), joints), name
+        assert len(parts) == (2 if tail and name.startswith(climbing_train) else 1), name
+    # the selection windows follow the setting: one clip, or one window source per climbing session
+    assert len(set(real.selection_windows().episode.tolist())) == len(roles["select"]) == (4 if tail else 1)
 
 
 def test_zero_velocity_is_paired_against_itself_and_the_table_matches_a_direct_computation(snapshot):
