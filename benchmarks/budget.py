@@ -4,6 +4,8 @@
     python benchmarks/budget.py --train-only --budgets longer --seeds 1   # one run (several side by side)
     python benchmarks/budget.py --select-tail 0.25   # the same with a selection set of every climbing
                                                      # session (interact.real.SELECT_TAIL); budget-select-tail.md
+    python benchmarks/budget.py --budgets bundled --data rehearsal_robot_moving=0.5 --name rehearsal-robot
+                                                     # the recipe with a [data] change; rehearsal-robot.md
 
 Every run trains the conditional model's stages as ``make accuracy`` does (pre-training -> H-H ->
 H-R with and without alignment, and H-R from scratch), with the bundled recipe (placement included),
@@ -22,6 +24,7 @@ from __future__ import annotations
 
 import argparse
 import copy
+import json
 import sys
 import time
 from pathlib import Path
@@ -52,7 +55,11 @@ def main() -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--config", default=str(REPO / "configs" / "accuracy.toml"))
     p.add_argument("--out", default=str(REPO / "benchmarks" / "results"))
-    p.add_argument("--runs", default=None, help="default: runs/budget (runs/budget-select-tail with --select-tail)")
+    p.add_argument("--runs", default=None, help="default: runs/<name>")
+    p.add_argument("--name", default=None, help="the results' stem and runs folder (default: budget, or "
+                   "budget-select-tail with --select-tail)")
+    p.add_argument("--data", action="append", default=[], metavar="KEY=VALUE",
+                   help="a [data] setting changed from configs/accuracy.toml (VALUE as JSON); repeatable")
     p.add_argument("--budgets", default="bundled,longer")
     p.add_argument("--seeds", default="0,1,2")
     p.add_argument("--train-only", action="store_true", help="train the runs named, measure nothing")
@@ -61,8 +68,10 @@ def main() -> int:
                    help="the share of every climbing training clip moved into the selection set (SELECT_TAIL)")
     args = p.parse_args()
     real.SELECT_TAIL = args.select_tail  # before any clip is read: training and selection both follow it
-    stem = "budget-select-tail" if args.select_tail else "budget"
+    stem = args.name or ("budget-select-tail" if args.select_tail else "budget")
     raw = A.load_config(Path(args.config), quick=args.quick)
+    overrides = {key: json.loads(value) for key, _, value in (item.partition("=") for item in args.data)}
+    raw["data"].update(overrides)
     runs = Path(args.runs or REPO / "runs" / stem)
     t0 = time.perf_counter()
     plan = [(b, int(s)) for b in args.budgets.split(",") for s in args.seeds.split(",")]
@@ -88,9 +97,11 @@ def main() -> int:
     title = "The training budget, measured on recorded motion"
     if args.select_tail:
         title += f", selected on every climbing session (the last {args.select_tail:.0%} of each training clip)"
+    if overrides:
+        title += ", with " + ", ".join(f"`{k} = {json.dumps(v)}`" for k, v in overrides.items())
     write_table(report, ["zero velocity"] + list(models), sets, ("all",), "run and stage",
                 title, stem, args.quick, (time.perf_counter() - t0) / 60, text, Path(args.out),
-                f"budget.py --select-tail {args.select_tail:g}" if args.select_tail else "")
+                " ".join(["budget.py", *sys.argv[1:]]) if len(sys.argv) > 1 else "")
     return 0
 
 

@@ -61,42 +61,6 @@ def slowed(episode: comad.Episode, factor: float) -> comad.Episode:
                                teleop=teleop, markers=None)
 
 
-def _way_to_robot(human: np.ndarray, other: np.ndarray) -> np.ndarray:
-    """[N, 3]: from each window's last BackTop to its robot's last keypoints, horizontal."""
-    way = other[:, T - 1].mean(axis=1) - human[:, T - 1, 0]
-    way[:, 2] = 0.0
-    return way
-
-
-def robot_moved(windows: W.Windows, metres: float) -> W.Windows:
-    """Every window with its robot moved ``metres`` farther from the person (closer if negative)."""
-    human, other = np.asarray(windows.human), np.asarray(windows.other)
-    away = _way_to_robot(human, other)
-    away /= np.maximum(np.linalg.norm(away, axis=-1, keepdims=True), 1e-6)
-    return dataclasses.replace(windows, other=(other + metres * away[:, None, None, :]).astype(np.float32))
-
-
-def _heading(human: np.ndarray, other: np.ndarray) -> np.ndarray:
-    """[N]: the horizontal angle of ``_way_to_robot``."""
-    way = _way_to_robot(human, other)
-    return np.arctan2(way[:, 1], way[:, 0])
-
-
-def robot_moving(windows: W.Windows, donors: W.Windows) -> W.Windows:
-    """``windows`` with the robot's motion of ``donors`` (cycled) added around each window's robot."""
-    human, other = np.asarray(windows.human), np.asarray(windows.other)
-    d_human, d_other = np.asarray(donors.human), np.asarray(donors.other)
-    travel = np.linalg.norm(d_other[:, -1] - d_other[:, 0], axis=-1).max(axis=-1)
-    keep = np.flatnonzero(travel > 0.1)
-    pick = keep[np.arange(len(human)) % len(keep)]
-    motion = d_other[pick] - d_other[pick, T - 1].mean(axis=1)[:, None, None]  # [N, 30, 2, 3], 0 at "now"
-    turn = _heading(human, other) - _heading(d_human[pick], d_other[pick])
-    c, s = np.cos(turn)[:, None, None], np.sin(turn)[:, None, None]
-    turned = np.stack([c * motion[..., 0] - s * motion[..., 1], s * motion[..., 0] + c * motion[..., 1],
-                       motion[..., 2]], axis=-1)
-    return dataclasses.replace(windows, other=(other + turned).astype(np.float32))
-
-
 def _cosine(a: np.ndarray, b: np.ndarray) -> float:
     return float(np.median((a * b).sum(-1) / (np.linalg.norm(a, axis=-1) * np.linalg.norm(b, axis=-1) + 1e-9)))
 
@@ -149,12 +113,12 @@ def main(argv: list[str] | None = None) -> int:
             "hands": {"CoMaD cabinet H-R": hands(forecast, slow["as recorded"]), "generated H-R": hands(forecast, generated)},
             "slowed": {label: {"fde_over_zero_velocity": fde_ratio(forecast, w), **hands(forecast, w)}
                        for label, w in slow.items()},
-            "robot_moved": {f"{m:+.2f}": hands(forecast, robot_moved(slow["as recorded"], m)) for m in MOVED_M},
+            "robot_moved": {f"{m:+.2f}": hands(forecast, real.robot_moved(slow["as recorded"], m)) for m in MOVED_M},
         }
         if mocap is not None:
             report[name]["mocap_robot"] = {
                 robot: {"windows": len(w.human), "fde_over_zero_velocity": fde_ratio(forecast, w), **hands(forecast, w)}
-                for robot, w in (("still (as reported)", mocap), ("moving", robot_moving(mocap, generated)))}
+                for robot, w in (("still (as reported)", mocap), ("moving", real.robot_moving(mocap, generated)))}
     lines = ["# The cabinet snapshot: where the forecast hands go, and whether speed is the cause", "",
              "Command: `python benchmarks/cabinet_probe.py`. Wrists and hands, the forecast second: mean travel (m) "
              "and the median cosine with the way to the robot's keypoints at t + 1 s.", ""]

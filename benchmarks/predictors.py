@@ -22,7 +22,6 @@ the clips whose tails make up the second signal, so that column flatters them.
 from __future__ import annotations
 
 import argparse
-import copy
 import json
 import sys
 import time
@@ -45,17 +44,6 @@ REPORT = {"CoMaD cabinet H-R": "cabinet", "mocap, held-out clips": "held-out moc
 FARTHER_M = 0.8
 
 
-def robot_farther(windows, metres: float):
-    """The windows with the robot (its whole window) ``metres`` farther from the person, horizontally."""
-    out = copy.copy(windows)
-    human, other = windows.human, windows.other
-    away = other[:, T - 1].mean(axis=1) - human[:, T - 1, 0]
-    away[:, 2] = 0.0
-    away /= np.maximum(np.linalg.norm(away, axis=-1, keepdims=True), 1e-6)
-    out.other = (other + metres * away[:, None, None, :]).astype(np.float32)
-    return out
-
-
 def ratio(forecast, windows) -> float:
     """Mean FDE at 1 s over zero velocity's, on the same windows."""
     truth = np.asarray(windows.human[:, T:])
@@ -76,7 +64,7 @@ def signals(raw: dict) -> dict:
     tails = real.selection_windows()
     real.SELECT_TAIL = 0.0
     return {"selection clip (mocap_climb_seq_3)": clip, "every climbing session (seq_3 and the training clips' last 25%)": tails,
-            "generated H-R validation": hr_val, f"generated H-R validation, robot {FARTHER_M:g} m farther": robot_farther(hr_val, FARTHER_M)}
+            "generated H-R validation": hr_val, f"generated H-R validation, robot {FARTHER_M:g} m farther": real.robot_moved(hr_val, FARTHER_M)}
 
 
 def main() -> int:

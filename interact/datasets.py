@@ -15,7 +15,7 @@ from __future__ import annotations
 
 import hashlib
 import json
-from dataclasses import asdict, dataclass, field, fields
+from dataclasses import asdict, dataclass, field, fields, replace
 from pathlib import Path
 
 import numpy as np
@@ -41,6 +41,9 @@ class DataOptions:
     # recorded people move: this many windows of the same clips (paired with a person for H-H, with a
     # robot that stands still for H-R)
     mocap_rehearsal: int = 0
+    # the share of those H-R windows whose robot moves as a generated H-R window's robot does
+    # (interact.real.robot_moving), so that a still robot is not what tells recorded motion apart
+    rehearsal_robot_moving: float = 0.0
     # every training episode also played at these speeds (windows.time_scaled): generated people move
     # about half as far in a second as recorded ones (accuracy.md, "generated vs recorded motion")
     time_scales: tuple[float, ...] = ()
@@ -138,8 +141,9 @@ def pretrain_windows(opts: DataOptions, seed: int) -> W.Windows:
     return W.concat([generated, recorded])
 
 
-def _rehearsal(kind: str, n: int, seed: int) -> W.Windows:
-    """``n`` windows of the recorded training clips, in the form of a ``kind`` stage's data."""
+def _rehearsal(kind: str, n: int, seed: int, donors: W.Windows | None = None, moving: float = 0.0) -> W.Windows:
+    """``n`` windows of the recorded training clips, in the form of a ``kind`` stage's data; for H-R,
+    ``moving`` of them with the robot motion of ``donors`` (the stage's generated windows)."""
     from interact import real
     from interact.data.pairs import pair_windows
 
@@ -148,7 +152,17 @@ def _rehearsal(kind: str, n: int, seed: int) -> W.Windows:
         return pair_windows(clips, n_windows=n, seed=seed + 2, task="mocap_pairs")
     windows = real.sequence_windows(clips, task="mocap_robot_still")
     pick = np.random.default_rng(seed + 3).choice(len(windows), size=min(n, len(windows)), replace=False)
-    return windows.subset(np.sort(pick))
+    windows = windows.subset(np.sort(pick))
+    if not moving or donors is None:
+        return windows
+    rng = np.random.default_rng(seed + 4)
+    chosen = rng.random(len(windows)) < moving
+    if not chosen.any():
+        return windows
+    moved = real.robot_moving(windows.subset(np.flatnonzero(chosen)), donors, rng)
+    other = np.array(windows.other)
+    other[chosen] = moved.other
+    return replace(windows, other=other)
 
 
 def build_sources(data: dict | DataOptions, needed: set[str], seed: int = 0) -> dict[str, W.Windows]:
@@ -169,7 +183,8 @@ def build_sources(data: dict | DataOptions, needed: set[str], seed: int = 0) -> 
         phases = opts.train_phases if split == "train" else 1
         out[name] = _windows(eps, phases, role_swap=(kind == "hh" and split == "train"))
         if split == "train" and opts.mocap_rehearsal:
-            out[name] = W.concat([out[name], _rehearsal(kind, opts.mocap_rehearsal, seed)])
+            rehearsed = _rehearsal(kind, opts.mocap_rehearsal, seed, out[name], opts.rehearsal_robot_moving)
+            out[name] = W.concat([out[name], rehearsed])
     return out
 
 

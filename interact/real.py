@@ -27,6 +27,7 @@ run by ONNX Runtime (``onnx_forecaster``), so the bundled models are measured as
 
 from __future__ import annotations
 
+import dataclasses
 import functools
 from pathlib import Path
 from typing import Callable
@@ -113,6 +114,47 @@ def static_robot(human: np.ndarray) -> np.ndarray:
     second = first - np.array([0.0, 0.0, 0.14], np.float32)
     keypoints = np.stack([first, second], 1).astype(np.float32)  # [N, 2, 3]
     return np.repeat(keypoints[:, None], human.shape[1], axis=1)
+
+
+# --- the robot in recorded scenes, moved --------------------------------------------------------------
+
+def _way_to_robot(human: np.ndarray, other: np.ndarray) -> np.ndarray:
+    """[N, 3]: from each window's last BackTop to its robot's last keypoints, horizontal."""
+    way = other[:, T - 1].mean(axis=1) - human[:, T - 1, 0]
+    way[:, 2] = 0.0
+    return way
+
+
+def _heading(human: np.ndarray, other: np.ndarray) -> np.ndarray:
+    """[N]: the horizontal angle of ``_way_to_robot``."""
+    way = _way_to_robot(human, other)
+    return np.arctan2(way[:, 1], way[:, 0])
+
+
+def robot_moved(windows: W.Windows, metres: float) -> W.Windows:
+    """Every window with its robot (its whole window) moved ``metres`` farther from the person,
+    horizontally (closer if negative); the person's motion stays as it was."""
+    human, other = np.asarray(windows.human), np.asarray(windows.other)
+    away = _way_to_robot(human, other)
+    away /= np.maximum(np.linalg.norm(away, axis=-1, keepdims=True), 1e-6)
+    return dataclasses.replace(windows, other=(other + metres * away[:, None, None, :]).astype(np.float32))
+
+
+def robot_moving(windows: W.Windows, donors: W.Windows, rng: np.random.Generator | None = None) -> W.Windows:
+    """``windows`` with the robot motion of ``donors`` whose robot travels more than 10 cm (in turn, or
+    drawn with ``rng``) added around each window's robot, turned to the window's way to the robot: a
+    scene whose robot moves as generated H-R robots move, the person's motion unchanged."""
+    human, other = np.asarray(windows.human), np.asarray(windows.other)
+    d_human, d_other = np.asarray(donors.human), np.asarray(donors.other)
+    travel = np.linalg.norm(d_other[:, -1] - d_other[:, 0], axis=-1).max(axis=-1)
+    keep = np.flatnonzero(travel > ROBOT_MOVES_M)
+    pick = keep[np.arange(len(human)) % len(keep)] if rng is None else rng.choice(keep, size=len(human))
+    motion = d_other[pick] - d_other[pick, T - 1].mean(axis=1)[:, None, None]  # [N, 30, 2, 3], 0 at "now"
+    turn = _heading(human, other) - _heading(d_human[pick], d_other[pick])
+    c, s = np.cos(turn)[:, None, None], np.sin(turn)[:, None, None]
+    turned = np.stack([c * motion[..., 0] - s * motion[..., 1], s * motion[..., 0] + c * motion[..., 1],
+                       motion[..., 2]], axis=-1)
+    return dataclasses.replace(windows, other=(other + turned).astype(np.float32))
 
 
 def sequence_windows(clips: list[amass.Sequence], task: str = "mocap") -> W.Windows:

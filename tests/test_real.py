@@ -1,5 +1,7 @@
 """Recorded motion as the yardstick: the real sets, the paired comparison, and the shrink fit."""
 
+import dataclasses
+
 import numpy as np
 import pytest
 
@@ -133,3 +135,31 @@ def test_the_bundled_stage_is_the_one_that_scores_lowest_on_the_selection_clip_a
     pred = real.forecasts(real.torch_forecaster(model), selection)
     fde = per_window_errors(pred, np.asarray(selection.human[:, T:]))["fde_mm"].mean()
     assert fde == pytest.approx(min(scores.values()), abs=0.01)
+
+
+def test_a_moved_robot_keeps_its_place_now_and_takes_a_donor_robots_motion_and_the_person_is_untouched(snapshot):
+    still = dataclasses.replace(snapshot, other=real.static_robot(np.asarray(snapshot.human)))
+    moved = real.robot_moving(still, snapshot, np.random.default_rng(0))
+    assert np.array_equal(moved.human, still.human)
+    now = moved.other[:, T - 1].mean(axis=1)
+    assert np.allclose(now, still.other[:, T - 1].mean(axis=1), atol=1e-5)  # where it stands now is kept
+    travel = np.linalg.norm(moved.other[:, -1] - moved.other[:, 0], axis=-1).max(axis=-1)
+    assert (travel > real.ROBOT_MOVES_M).all()  # every donor is a window whose robot moves
+    # farther: the whole window moves away from the person, horizontally, by the distance asked
+    farther = real.robot_moved(snapshot, 0.5)
+    before = np.linalg.norm((snapshot.other - snapshot.human[:, :, :1])[..., :2], axis=-1).mean()
+    after = np.linalg.norm((farther.other - snapshot.human[:, :, :1])[..., :2], axis=-1).mean()
+    assert after == pytest.approx(before + 0.5, abs=0.05)
+    assert np.allclose(farther.other[..., 2], snapshot.other[..., 2])
+
+
+def test_rehearsed_mocap_windows_get_a_moving_robot_in_the_share_asked(snapshot):
+    pytest.importorskip("holosoma_retargeting")
+    from interact import datasets
+
+    still = datasets._rehearsal("hr", 400, seed=0)
+    half = datasets._rehearsal("hr", 400, seed=0, donors=snapshot, moving=0.5)
+    assert np.array_equal(still.human, half.human)  # the same recorded windows, only the robot differs
+    travel = np.linalg.norm(half.other[:, -1] - half.other[:, 0], axis=-1).max(axis=-1)
+    assert np.abs(np.linalg.norm(still.other[:, -1] - still.other[:, 0], axis=-1)).max() == 0.0
+    assert 0.4 < (travel > real.ROBOT_MOVES_M).mean() < 0.6
