@@ -60,6 +60,8 @@ def main() -> int:
                    "budget-select-tail with --select-tail)")
     p.add_argument("--data", action="append", default=[], metavar="KEY=VALUE",
                    help="a [data] setting changed from configs/accuracy.toml (VALUE as JSON); repeatable")
+    p.add_argument("--model", action="append", default=[], metavar="KEY=VALUE",
+                   help="a [model] setting changed from configs/accuracy.toml (VALUE as JSON); repeatable")
     p.add_argument("--budgets", default="bundled,longer")
     p.add_argument("--seeds", default="0,1,2")
     p.add_argument("--train-only", action="store_true", help="train the runs named, measure nothing")
@@ -70,8 +72,11 @@ def main() -> int:
     real.SELECT_TAIL = args.select_tail  # before any clip is read: training and selection both follow it
     stem = args.name or ("budget-select-tail" if args.select_tail else "budget")
     raw = A.load_config(Path(args.config), quick=args.quick)
-    overrides = {key: json.loads(value) for key, _, value in (item.partition("=") for item in args.data)}
-    raw["data"].update(overrides)
+    overrides = {}
+    for section, items in (("data", args.data), ("model", args.model)):
+        changed = {key: json.loads(value) for key, _, value in (item.partition("=") for item in items)}
+        raw[section].update(changed)
+        overrides.update(changed)
     runs = Path(args.runs or REPO / "runs" / stem)
     t0 = time.perf_counter()
     plan = [(b, int(s)) for b in args.budgets.split(",") for s in args.seeds.split(",")]

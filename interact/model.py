@@ -19,7 +19,8 @@ Variants, all from one class:
 ("Only FineTuned" is ``marginal`` trained without pre-training: a training choice, not a model.)
 
 The forecast is a residual on the last observed pose: the decoder's motion, scaled by a learned gate
-in (0, 1) per forecast (how sure the model is that the person moves as it thinks), and by ``shrink``,
+in (0, 1) per forecast (how sure the model is that the person moves as it thinks), with ``revert`` plus
+a learned share in (0, 1) of the way back to the person's mean pose over the history, and by ``shrink``,
 one fixed factor per forecast frame fitted on recorded motion after training (``calibrate_shrink``;
 1 until then). With every factor 0 the model is "the person stays where they are", so the fit can
 only pick a forecast at least as good as holding the last pose on the recordings it is fitted on.
@@ -58,6 +59,7 @@ class ModelConfig:
     attn_dropout: float = 0.1
     heading: bool = True  # turn each scene to the person's facing before encoding (see InteRACT.frame)
     gate: bool = True  # scale each forecast's motion by a learned gate in (0, 1) (see InteRACT.decode)
+    revert: bool = False  # add a learned share of the way back to the history's mean pose (InteRACT.decode)
     history: int = C.HISTORY_FRAMES
     horizon: int = C.HORIZON_FRAMES
 
@@ -202,6 +204,12 @@ class InteRACT(nn.Module):
             self.gate = nn.Linear(D, 1)
             nn.init.zeros_(self.gate.weight)
             nn.init.constant_(self.gate.bias, 2.0)  # starts open (0.88): the motion head learns first
+        if cfg.revert:
+            # how far each forecast goes back toward the person's mean pose over the history, in (0, 1)
+            self.revert = nn.Linear(D, 1)
+            nn.init.zeros_(self.revert.weight)
+            nn.init.constant_(self.revert.bias, -2.0)  # starts nearly shut (0.12): "carry on" stays possible
+            self.register_buffer("revert_ramp", torch.arange(1, Fh + 1, dtype=torch.float32) / Fh, persistent=False)
         # per forecast frame, how much of the decoded motion to keep: fitted on recorded motion
         self.register_buffer("shrink", torch.ones(Fh))  # [F]
 
@@ -300,6 +308,13 @@ class InteRACT(nn.Module):
         motion = torch.cumsum(disp, dim=2)  # [B, K, F, 27], relative to the last pose
         if self.cfg.gate:
             motion = motion * torch.sigmoid(self.gate(q)).unsqueeze(-1)  # [B, K, 1, 1] gate
+        if self.cfg.revert:
+            # people near a robot reach and come back (accuracy.md: the next second's hand travel runs
+            # against the last second's in the CoMaD recording and in generated H-R scenes, along it in
+            # the mocap clips), so the way back is one learned number per forecast, not a learned path
+            back = (human_history.mean(dim=1) - human_history[:, -1]).reshape(B, 1, 1, C.HUMAN_DIM)  # [B, 1, 1, 27]
+            share = torch.sigmoid(self.revert(q)).unsqueeze(-1)  # [B, K, 1, 1]
+            motion = motion + share * self.revert_ramp[:, None] * back  # reaches the full share at 1 s
         motion = motion * self.shrink[:, None]  # [F, 1]
         future = motion + h_off.unsqueeze(1)  # [B, K, F, 27]
         return future.reshape(B, -1, self.cfg.horizon, C.N_JOINTS, 3)

@@ -244,3 +244,22 @@ def test_recordings_stall_like_comads_and_the_statistics_see_it():
     s, m = pooled([sequence_stats(stalled.human, 120.0)]), pooled([sequence_stats(smooth.human, 120.0)])
     assert s["held_fraction"] > 0.15 and m["held_fraction"] == 0.0
     assert 0.2 < m["upper_arm"] < 0.4 and 0.25 < m["shoulder_width"] < 0.45
+
+
+def test_the_turn_statistic_tells_a_hand_that_comes_back_from_one_that_carries_on():
+    from interact.data.motion_stats import pooled, sequence_stats
+
+    t = np.arange(0, 20, 1 / 120)
+
+    def hands_along_x(x):
+        joints = np.zeros((len(t), 9, 3))
+        joints[:, :, 2] = 1.0
+        joints[:, :, 0] += x[:, None]
+        return joints
+
+    there_and_back = pooled([sequence_stats(hands_along_x(0.3 * np.sin(np.pi * t)), 120.0)])  # a 2 s period
+    straight_on = pooled([sequence_stats(hands_along_x(0.2 * t), 120.0)])
+    still = pooled([sequence_stats(hands_along_x(0.0 * t), 120.0)])
+    assert there_and_back["turn_cosine_p50"] == pytest.approx(-1.0, abs=1e-6)
+    assert straight_on["turn_cosine_p50"] == pytest.approx(1.0, abs=1e-6)
+    assert np.isnan(still["turn_cosine_p50"])  # no second that travels far enough to have a direction

@@ -125,3 +125,23 @@ def test_partner_layers_are_separate():
     h, r, c = scene()
     with torch.no_grad():
         assert not torch.allclose(m(h, r, c, partner="robot"), m(h, r, c, partner="human"))
+
+
+def test_revert_adds_its_share_of_the_way_back_to_the_history_mean_and_keeps_the_equivariances():
+    m = InteRACT(ModelConfig(**SMALL, revert=True)).eval()  # motion head at zero: only the way back is left
+    h, r, c = scene()
+    with torch.no_grad():
+        y = m(h, r, c)
+        share = torch.sigmoid(torch.tensor(-2.0))  # the share it starts with
+        back = (h.mean(dim=1) - h[:, -1])[:, None, None]  # [B, 1, 1, 9, 3]
+        ramp = (torch.arange(1, 16) / 15.0)[None, None, :, None, None]
+        assert torch.allclose(y, h[:, -1][:, None, None] + share * ramp * back, atol=1e-5)
+        m.shrink.zero_()  # the fitted factors scale the way back too: all zero is "the person stays"
+        assert torch.allclose(m(h, r, c), h[:, -1][:, None, None].expand_as(y), atol=1e-6)
+    m = model(revert=True)
+    torch.nn.init.normal_(m.revert.weight, std=0.5)
+    with torch.no_grad():
+        y = m(h, r, c)
+        shift = torch.tensor([1.5, -0.7, 0.3])
+        assert torch.allclose(y + shift, m(h + shift, r + shift, c + shift), atol=1e-4)
+        assert torch.allclose(_turn(y, 0.4), m(_turn(h, 0.4), _turn(r, 0.4), _turn(c, 0.4)), atol=1e-4)

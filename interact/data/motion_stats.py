@@ -3,7 +3,7 @@
 Each function takes one person's joints [T, 9, 3] (z-up, metres, contract order) at its capture rate
 and returns plain numbers; ``compare`` puts several named sets side by side. The figures are the ones a
 forecaster is sensitive to: how often and how long people keep still, how fast and how abruptly
-wrists and hands move, how far they reach, body proportions, marker noise, and (for human-robot
+wrists and hands move, whether they carry a movement on or come back the way they went, how far they reach, body proportions, marker noise, and (for human-robot
 data) where the person stands relative to the robot.
 """
 
@@ -16,6 +16,7 @@ from interact.data.amass import resample
 
 HANDS = (5, 6, 7, 8)  # LWristOut, RWristOut, LHandOut, RHandOut
 STILL_M_S = 0.05  # a frame is still when every wrist and hand moves slower than this
+TURN_MIN_M = 0.05  # a hand's last and next second count towards "comes back" when both travel this far
 
 
 def _speeds(joints: np.ndarray, rate_hz: float) -> np.ndarray:
@@ -45,8 +46,14 @@ def sequence_stats(joints: np.ndarray, rate_hz: float, robot: np.ndarray | None 
     ahead = int(RATE_HZ)  # 1 s at 15 Hz
     lasting = low_ok[ahead:] & low_ok[:-ahead]
     travel = np.linalg.norm(low[ahead:] - low[:-ahead], axis=-1)[lasting]  # [n, 9]: zero velocity's error
+    around = low_ok[2 * ahead:] & low_ok[ahead:-ahead] & low_ok[:-2 * ahead]
+    last = (low[ahead:-ahead] - low[:-2 * ahead])[around][:, HANDS]  # [n, 4, 3]: the second before each frame
+    nxt = (low[2 * ahead:] - low[ahead:-ahead])[around][:, HANDS]  # and the second after it
+    sizes = np.linalg.norm(last, axis=-1) * np.linalg.norm(nxt, axis=-1)
+    both_move = (np.linalg.norm(last, axis=-1) > TURN_MIN_M) & (np.linalg.norm(nxt, axis=-1) > TURN_MIN_M)
     out = {
         "travel_1s": travel[:, HANDS].ravel(),
+        "turn_cosine": ((last * nxt).sum(-1)[both_move] / sizes[both_move]),
         "zero_velocity_fde": travel.mean(-1),
         "hand_speed": speed.ravel(),
         "hand_acc": acc.ravel(),
@@ -100,6 +107,7 @@ def pooled(samples: list[dict[str, np.ndarray]]) -> dict[str, float]:
             out[f"{name}_p{p}"] = float(np.percentile(values, p)) if len(values) else float("nan")
 
     q("travel_1s", cat["travel_1s"], (50, 90))
+    out["turn_cosine_p50"] = float(np.median(cat["turn_cosine"])) if len(cat["turn_cosine"]) else float("nan")
     out["zero_velocity_fde_mm"] = float(cat["zero_velocity_fde"].mean() * 1000) if len(cat["zero_velocity_fde"]) else float("nan")
     out["still_fraction"] = float(cat["still"].mean()) if len(cat["still"]) else float("nan")
     out["pause_s_mean"] = float(cat["pause_s"].mean()) if len(cat["pause_s"]) else float("nan")
@@ -122,6 +130,8 @@ ROWS = (
     ("zero_velocity_fde_mm", "zero-velocity FDE at 1 s, every 15 Hz frame (mm)", "{:.0f}"),
     ("travel_1s_p50", "wrist/hand travel in 1 s, p50 (m)", "{:.2f}"),
     ("travel_1s_p90", "wrist/hand travel in 1 s, p90 (m)", "{:.2f}"),
+    ("turn_cosine_p50", "wrist/hand travel in the next 1 s against the last 1 s, median cosine (-1: back the way "
+     "it came)", "{:+.2f}"),
     ("still_fraction", "still frames (all wrists and hands < 0.05 m/s at 15 Hz)", "{:.2f}"),
     ("pause_s_mean", "pause length, mean (s)", "{:.2f}"),
     ("pause_s_p90", "pause length, p90 (s)", "{:.2f}"),
