@@ -76,7 +76,11 @@ class ModelConfig:
         return self.variant == "interact"
 
     def to_dict(self) -> dict:
-        return asdict(self)
+        """The settings; ``revert`` only where it is on, so configs and cards from before it stay equal."""
+        out = asdict(self)
+        if not out["revert"]:
+            del out["revert"]
+        return out
 
 
 # ----------------------------------------------------------------------------------------------
