@@ -39,7 +39,7 @@ ROWS = [
     ("+ recorded mocap in pre-training and rehearsal", {}, {"mirror_augment": False, "stall_augment": 0.0}, {"gate": False}, False),
     ("+ mirror and stall augmentation", {}, {}, {"gate": False}, False),
     ("+ learned gate", {}, {}, {}, False),
-    ("+ shrink factors fitted on the selection set", {}, {}, {}, True),
+    ("+ shrink factors fitted on the selection clip", {}, {}, {}, True),
 ]
 BUDGET = {"epochs": 3, "max_windows": 6000, "pretrain_max_windows": 10000}
 QUICK = {"epochs": 1, "max_windows": 256, "pretrain_max_windows": 256}

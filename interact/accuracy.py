@@ -219,7 +219,7 @@ def evaluate_recorded(finals) -> tuple[dict, dict]:
     for label, variant, stage in STEPS:
         model, info = load_checkpoint(finals[variant][stage])
         steps[label] = real.torch_forecaster(model, info.get("partner", "robot"))
-    steps["+ shrink fitted on the selection set"] = real.torch_forecaster(
+    steps["+ shrink fitted on the selection clip"] = real.torch_forecaster(
         load_checkpoint(calibrated(finals["interact"]["hr_align"]))[0])
     return report, real.evaluate(steps, sets)
 
