@@ -1,19 +1,20 @@
 """Which data outside the report recordings ranks models as the report recordings do.
 
-    python benchmarks/predictors.py   # ~5 min on 2 cores after benchmarks/budget.py (both selections);
+    python benchmarks/predictors.py   # ~5 min on 2 cores after the budget.py runs named in RUNS;
                                       # writes benchmarks/results/predictors.{md,json}
 
 Every choice ``make accuracy`` makes (the epoch, the stage, the shrink factors) is made on data that
 is not reported: the selection clip. That is only worth doing if a model that scores better there
 also scores better on the recordings it is reported on. This measures that on the models the budget
 study trained (``benchmarks/budget.py``, with the selection clip and with ``--select-tail 0.25``:
-two budgets, three seeds, three H-R stages, each calibrated as it would be shipped), against every
+two budgets, three seeds, three H-R stages, each calibrated as it would be shipped; and its runs of
+the bundled budget with a moving robot in rehearsal and with ``revert``), against every
 candidate signal the project has without the report recordings: the selection clip, the selection
 set of every climbing session, the generated H-R validation split, and that split with the robot
 0.8 m farther away (the recorded cabinet scene has it about twice as far as the generated ones).
 Each is a ratio to zero velocity's FDE at 1 s; the table gives its Spearman rank correlation with
 the ratio on each report set, over all models and within each group of nine (one budget, one
-selection scheme), where the budget does not drive it. A group's nine are three seeds of three
+recipe or selection scheme), where the budget does not drive it. A group's nine are three seeds of three
 stages, two of which (H-R transfer with and without alignment) score almost alike, so a group's
 correlation rests on about six distinct models. The models selected on the selection clip trained on
 the clips whose tails make up the second signal, so that column flatters them.
@@ -37,7 +38,8 @@ from interact.checkpoint import load_checkpoint  # noqa: E402
 from interact.metrics import per_window_errors  # noqa: E402
 
 T = real.T
-RUNS = {"the selection clip": REPO / "runs" / "budget", "every climbing session": REPO / "runs" / "budget-select-tail"}
+RUNS = {"as bundled": REPO / "runs" / "budget", "selected on every climbing session": REPO / "runs" / "budget-select-tail",
+        "a moving robot in rehearsal": REPO / "runs" / "rehearsal-robot", "revert": REPO / "runs" / "revert"}
 BUDGETS = ("bundled", "longer")
 STAGES = ("hr", "hr_align", "hr_only")
 REPORT = {"CoMaD cabinet H-R": "cabinet", "mocap, held-out clips": "held-out mocap"}
@@ -95,11 +97,12 @@ def main() -> int:
         for budget in BUDGETS:
             rows = [m for m in models if m["scheme"] == scheme and m["budget"] == budget]
             if len(rows) > 2:
-                groups[f"{budget} budget, selected on {scheme}"] = rows
+                groups[f"{budget} budget, {scheme}"] = rows
     lines = ["# Which data outside the report recordings ranks models as they do", "",
              f"Command: `python benchmarks/predictors.py` (2-core CPU, {(time.perf_counter() - t0) / 60:.0f} min). "
              f"{len(models)} models: the H-R stages of `benchmarks/budget.py`'s runs (two budgets, three seeds, "
-             "selected on the selection clip and on every climbing session), each calibrated as shipped; a group of nine "
+             "selected on the selection clip and on every climbing session; and of the bundled budget with a moving robot in "
+             "rehearsal and with `revert`), each calibrated as shipped; a group of nine "
              "rests on about six distinct models (the H-R transfer with and without alignment score almost alike). Spearman "
              "rank correlation between a model's ratio to zero velocity on the signal and on the report set "
              "(+1: the signal ranks the models as the report set does; 0: no better than chance).", ""]
