@@ -35,7 +35,7 @@ sys.path.insert(0, str(REPO))
 
 from interact import accuracy as A, datasets, real  # noqa: E402
 from interact.checkpoint import load_checkpoint  # noqa: E402
-from interact.metrics import per_window_errors  # noqa: E402
+from interact.metrics import per_window_errors, zero_velocity  # noqa: E402
 
 T = real.T
 RUNS = {"as bundled": REPO / "runs" / "budget", "selected on every climbing session": REPO / "runs" / "budget-select-tail",
@@ -50,7 +50,7 @@ def ratio(forecast, windows) -> float:
     """Mean FDE at 1 s over zero velocity's, on the same windows."""
     truth = np.asarray(windows.human[:, T:])
     fde = per_window_errors(real.forecasts(forecast, windows), truth)["fde_mm"]
-    still = np.repeat(np.asarray(windows.human[:, T - 1 : T]), truth.shape[1], axis=1)
+    still = zero_velocity(np.asarray(windows.human[:, :T]))
     return float(fde.mean() / per_window_errors(still, truth)["fde_mm"].mean())
 
 
@@ -61,12 +61,14 @@ def rank_correlation(a, b) -> float:
 
 def signals(raw: dict) -> dict:
     hr_val = datasets.build_sources(datasets.DataOptions.from_dict(raw["data"]), {"hr_val"})["hr_val"]
-    clip = real.selection_windows()
-    real.SELECT_TAIL = 0.25
-    tails = real.selection_windows()
-    real.SELECT_TAIL = 0.0
-    return {"selection clip (mocap_climb_seq_3)": clip, "every climbing session (seq_3 and the training clips' last 25%)": tails,
-            "generated H-R validation": hr_val, f"generated H-R validation, robot {FARTHER_M:g} m farther": real.robot_moved(hr_val, FARTHER_M)}
+    out = {}
+    shipped = real.SELECT_TAIL
+    for tail in (0.0, 0.25):  # the selection clip, and the selection set of every climbing session
+        real.SELECT_TAIL = tail
+        out[real.selection_name()] = real.selection_windows()
+    real.SELECT_TAIL = shipped
+    return {**out, "generated H-R validation": hr_val,
+            f"generated H-R validation, robot {FARTHER_M:g} m farther": real.robot_moved(hr_val, FARTHER_M)}
 
 
 def main() -> int:

@@ -49,11 +49,11 @@ def sequence_stats(joints: np.ndarray, rate_hz: float, robot: np.ndarray | None 
     around = low_ok[2 * ahead:] & low_ok[ahead:-ahead] & low_ok[:-2 * ahead]
     last = (low[ahead:-ahead] - low[:-2 * ahead])[around][:, HANDS]  # [n, 4, 3]: the second before each frame
     nxt = (low[2 * ahead:] - low[ahead:-ahead])[around][:, HANDS]  # and the second after it
-    sizes = np.linalg.norm(last, axis=-1) * np.linalg.norm(nxt, axis=-1)
-    both_move = (np.linalg.norm(last, axis=-1) > TURN_MIN_M) & (np.linalg.norm(nxt, axis=-1) > TURN_MIN_M)
+    last_m, next_m = np.linalg.norm(last, axis=-1), np.linalg.norm(nxt, axis=-1)  # [n, 4]
+    both_move = (last_m > TURN_MIN_M) & (next_m > TURN_MIN_M)
     out = {
         "travel_1s": travel[:, HANDS].ravel(),
-        "turn_cosine": ((last * nxt).sum(-1)[both_move] / sizes[both_move]),
+        "turn_cosine": (last * nxt).sum(-1)[both_move] / (last_m * next_m)[both_move],
         "zero_velocity_fde": travel.mean(-1),
         "hand_speed": speed.ravel(),
         "hand_acc": acc.ravel(),
