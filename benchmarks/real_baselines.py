@@ -1,6 +1,6 @@
 """Which fixed motion prior each recording rewards: simple forecasters on every recorded and generated set.
 
-    python benchmarks/real_baselines.py     # ~2 min on 2 cores; writes benchmarks/results/real_baselines.{md,json}
+    python benchmarks/real_baselines.py     # under a minute on 2 cores; writes benchmarks/results/real_baselines.{md,json}
 
 No training: each row is a closed-form forecast from the history alone, measured like the models in
 ``interact.real`` (FDE at 1 s, paired against zero velocity). Two families, each at a few strengths:
@@ -8,7 +8,9 @@ No training: each row is a closed-form forecast from the history alone, measured
 - *damped velocity*: the hands and body keep their recent velocity (over the last ``m`` frames), fading
   with time constant ``tau``: what a person carrying on with a movement does;
 - *back toward the history's mean*: every joint moves a fraction ``a`` of the way to its mean position over
-  the last second: what a person coming back from a reach does.
+  the last second: what a person coming back from a reach does;
+- *a reach that stops*: damped velocity, except that a joint slowing down comes to rest where the
+  deceleration it shows stops it, if that is sooner: where a reach ends.
 
 The sets are the report sets (the CoMaD cabinet snapshot and the held-out mocap clips), the selection
 clip, the training clips, and generated H-R and H-H windows. A recording that rewards one family and
@@ -35,6 +37,7 @@ from interact.data import generate, windows as W  # noqa: E402
 H = C.HORIZON_FRAMES
 DAMPED = [(3, 0.1), (3, 0.2), (5, 0.33)]  # (frames the velocity is taken over, time constant in s)
 TOWARD_MEAN = [0.25, 0.5, 1.0]  # the fraction of the way to the history's mean
+STOPPING = [(2, 0.1), (2, 0.2)]  # (frames each of the two velocities is taken over, tau where not slowing)
 TEXT = ("Closed-form forecasts from the history alone, no training: FDE at 1 s in mm, the ratio to zero velocity "
         "in brackets (below 1: better than holding the last pose). The cabinet snapshot is one 3 s recording: its "
         "128 windows are 16 starts at each of 8 capture phases, so its standard errors count one movement many "
@@ -64,9 +67,31 @@ def toward_mean(fraction: float):
     return forecast
 
 
+def stopping_reach(frames: int, tau_s: float):
+    steps = np.arange(1, H + 1)[None, :, None, None]  # [1, H, 1, 1] frames ahead
+    fade = tau_s * C.RATE_HZ * (1.0 - np.exp(-steps / (tau_s * C.RATE_HZ)))
+
+    def forecast(human, robot, candidates):
+        human = np.asarray(human, np.float64)
+        velocity = (human[:, -1] - human[:, -1 - frames]) / frames  # [N, J, 3] per frame
+        before = (human[:, -1 - frames] - human[:, -1 - 2 * frames]) / frames
+        speed = np.linalg.norm(velocity, axis=-1, keepdims=True)  # [N, J, 1]
+        heading = velocity / np.maximum(speed, 1e-9)
+        slowing = -np.sum((velocity - before) / frames * heading, axis=-1, keepdims=True)  # per frame^2
+        stops = slowing > 0
+        until = np.minimum(steps, np.where(stops, speed / np.where(stops, slowing, 1.0), 0.0)[:, None])
+        damped = speed[:, None] * fade  # [N, H, J, 1]
+        travel = np.where(stops[:, None], np.minimum(damped, speed[:, None] * until - 0.5 * slowing[:, None] * until**2), damped)
+        future = human[:, -1:] + heading[:, None] * travel
+        return np.repeat(future[:, None], candidates.shape[1], axis=1)
+
+    return forecast
+
+
 def forecasters() -> dict:
     out = {f"damped velocity, m = {m}, tau = {tau:g} s": damped_velocity(m, tau) for m, tau in DAMPED}
     out.update({f"back toward the history's mean, a = {a:g}": toward_mean(a) for a in TOWARD_MEAN})
+    out.update({f"a reach that stops, m = {m}, tau = {tau:g} s": stopping_reach(m, tau) for m, tau in STOPPING})
     return out
 
 
