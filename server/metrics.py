@@ -10,6 +10,8 @@
 - ``interact_model_load_state{model,version,state}``: 1 for the version's current state, else 0.
 - ``interact_server_ready``: 1 when the server takes requests.
 - ``interact_auth_failures_total{protocol}``: calls refused for a missing or wrong token.
+- ``interact_lost_points_filled_total{protocol}``: history points sent as [0, 0, 0] (a tracker's lost
+  marker) and filled before the model ran (``server.core.lost_points``).
 - ``interact_model_reloads_total{model,result}``: model repository loads and unloads (``ok``, ``failed``,
   ``unloaded``), by explicit call or by watching the store.
 - ``interact_model_reload_duration_seconds``: how long a load (read, check, warm up) took.
@@ -122,6 +124,10 @@ class Metrics:
         self.ready = Gauge("interact_server_ready", "1 when the server is ready for requests", registry=r)
         self.auth_failures = Counter(
             "interact_auth_failures", "Calls refused for a missing or wrong bearer token", ["protocol"], registry=r
+        )
+        self.lost_points_filled = Counter(
+            "interact_lost_points_filled", "History points sent as [0, 0, 0] (lost markers) and filled", ["protocol"],
+            registry=r,
         )
         self.reloads = Counter(
             "interact_model_reloads", "Model repository loads and unloads by result", ["model", "result"], registry=r

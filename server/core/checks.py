@@ -14,6 +14,7 @@ import numpy as np
 
 from server import validation as v
 from server.config import Settings
+from server.core import lost_points
 from server.core.robot import RobotKinematics
 from server.core.types import (
     CANDIDATE_KINDS,
@@ -69,12 +70,16 @@ class RequestChecks:
             names=("frames", "joints", COORDINATES),
             bound=self.bound,
         )
+        human, filled = lost_points.fill(human, "human_history", card.human_joints)
         robot_name = self.robot_name(query.robot)
         margin = None
         if query.safety_margin_m is not None:
             margin = v.positive_number(query.safety_margin_m, "safety_margin_m", maximum=MAX_SAFETY_MARGIN_M)
         base_pose = self.base_pose(query.robot_base_pose)
         robot, last_joints = self.robot_history_and_joints(query.robot_history, card, base_pose, robot_name)
+        if last_joints is None:  # keypoints as a tracker saw them; joint states are never lost this way
+            robot, filled_robot = lost_points.fill(robot, "robot_history.keypoints", card.robot_keypoints, required=False)
+            filled += filled_robot
         candidates = self.candidate_set(query.candidates, card, base_pose, robot=robot_name)
         return ForecastRequest(
             model=model,
@@ -86,6 +91,7 @@ class RequestChecks:
             arm=self.arm_state(card, last_joints, candidates.goals, base_pose, robot_name),
             safety_margin_m=margin,
             robot=robot_name,
+            filled_points=filled,
         )
 
     def robot_name(self, given, field: str = "robot") -> str:

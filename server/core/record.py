@@ -25,12 +25,15 @@ class Recorder:
         self.stats.record(model=name, version=version, protocol=protocol, ok=False, total_s=total)
 
     def success(
-        self, model: ModelVersion, protocol: str, total_s: float, queue_s: float, compute_s: float, candidates: int
+        self, model: ModelVersion, protocol: str, total_s: float, queue_s: float, compute_s: float, candidates: int,
+        filled_points: int = 0,
     ) -> None:
-        """Count a request answered with ``candidates`` forecasts."""
+        """Count a request answered with ``candidates`` forecasts, its histories' lost points filled."""
         measured = dict(
             model=model.name, version=str(model.version), protocol=protocol, total_s=total_s,
             queue_s=queue_s, compute_s=compute_s, candidates=candidates,
         )
         self.metrics.observe_request(code="ok", **measured)
         self.stats.record(ok=True, **measured)
+        if filled_points:
+            self.metrics.lost_points_filled.labels(protocol).inc(filled_points)

@@ -87,4 +87,5 @@ def score(request: ForecastRequest, future: np.ndarray, queue_s: float, compute_
         arm_closest_link=arm_links,
         unsafe=unsafe,
         robot=request.robot,
+        filled_points=request.filled_points,
     )

@@ -20,6 +20,7 @@ import numpy as np
 
 from server.admission import Admission
 from server.config import Settings
+from server.core import lost_points
 from server.core.checks import RequestChecks
 from server.core.record import Recorder
 from server.core.robot import RobotKinematics
@@ -196,10 +197,11 @@ class Forecaster:
         robot: str | None = None,
         safety_margin_m: float | None = None,
         candidates_field: str = "candidates",
+        filled_points: int = 0,
     ) -> ForecastResult:
         """``forecast`` for arrays already checked, as a stream holds them: a history resampled from
-        checked observations ([T, J, 3]; robot [T, P, 3] keypoints or [T, D] joint positions) and
-        candidates checked on arrival ([K, P, 3] float32, and ``goals``, what they say of the arm's
+        checked observations ([T, J, 3]; robot [T, P, 3] keypoints or [T, D] joint positions), after
+        ``filled_points`` lost points were filled (``History.window``), and candidates checked on arrival ([K, P, 3] float32, and ``goals``, what they say of the arm's
         joints). Only the kinematics' output is checked here; ``base_pose`` as ``RequestChecks.base_pose``
         returns it (None: the server's default); ``robot`` a known name (None: the server's default)."""
         received = time.monotonic()
@@ -209,6 +211,9 @@ class Forecaster:
             robot = robot or self.robot.robot
             pose = self.checks.default_base_pose if base_pose is None else base_pose
             arm = None
+            # the stream filled its lost points before resampling; what is still lost was lost all along
+            human_history, _ = lost_points.fill(
+                human_history, "observation.human", model.card.human_joints, frames="observation of the model's window")
             if robot_kind == "joint_positions":
                 keypoints = self.robot.from_joints(
                     robot_history, model.card, pose, "robot_history.joint_positions", robot=robot
@@ -227,6 +232,7 @@ class Forecaster:
                 arm=arm,
                 safety_margin_m=safety_margin_m,
                 robot=robot,
+                filled_points=filled_points,
             )
         except BaseException as error:
             self.recorder.failure(error, protocol, received, model)
@@ -243,7 +249,8 @@ class Forecaster:
             raise
         timing = result.timing
         self.recorder.success(
-            request.model, protocol, timing.total_ms / 1e3, execution.queue_s, execution.compute_s, len(request.candidate_ids)
+            request.model, protocol, timing.total_ms / 1e3, execution.queue_s, execution.compute_s,
+            len(request.candidate_ids), request.filled_points,
         )
         return result
 

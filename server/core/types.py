@@ -105,6 +105,7 @@ class ForecastRequest:
     arm: ArmState | None = None  # None: the arm's joints are unknown (keypoint history)
     safety_margin_m: float | None = None
     robot: str | None = None  # the robot description used for joint and pose inputs
+    filled_points: int = 0  # points of the histories that the tracker lost and ``lost_points`` filled
 
     def feeds(self) -> dict[str, np.ndarray]:
         """The graph's inputs, batch of one."""
@@ -142,6 +143,7 @@ class ForecastResult:
     arm_closest_link: list | None = None  # [K] link names or None
     unsafe: np.ndarray | None = None  # [K] bool; None: no safety margin was asked for
     robot: str | None = None
+    filled_points: int = 0  # lost points of the histories, filled before the model ran
 
     def arm_known(self, k: int) -> bool:
         return self.arm_min_clearance_m is not None and not np.isnan(self.arm_min_clearance_m[k])

@@ -166,6 +166,7 @@ def result_to_response(result) -> pb.ForecastResponse:
         joints=result.joints,
         ranking=result.ranking,
         robot=result.robot or "",
+        filled_points=result.filled_points,
         timing=pb.Timing(
             queue_ms=result.timing.queue_ms, compute_ms=result.timing.compute_ms, total_ms=result.timing.total_ms
         ),

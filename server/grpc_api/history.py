@@ -3,7 +3,8 @@
 The model wants a fixed window, as its card says: ``history_frames`` frames at ``rate_hz``, oldest
 first, ending at the newest observation (15 frames at 15 Hz for the bundled models). Sensors run at
 10-1000 Hz with jitter, so each stream keeps a short, time-stamped history and resamples it by
-linear interpolation at ``t_now - k / rate_hz`` (k = frames - 1 .. 0) whenever a forecast is due.
+linear interpolation at ``t_now - k / rate_hz`` (k = frames - 1 .. 0) whenever a forecast is due,
+after filling the points a tracker lost ([0, 0, 0]) from the observations where they were tracked.
 Pure numpy; a rejection's code is the name of the stream status it is answered with.
 """
 
@@ -14,6 +15,8 @@ from dataclasses import dataclass, field
 from typing import Generic, TypeVar
 
 import numpy as np
+
+from server.core import lost_points
 
 DEFAULT_MAX_GAP_S = 0.5
 # Timestamps closer than this count as the same instant (float rounding of client clocks).
@@ -78,6 +81,7 @@ class Window:
     human: np.ndarray  # (frames, joints, 3)
     robot: np.ndarray  # (frames, keypoints, 3) or (frames, arm joints) joint positions
     robot_kind: str
+    filled_points: int = 0  # observations' points lost ([0, 0, 0]) and filled before resampling
 
 
 class History:
@@ -242,8 +246,13 @@ class History:
         targets = window_times(t[-1], self.frames, self.rate_hz)
         if t[0] > targets[0] + tolerance(t[-1]):
             raise InsufficientHistory(self.covered_s, self.span_s)
-        human, robot = interpolate(t, targets, self._human[self._start: self._end], self._robot[self._start: self._end])
-        return Window(t=float(t[-1]), human=human, robot=robot, robot_kind=self.robot_kind)
+        human, filled = lost_points.interpolate(self._human[self._start: self._end], t)
+        robot = self._robot[self._start: self._end]
+        if self.robot_kind == "keypoints":  # joint states are never lost this way
+            robot, filled_robot = lost_points.interpolate(robot, t)
+            filled += filled_robot
+        human, robot = interpolate(t, targets, human, robot)
+        return Window(t=float(t[-1]), human=human, robot=robot, robot_kind=self.robot_kind, filled_points=filled)
 
 
 def _grow(a: np.ndarray, capacity: int) -> np.ndarray:

@@ -332,7 +332,7 @@ class StreamSession:
                 config.model, config.version, window.human, window.robot_kind, window.robot,
                 candidates.ids, candidates.keypoints, config.base_pose, protocol="grpc",
                 goals=candidates.goals, robot=config.robot, safety_margin_m=config.safety_margin_m,
-                candidates_field=CANDIDATES_FIELD,
+                candidates_field=CANDIDATES_FIELD, filled_points=window.filled_points,
             )
         except ServiceError as error:
             return self._error_response(error, job.index, t, skipped)

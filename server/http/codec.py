@@ -136,6 +136,7 @@ def result_document(result: ForecastResult) -> dict[str, Any]:
         ],
         "ranking": result.ranking,
         "timing_ms": timing_document(result.timing),
+        "filled_points": result.filled_points,
     }
 
 

@@ -150,6 +150,10 @@ class ForecastResponse(BaseModel):
         description="candidate ids, safest (largest clearance: the arm's where known, else the keypoints') first"
     )
     timing_ms: TimingMs
+    filled_points: int = Field(
+        0, description="points of the histories sent as [0, 0, 0], a tracker's mark of a lost marker, that were "
+        "filled from the same point's tracked frames before the model ran"
+    )
 
 
 class ErrorBody(BaseModel):

@@ -223,6 +223,7 @@ class ForecastResult:
     round_trip_ms: float = 0.0  # measured by the client, retries included
     attempts: int = 1
     robot: str | None = None  # the robot description the server used for joint and pose inputs
+    filled_points: int = 0  # history points sent as [0, 0, 0] (lost markers) that the server filled
 
     def __getitem__(self, candidate_id: str) -> CandidateForecast:
         for forecast in self.forecasts:

@@ -79,6 +79,7 @@ def forecast_result(body: dict, round_trip_ms: float = 0.0, attempts: int = 1,
         round_trip_ms=round_trip_ms,
         attempts=attempts,
         robot=body.get("robot"),
+        filled_points=int(body.get("filled_points", 0)),
     )
 
 

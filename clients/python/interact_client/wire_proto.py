@@ -80,6 +80,7 @@ def forecast_result(m: pb.ForecastResponse, round_trip_ms: float = 0.0, attempts
         round_trip_ms=round_trip_ms,
         attempts=attempts,
         robot=m.robot or None,
+        filled_points=m.filled_points,
     )
 
 
