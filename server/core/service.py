@@ -202,8 +202,9 @@ class Forecaster:
         """``forecast`` for arrays already checked, as a stream holds them: a history resampled from
         checked observations ([T, J, 3]; robot [T, P, 3] keypoints or [T, D] joint positions), after
         ``filled_points`` lost points were filled (``History.window``), and candidates checked on
-        arrival ([K, P, 3] float32, and ``goals``, what they say of the arm's joints). Only the kinematics' output is checked here; ``base_pose`` as ``RequestChecks.base_pose``
-        returns it (None: the server's default); ``robot`` a known name (None: the server's default)."""
+        arrival ([K, P, 3] float32, and ``goals``, what they say of the arm's joints). Only the
+        kinematics' output is checked here; ``base_pose`` as ``RequestChecks.base_pose`` returns it
+        (None: the server's default); ``robot`` a known name (None: the server's default)."""
         received = time.monotonic()
         model = None
         try:
