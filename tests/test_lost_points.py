@@ -1,27 +1,32 @@
 """Lost markers ([0, 0, 0], as CoMaD and most mocap exports write them) are filled before the model runs.
 
 The unit tests pin down the fill; the others send a real CoMaD window with lost points to a real
-server over HTTP, gRPC and a gRPC stream, and check the forecast is the one the tracked window gets
-where the fill is exact, that the answer counts what was filled, and that a joint never tracked is
-refused with its name.
+server over HTTP, gRPC, a gRPC stream and the client package, and check that the forecast is the one
+of the window filled by hand and within centimetres of the tracked window's, that the answer counts
+what was filled, and that a joint never tracked is refused with its name.
 """
 
 from __future__ import annotations
 
 import asyncio
 import json
+import sys
+from pathlib import Path
 
 import grpc
 import httpx
 import numpy as np
 import pytest
 
-from server.core import lost_points
-from server.errors import InvalidInput
-from tests.conftest import HR_HUMAN_INDICES, ROBOT_KEYPOINT_INDICES, SNAPSHOT_EPISODE, metric, needs_snapshot
-from tests.test_grpc_stream import exchange, observation
-from forecast_proto.interact.v1 import forecast_pb2 as pb
-from forecast_proto.interact.v1 import forecast_pb2_grpc as pb_grpc
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "clients" / "python"))
+
+from interact_client import ForecastClient  # noqa: E402
+from server.core import lost_points  # noqa: E402
+from server.errors import InvalidInput  # noqa: E402
+from tests.conftest import HR_HUMAN_INDICES, ROBOT_KEYPOINT_INDICES, SNAPSHOT_EPISODE, metric, needs_snapshot  # noqa: E402
+from tests.test_grpc_stream import exchange, observation  # noqa: E402
+from forecast_proto.interact.v1 import forecast_pb2 as pb  # noqa: E402
+from forecast_proto.interact.v1 import forecast_pb2_grpc as pb_grpc  # noqa: E402
 
 JOINTS = ("BackTop", "LShoulderBack", "RShoulderBack", "LElbowOut", "RElbowOut", "LWristOut", "RWristOut",
           "LHandOut", "RHandOut")
@@ -180,3 +185,14 @@ def test_a_stream_fills_lost_points_before_its_forecast(server):
     refused = statuses[pb.StreamStatusCode.STREAM_STATUS_INVALID_ARGUMENT]
     assert pb.StreamStatusCode.STREAM_STATUS_OK not in statuses
     assert refused.field == "observation.human" and "LElbowOut" in refused.message
+
+
+@needs_snapshot
+def test_the_client_package_reports_what_was_filled(server, comad_window):
+    human = _lose(comad_window, [(2, 4), (14, 4)])
+    goals = {"recorded": comad_window.robot_goal}
+    for client in (ForecastClient.http(server.url), ForecastClient.http(server.url, compact=True),
+                   ForecastClient.grpc(f"127.0.0.1:{server.grpc_port}")):
+        with client:
+            assert client.forecast(human, comad_window.robot_history, goals).filled_points == 2
+            assert client.forecast(comad_window.human_history, comad_window.robot_history, goals).filled_points == 0
