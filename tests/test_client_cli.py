@@ -110,6 +110,25 @@ def test_replay_over_http_reports_latency_and_fde(server, capsys):
 
 
 @needs_snapshot
+def test_replay_of_an_episode_with_lost_markers_scores_only_what_was_tracked(server, capsys, tmp_path):
+    raw = json.loads((SNAPSHOT / "data.json").read_text())
+    for frame in range(200, 261):  # the right wrist (point 6) out of view for half a second
+        raw["Person_1"][frame][6] = [0.0, 0.0, 0.0]
+    episode = tmp_path / "cabinet" / "HR"
+    episode.mkdir(parents=True)
+    (episode / "data.json").write_text(json.dumps(raw))
+    (episode / "metadata.json").write_text((SNAPSHOT / "metadata.json").read_text())
+    code, out = run(capsys, "--url", server.url, "replay", str(episode), "--speed", "0", "--json", "--no-progress")
+    lost = json.loads(out)
+    code_intact, out = run(capsys, "--url", server.url, "replay", SNAPSHOT, "--speed", "0", "--json", "--no-progress")
+    intact = json.loads(out)
+    assert code == code_intact == 0 and not lost["errors"] and lost["forecasts"] == intact["forecasts"]
+    # the steps whose truth 1 s later has the wrist lost are not scored; the rest score as usual
+    assert 0 < lost["fde_windows"] < intact["fde_windows"]
+    assert lost["fde_mm"] < 1.5 * intact["fde_mm"]
+
+
+@needs_snapshot
 def test_replay_over_the_grpc_stream(server, capsys):
     target = f"127.0.0.1:{server.grpc_port}"
     code, out = run(capsys, "--grpc", target, "replay", SNAPSHOT, "--speed", "4", "--json", "--no-progress")

@@ -94,9 +94,12 @@ class ReplayReport:
 
 
 def _truth(episode: Episode, t: float) -> np.ndarray | None:
-    """The person's recorded pose 1 s after `t`, if the episode lasts that long."""
+    """The person's recorded pose 1 s after `t`, if the episode lasts that long and every joint of it
+    was tracked (a lost marker is stored as [0, 0, 0]: no truth to score against)."""
     j = int(round((t + HORIZON_FRAMES / RATE_HZ) * episode.rate_hz))
-    return episode.human[j] if j < len(episode) else None
+    if j >= len(episode) or not episode.human[j].any(axis=-1).all():
+        return None
+    return episode.human[j]
 
 
 def _pace(started: float, t: float, speed: float) -> None:
