@@ -11,7 +11,8 @@
 - ``interact_server_ready``: 1 when the server takes requests.
 - ``interact_auth_failures_total{protocol}``: calls refused for a missing or wrong token.
 - ``interact_lost_points_filled_total{protocol}``: history points sent as [0, 0, 0] (a tracker's lost
-  marker) and filled before the model ran (``server.core.lost_points``).
+  marker) and filled before the model ran (``server.core.lost_points``); a stream's observations count
+  once in every forecast whose window they fall in.
 - ``interact_model_reloads_total{model,result}``: model repository loads and unloads (``ok``, ``failed``,
   ``unloaded``), by explicit call or by watching the store.
 - ``interact_model_reload_duration_seconds``: how long a load (read, check, warm up) took.
