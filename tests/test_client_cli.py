@@ -14,7 +14,7 @@ REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO / "clients" / "python"))
 
 from interact_client.cli import main  # noqa: E402
-from tests.conftest import SNAPSHOT, free_port, needs_snapshot  # noqa: E402
+from tests.conftest import HR_HUMAN_INDICES, SNAPSHOT, free_port, needs_snapshot  # noqa: E402
 
 
 @pytest.fixture()
@@ -105,8 +105,14 @@ def test_replay_over_http_reports_latency_and_fde(server, capsys):
     assert summary["mode"] == "unary/http" and summary["forecasts"] == summary["steps"] == 31
     assert summary["fde_windows"] == 16 and summary["fde_mm"] > 0
     assert 0 < summary["latency_ms"]["p50"] <= summary["latency_ms"]["p99"] <= summary["latency_ms"]["max"]
+    # zero velocity on the same 16 steps, computed here from the recording: the pose at each step's
+    # last frame (120 Hz frames 112, 120, ..., 232) held against the pose 1 s (120 frames) later
+    human = np.asarray(json.loads((Path(SNAPSHOT) / "data.json").read_text())["Person_1"])[:, HR_HUMAN_INDICES]
+    still = [np.linalg.norm(human[i] - human[i + 120], axis=-1).mean() * 1000 for i in range(112, 240, 8)]
+    assert summary["zero_velocity_fde_mm"] == pytest.approx(np.mean(still), abs=0.01)
+    assert summary["vs_zero_velocity_mm"] == pytest.approx(summary["fde_mm"] - summary["zero_velocity_fde_mm"], abs=0.02)
     code, out = run(capsys, "--url", server.url, "replay", SNAPSHOT, "--speed", "0", "--no-progress")
-    assert "latency ms  p50" in out and "FDE" in out
+    assert "latency ms  p50" in out and "FDE" in out and "zero velocity" in out
 
 
 @needs_snapshot

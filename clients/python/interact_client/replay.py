@@ -9,7 +9,8 @@ At each step the candidates are the robot's recorded position 1 s later ("record
 really took) and staying put ("hold"). Scores: latency percentiles (push to answer for a stream,
 round trip for unary calls) and FDE, the error of the forecast's last frame against what the person
 really did 1 s later, averaged over joints (mm; "wrist FDE" over the wrist and hand joints), for the
-"recorded" candidate.
+"recorded" candidate, beside zero velocity's on the same steps (the last observed pose, held): a
+forecast is only worth calling if it beats "the person stays where they are".
 """
 
 from __future__ import annotations
@@ -50,18 +51,22 @@ class ReplayReport:
     compute_ms: list[float] = field(default_factory=list)
     fde_mm: list[float] = field(default_factory=list)
     wrist_fde_mm: list[float] = field(default_factory=list)
+    zero_velocity_fde_mm: list[float] = field(default_factory=list)  # the same steps, the last pose held
     statuses: Counter = field(default_factory=Counter)
     errors: Counter = field(default_factory=Counter)
     reconnects: int = 0
     wall_s: float = 0.0
 
-    def add_forecast(self, result, latency_ms: float, truth: np.ndarray | None) -> None:
+    def add_forecast(self, result, latency_ms: float, scored: tuple[np.ndarray, np.ndarray] | None) -> None:
+        """``scored``: (the pose 1 s later, the last observed pose), or None where there is no truth."""
         self.latencies_ms.append(latency_ms)
         self.compute_ms.append(result.timing.compute_ms)
-        if truth is not None:
+        if scored is not None:
+            truth, last = scored
             fde, wrist = fde_mm(result["recorded"].human_future[-1], truth)
             self.fde_mm.append(fde)
             self.wrist_fde_mm.append(wrist)
+            self.zero_velocity_fde_mm.append(fde_mm(last, truth)[0])
 
     def summary(self) -> dict:
         def pct(values, q):
@@ -76,6 +81,8 @@ class ReplayReport:
 
         fde, fde_sem = mean_sem(self.fde_mm)
         wrist, wrist_sem = mean_sem(self.wrist_fde_mm)
+        still, _ = mean_sem(self.zero_velocity_fde_mm)
+        gain, gain_sem = mean_sem([a - b for a, b in zip(self.fde_mm, self.zero_velocity_fde_mm)])
         return {
             "mode": self.mode,
             "episode": self.episode,
@@ -86,6 +93,7 @@ class ReplayReport:
             "server_compute_ms_p50": pct(self.compute_ms, 50),
             "fde_mm": fde, "fde_sem_mm": fde_sem, "wrist_fde_mm": wrist, "wrist_fde_sem_mm": wrist_sem,
             "fde_windows": len(self.fde_mm),
+            "zero_velocity_fde_mm": still, "vs_zero_velocity_mm": gain, "vs_zero_velocity_sem_mm": gain_sem,
             "statuses": dict(self.statuses),
             "errors": dict(self.errors),
             "reconnects": self.reconnects,
@@ -93,13 +101,15 @@ class ReplayReport:
         }
 
 
-def _truth(episode: Episode, t: float) -> np.ndarray | None:
-    """The person's recorded pose 1 s after `t`, if the episode lasts that long and every joint of it
-    was tracked (a lost marker is stored as [0, 0, 0]: no truth to score against)."""
+def _scored(episode: Episode, t: float) -> tuple[np.ndarray, np.ndarray] | None:
+    """(the person's recorded pose 1 s after `t`, the pose at `t`), if the episode lasts that long and
+    every joint of both was tracked (a lost marker is stored as [0, 0, 0]: no truth to score against,
+    no last pose to hold)."""
+    i = int(round(t * episode.rate_hz))
     j = int(round((t + HORIZON_FRAMES / RATE_HZ) * episode.rate_hz))
-    if j >= len(episode) or not episode.human[j].any(axis=-1).all():
+    if j >= len(episode) or not (episode.human[j].any(axis=-1).all() and episode.human[i].any(axis=-1).all()):
         return None
-    return episode.human[j]
+    return episode.human[j], episode.human[i]
 
 
 def _pace(started: float, t: float, speed: float) -> None:
@@ -131,7 +141,7 @@ def replay_unary(client, episode: Episode, *, speed: float = 1.0, model: str | N
                 report.errors[error.code] += 1
             else:
                 report.statuses["OK"] += 1
-                report.add_forecast(result, result.round_trip_ms, _truth(episode, t))
+                report.add_forecast(result, result.round_trip_ms, _scored(episode, t))
             bar.update(n, note=_note(report))
     report.wall_s = time.monotonic() - started
     return report
@@ -149,7 +159,7 @@ def replay_stream(client, episode: Episode, *, speed: float = 1.0, model: str | 
         if update.ok:
             sent = pushed_at.get(update.observation_t)
             latency = (update.received_at - sent) * 1000.0 if sent is not None else float("nan")
-            report.add_forecast(update.forecast, latency, _truth(episode, update.observation_t))
+            report.add_forecast(update.forecast, latency, _scored(episode, update.observation_t))
 
     started = time.monotonic()
     stream = client.stream(model=model, max_rate_hz=max_rate_hz)
@@ -199,6 +209,10 @@ def format_summary(summary: dict) -> str:
         lines.append(
             f"FDE         {summary['fde_mm']:.1f} +- {summary['fde_sem_mm']:.1f} mm   wrist FDE "
             f"{summary['wrist_fde_mm']:.1f} +- {summary['wrist_fde_sem_mm']:.1f} mm   over {summary['fde_windows']} windows"
+        )
+        lines.append(
+            f"vs still    zero velocity (the last pose held) {summary['zero_velocity_fde_mm']:.1f} mm; the forecast "
+            f"{summary['vs_zero_velocity_mm']:+.1f} +- {summary['vs_zero_velocity_sem_mm']:.1f} mm against it"
         )
     if summary["reconnects"]:
         lines.append(f"reconnects  {summary['reconnects']}")
