@@ -8,6 +8,8 @@ own browser download is not used); skipped with the reason when either is missin
 
 from __future__ import annotations
 
+import json
+
 import shutil
 from pathlib import Path
 
@@ -154,6 +156,26 @@ def test_uploaded_comad_episode_replays(server, browser):
     page.wait_for_function(f"Number(document.getElementById('scene').dataset.responses) >= {before + 3}", timeout=30_000)
     data = page.evaluate("Object.assign({}, document.getElementById('scene').dataset)")
     assert data["model"] == "interact-marginal" and int(data["drawnForecasts"]) == CANDIDATES
+    assert not errors, errors
+    page.close()
+
+
+@pytest.mark.skipif(not SNAPSHOT_DATA.is_file(), reason="the CoMaD snapshot is not here")
+def test_an_episode_with_lost_markers_replays_and_says_what_was_filled(server, browser, tmp_path):
+    raw = json.loads(SNAPSHOT_DATA.read_text())
+    for frame in range(len(raw["Person_1"])):
+        if frame % 40 < 8:  # the left wrist (point 5) out of view for 8 of every 40 frames
+            raw["Person_1"][frame][5] = [0.0, 0.0, 0.0]
+    lost = tmp_path / "data.json"
+    lost.write_text(json.dumps(raw))
+    page = browser.new_page()
+    errors = []
+    page.on("pageerror", lambda error: errors.append(str(error)))
+    page.goto(server.url + "/ui/?speed=4")
+    page.wait_for_function("Number(document.getElementById('scene').dataset.responses) >= 1", timeout=30_000)
+    page.set_input_files("#upload", str(lost))
+    page.wait_for_function("document.getElementById('status').textContent.includes('lost marker points filled')",
+                           timeout=30_000)
     assert not errors, errors
     page.close()
 

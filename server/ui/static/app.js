@@ -180,7 +180,8 @@ async function tick(single = false) {
     if (generation === state.generation) {  // else the episode changed meanwhile: drop the answer
       draw(i, candidates, result);
       table(result);
-      status(`${state.episode.title}: t = ${(i / RATE_HZ).toFixed(2)} s, model ${result.model} v${result.version}`);
+      const filled = result.filled_points ? `, ${result.filled_points} lost marker points filled` : "";
+      status(`${state.episode.title}: t = ${(i / RATE_HZ).toFixed(2)} s, model ${result.model} v${result.version}${filled}`);
       advance();
     }
   } catch (error) {
