@@ -64,7 +64,7 @@ def main(argv: list[str] | None = None) -> int:
         filled = np.stack([lost_points.fill(h, "human_history", C.HUMAN_JOINTS)[0] for h in sent])
         rows.append({
             "case": label,
-            "points_lost": int((~sent.any(-1)).sum()),
+            "points_lost": int(lost_points.lost(sent).sum()),
             "as_sent_mm": fde_mm(forecast(sent, robot[:, :T], goal)[:, 0], truth),
             "filled_mm": fde_mm(forecast(filled, robot[:, :T], goal)[:, 0], truth),
             "zero_velocity_as_sent_mm": fde_mm(sent[:, -1:], truth),

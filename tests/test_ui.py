@@ -143,14 +143,21 @@ def test_page_asks_for_a_token_and_uses_it(browser):
         page.close()
 
 
-@pytest.mark.skipif(not SNAPSHOT_DATA.is_file(), reason="the CoMaD snapshot is not here")
-def test_uploaded_comad_episode_replays(server, browser):
+def upload(browser, url: str, episode: Path):
+    """A /ui page at ``url`` that has drawn its first forecast and then been given ``episode`` (a
+    CoMaD data.json); and the list its page errors go to."""
     page = browser.new_page()
     errors = []
     page.on("pageerror", lambda error: errors.append(str(error)))
-    page.goto(server.url + "/ui/?speed=4&model=interact-marginal")
+    page.goto(url)
     page.wait_for_function("Number(document.getElementById('scene').dataset.responses) >= 1", timeout=30_000)
-    page.set_input_files("#upload", str(SNAPSHOT_DATA))
+    page.set_input_files("#upload", str(episode))
+    return page, errors
+
+
+@pytest.mark.skipif(not SNAPSHOT_DATA.is_file(), reason="the CoMaD snapshot is not here")
+def test_uploaded_comad_episode_replays(server, browser):
+    page, errors = upload(browser, server.url + "/ui/?speed=4&model=interact-marginal", SNAPSHOT_DATA)
     page.wait_for_function("document.getElementById('status').textContent.startsWith('data.json')", timeout=10_000)
     before = int(page.evaluate("document.getElementById('scene').dataset.responses"))
     page.wait_for_function(f"Number(document.getElementById('scene').dataset.responses) >= {before + 3}", timeout=30_000)
@@ -168,12 +175,7 @@ def test_an_episode_with_lost_markers_replays_and_says_what_was_filled(server, b
             raw["Person_1"][frame][5] = [0.0, 0.0, 0.0]
     lost = tmp_path / "data.json"
     lost.write_text(json.dumps(raw))
-    page = browser.new_page()
-    errors = []
-    page.on("pageerror", lambda error: errors.append(str(error)))
-    page.goto(server.url + "/ui/?speed=4")
-    page.wait_for_function("Number(document.getElementById('scene').dataset.responses) >= 1", timeout=30_000)
-    page.set_input_files("#upload", str(lost))
+    page, errors = upload(browser, server.url + "/ui/?speed=4", lost)
     page.wait_for_function("document.getElementById('status').textContent.includes('lost marker points filled')",
                            timeout=30_000)
     assert not errors, errors
