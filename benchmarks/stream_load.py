@@ -9,7 +9,9 @@ the forecast for it being read; ``skipped`` counts due forecasts the server supe
 state (latest wins) because the previous one was still computing. Streams are spread over one output
 period, as independent sensors would be; ``--aligned`` puts them all in the same phase instead, so
 that every stream's forecast falls due at the same moment (the worst case). The streams share one
-gRPC channel (connection); ``--channels N`` spreads them over N, as N robots would be.
+gRPC channel (connection); ``--channels N`` spreads them over N, as N robots would be. ``--burst N``
+sends the observations of N sensor ticks in one ``ObservationBurst`` message, written at the last
+tick's time (8 at 120 Hz in, 15 Hz out: one message per forecast).
 
 Prints one JSON object: forecasts, their latency percentiles (ms), the skipped fraction, statuses.
 """
@@ -36,7 +38,7 @@ def _tensor(pb, array: np.ndarray):
 
 
 async def _run(address: str, streams: int, rate_hz: float, max_rate_hz: float, k: int,
-               duration_s: float, warmup_s: float, aligned: bool, channels: int = 1) -> dict:
+               duration_s: float, warmup_s: float, aligned: bool, channels: int = 1, burst: int = 1) -> dict:
     import grpc
 
     from forecast_proto.interact.v1 import forecast_pb2 as pb
@@ -52,6 +54,14 @@ async def _run(address: str, streams: int, rate_hz: float, max_rate_hz: float, k
     pick = np.minimum((np.arange(frames) * 15.0 / rate_hz).astype(int) % len(human), len(human) - 1)
     humans = [_tensor(pb, human[i]) for i in pick]
     robots = [_tensor(pb, robot[i]) for i in pick]
+    human_frames, robot_frames = np.asarray(human, np.float32)[pick], np.asarray(robot, np.float32)[pick]
+
+    def burst_message(first: int, last: int):
+        """The observations of ticks first..last in one ObservationBurst."""
+        ticks = np.arange(first, last + 1)
+        return pb.StreamRequest(observations=pb.ObservationBurst(
+            t=[round(i * period, 9) for i in ticks], human=_tensor(pb, human_frames[ticks % frames]),
+            robot_keypoints=_tensor(pb, robot_frames[ticks % frames])))
 
     period = 1.0 / rate_hz
     start = time.perf_counter()
@@ -93,18 +103,24 @@ async def _run(address: str, streams: int, rate_hz: float, max_rate_hz: float, k
             tick = 0
             while True:
                 due = start + offset + tick * period
-                now = time.perf_counter()
                 if due > measure_to:
                     return tick
+                if burst > 1 and (tick + 1) % burst:  # observed, sent with the burst's last tick
+                    tick += 1
+                    continue
+                now = time.perf_counter()
                 if due > now:
                     await asyncio.sleep(due - now)
                 elif now - due > period:
                     counts["late"] += 1  # the client itself fell behind this tick
                 t = round(tick * period, 9)
-                frame = tick % frames
-                message = pb.StreamRequest(
-                    observation=pb.Observation(t=t, human=humans[frame], robot_keypoints=robots[frame])
-                )
+                if burst > 1:  # the sensor's observations since the last message, sent together
+                    message = burst_message(tick + 1 - burst, tick)
+                else:
+                    frame = tick % frames
+                    message = pb.StreamRequest(
+                        observation=pb.Observation(t=t, human=humans[frame], robot_keypoints=robots[frame])
+                    )
                 sent[index][t] = time.perf_counter()
                 await call.write(message)
                 tick += 1
@@ -128,7 +144,7 @@ async def _run(address: str, streams: int, rate_hz: float, max_rate_hz: float, k
         "streams": streams, "rate_hz": rate_hz, "max_rate_hz": max_rate_hz, "k": k, "duration_s": duration_s,
         "observations_sent": tick, "aligned": aligned, "forecasts": counts["forecasts"], "skipped": counts["skipped"],
         "skipped_fraction": counts["skipped"] / max(1, counts["forecasts"] + counts["skipped"]),
-        "client_late_ticks": counts["late"], "statuses": statuses, "channels": channels,
+        "client_late_ticks": counts["late"], "statuses": statuses, "channels": channels, "burst": burst,
         "expected_forecasts": int(streams * duration_s * max_rate_hz),
     }
     if latencies:
@@ -141,12 +157,14 @@ async def _run(address: str, streams: int, rate_hz: float, max_rate_hz: float, k
 
 
 def run(address: str, streams: int, rate_hz: float = 120.0, max_rate_hz: float = 15.0, k: int = 8,
-        duration_s: float = 5.0, warmup_s: float = 1.5, aligned: bool = False, channels: int = 1) -> dict:
+        duration_s: float = 5.0, warmup_s: float = 1.5, aligned: bool = False, channels: int = 1,
+        burst: int = 1) -> dict:
     """One run; the summary ``main`` prints. ``warmup_s`` covers the model's 1 s of history."""
     result: dict = {}
 
     async def go() -> None:
-        result.update(await _run(address, streams, rate_hz, max_rate_hz, k, duration_s, warmup_s, aligned, channels))
+        result.update(await _run(address, streams, rate_hz, max_rate_hz, k, duration_s, warmup_s, aligned, channels,
+                                 burst))
 
     _event_loop(go())
     return result
@@ -164,9 +182,12 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--aligned", action="store_true", help="every stream in the same phase (worst case)")
     parser.add_argument("--channels", type=int, default=1,
                         help="gRPC channels (connections) the streams share; one per stream: separate robots")
+    parser.add_argument("--burst", type=int, default=1,
+                        help="observations per message (an ObservationBurst of the last N sensor ticks; 1: one "
+                             "Observation per message)")
     args = parser.parse_args(argv)
     print(json.dumps(run(args.address, args.streams, args.rate, args.max_rate, args.candidates,
-                         args.duration, args.warmup, args.aligned, args.channels)))
+                         args.duration, args.warmup, args.aligned, args.channels, args.burst)))
     return 0
 
 

@@ -146,6 +146,28 @@ def test_stream_forecasts_the_snapshot(client):
 
 
 @needs_snapshot
+def test_stream_push_many_gets_the_forecast_of_single_pushes(client):
+    episode = load_episode(SNAPSHOT)
+    candidates = {"hold": episode.robot[0]}
+    newest = {}
+    for how in ("one by one", "eight at a time"):  # every message due a forecast; the newest always gets one
+        with client.stream(candidates=candidates) as stream:
+            if how == "one by one":
+                for i in range(160):
+                    stream.push(float(episode.times[i]), episode.human[i], robot_keypoints=episode.robot[i])
+            else:
+                for a in range(0, 160, 8):
+                    stream.push_many(episode.times[a: a + 8], episode.human[a: a + 8], episode.robot[a: a + 8])
+            deadline = time.monotonic() + 10
+            while how not in newest and time.monotonic() < deadline:
+                update = stream.get(timeout=0.5)
+                if update is not None and update.ok and update.observation_t == pytest.approx(episode.times[159]):
+                    newest[how] = update.forecast.futures()
+    assert set(newest) == {"one by one", "eight at a time"}
+    np.testing.assert_allclose(newest["eight at a time"], newest["one by one"], atol=1e-5)
+
+
+@needs_snapshot
 def test_stream_resends_history_after_the_server_is_killed(comad_window):
     """Kill the server mid-stream, start a new one on the same port: the helper reconnects and
     re-sends its last second, so the first new observation gets a forecast at once (a bare

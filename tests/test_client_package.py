@@ -103,6 +103,33 @@ def test_comad_loader_reads_the_snapshot():
     assert 0.5 < float(np.median(episode.human[:, 0, 2])) < 2.5
 
 
+def test_stream_state_keeps_the_last_second_of_bursts_for_a_reconnect():
+    from interact_client.stream import StreamState, observation, observation_burst
+
+    state = StreamState(candidates={"a": np.zeros((2, 3))}, keep_s=1.0)
+    times = np.arange(300) / 120
+    human = np.arange(300 * 27, dtype=np.float64).reshape(300, 9, 3) / 1e4
+    for a in range(0, 300, 8):
+        message = state.record_burst(observation_burst(times[a: a + 8], human[a: a + 8], np.zeros((len(times[a: a + 8]), 2, 3))))
+        assert list(message.observations.t) == list(times[a: a + 8])
+    kept = [o.t for o in state.history]
+    assert kept[-1] == pytest.approx(299 / 120) and kept[0] <= kept[-1] - 1.0 < kept[1]
+    # a re-opened stream sends them one by one, each with its own values
+    first = int(round(kept[0] * 120))
+    opening = state.opening()
+    np.testing.assert_allclose(opening[1].observation.human.data, human[first].ravel(), atol=1e-6)
+    np.testing.assert_allclose(opening[-1].observation.human.data, human[299].ravel(), atol=1e-6)
+    with pytest.raises(ValueError, match="not after"):
+        state.record_burst(observation_burst([2.0, 2.1], np.zeros((2, 9, 3)), np.zeros((2, 2, 3))))
+    with pytest.raises(ValueError, match="increase"):
+        observation_burst([3.0, 3.0], np.zeros((2, 9, 3)), np.zeros((2, 2, 3)))
+    with pytest.raises(ValueError, match="robot_keypoints"):
+        observation_burst([3.0, 3.1], np.zeros((2, 9, 3)), robot_keypoints=np.zeros((3, 2, 3)))
+    assert observation_burst([3.0], np.zeros((1, 9, 3)), np.zeros((1, 7))).HasField("robot_joint_positions")
+    assert state.history[-1].t == kept[-1]  # the refused bursts changed nothing
+    assert observation(0.0, np.zeros((9, 3)), np.zeros((2, 3))).HasField("robot_keypoints")
+
+
 def test_stream_state_keeps_a_second_and_hides_what_resending_repeats():
     from forecast_proto.interact.v1 import forecast_pb2 as pb
     from interact_client.stream import StreamState, observation

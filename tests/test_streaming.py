@@ -176,3 +176,69 @@ def test_latest_slot_keeps_only_the_newest_and_counts_skips():
     assert slot.put(3) is True
     assert slot.take() == (3, 2)
     assert not slot and slot.take() == (None, 0)
+
+
+def add_burst(history, times, robot_kind="keypoints"):
+    """`check_burst` then `extend`, as the stream does for one ObservationBurst."""
+    shape = (2, 3) if robot_kind == "keypoints" else (7,)
+    t = np.asarray(times, np.float64)
+    human = np.stack([linear_pose(x, (9, 3)) for x in t])
+    robot = np.stack([linear_pose(x, shape, seed=1) for x in t])
+    reset = history.check_burst(t, robot_kind)
+    history.extend(t, human, robot, robot_kind, reset)
+    return reset
+
+
+@pytest.mark.parametrize("size", [1, 3, 8, 50])
+def test_bursts_give_the_window_single_observations_give(size):
+    one, many = card_history(), card_history()
+    times = 1000.0 + np.arange(400) / 120
+    feed(one, times)
+    for a in range(0, len(times), size):
+        add_burst(many, times[a: a + size])
+    assert len(many) == len(one) and many.last_t == one.last_t
+    w_one, w_many = one.window(), many.window()
+    np.testing.assert_array_equal(w_many.human, w_one.human)
+    np.testing.assert_array_equal(w_many.robot, w_one.robot)
+
+
+def test_bad_bursts_are_rejected_by_field_without_changing_state():
+    h = card_history(max_gap_s=0.5)
+    feed(h, np.arange(130) / 120)
+    before, last = h.window(), h.last_t
+    cases = [  # (times, code, what the message says)
+        ([last + 0.01, last + 0.01], INVALID_ARGUMENT, "t[1]"),  # repeats a time inside the burst
+        ([last + 0.02, last + 0.01], INVALID_ARGUMENT, "t[1]"),  # goes back
+        ([last + 0.01, last + 0.7], INVALID_ARGUMENT, "gap"),  # a gap inside the burst
+        ([last, last + 0.01], DUPLICATE_TIMESTAMP, "repeats"),  # the first repeats the stream's last
+        ([last - 0.1, last + 0.01], OUT_OF_ORDER, "older"),
+    ]
+    for times, code, says in cases:
+        with pytest.raises(Rejected) as e:
+            h.check_burst(np.asarray(times), "keypoints")
+        assert (e.value.code, e.value.field) == (code, "observations.t") and says in e.value.message
+    with pytest.raises(Rejected) as e:
+        h.check_burst(np.asarray([last + 0.01]), "joint_positions")
+    assert e.value.field == "observations.robot_joint_positions"
+    after = h.window()
+    assert h.last_t == last
+    np.testing.assert_array_equal(after.human, before.human)
+
+
+def test_a_burst_after_a_gap_restarts_the_history_with_itself():
+    h = card_history(max_gap_s=0.5)
+    feed(h, np.arange(130) / 120)
+    assert add_burst(h, h.last_t + 0.6 + np.arange(20) / 120) is True
+    assert len(h) == 20
+    assert add_burst(h, h.last_t + 1 / 120 + np.arange(120) / 120) is False
+    targets = card_window_times(h.last_t)
+    np.testing.assert_allclose(h.window().human, linear_pose(targets[:, None, None], (9, 3)), atol=1e-9)
+
+
+def test_memory_stays_bounded_with_long_bursts():
+    h = card_history()
+    times = np.arange(20000) / 1000.0
+    for a in range(0, len(times), 1000):
+        add_burst(h, times[a: a + 1000])
+    assert len(h) <= 14 / 15 * 1000 + 2
+    assert len(h._t) <= 4096

@@ -195,6 +195,42 @@ class History:
             )
         return False
 
+    def check_burst(self, t: np.ndarray, robot_kind: str, prefix: str = "observations",
+                    max_gap_s: float | None = None) -> bool:
+        """`check_time` for several observations at once (arrays already checked): times increase
+        strictly and no two follow each other by more than the gap limit; return whether the first one
+        resets the history."""
+        max_gap_s = self.max_gap_s if max_gap_s is None else max_gap_s
+        steps = np.diff(t)
+        if len(steps):
+            bad = np.flatnonzero(~(steps > np.maximum(TIME_EPS_S, 8.0 * np.spacing(np.abs(t[1:])))))
+            if len(bad):
+                i = int(bad[0]) + 1
+                raise Rejected(INVALID_ARGUMENT, f"{prefix}.t",
+                               f"t[{i}]={float(t[i])!r} is not after t[{i - 1}]={float(t[i - 1])!r}: times must increase strictly")
+            far = np.flatnonzero(steps > max_gap_s)
+            if len(far):
+                i = int(far[0]) + 1
+                raise Rejected(INVALID_ARGUMENT, f"{prefix}.t",
+                               f"t[{i}] is {steps[i - 1]:.3f} s after t[{i - 1}], more than the {max_gap_s:g} s gap "
+                               "that restarts the history: send the observations after a gap in a message of their own")
+        return self.check_time(float(t[0]), robot_kind, prefix, max_gap_s)
+
+    def extend(self, t: np.ndarray, human: np.ndarray, robot: np.ndarray, robot_kind: str, reset: bool) -> None:
+        """Append several observations that `check_burst` accepted (``reset``: what it answered)."""
+        if reset or not len(self):
+            self.clear()
+            self.robot_kind = robot_kind
+            self._robot = np.empty((0,) + robot.shape[1:])
+        n = len(t)
+        self._reserve(n)
+        end = self._end + n
+        self._t[self._end: end] = t
+        self._human[self._end: end] = human
+        self._robot[self._end: end] = robot
+        self._end = end
+        self._trim()
+
     def add(self, t: float, human: np.ndarray, robot: np.ndarray, robot_kind: str, prefix: str = "",
             reset: bool | None = None) -> bool:
         """Append one observation; return True if a gap made it start a new history.
@@ -214,18 +250,23 @@ class History:
         self._trim()
         return reset
 
+    def _reserve(self, more: int) -> None:
+        """Room for ``more`` observations after the last one."""
+        if self._end + more <= len(self._t):
+            return
+        n = len(self)
+        if 0 < n <= self._start and n + more <= len(self._t):  # half the buffer or more is dead: move the live part down
+            for a in (self._t, self._human, self._robot):
+                a[:n] = a[self._start: self._end]
+        else:  # grow geometrically: amortised O(1) appends
+            cap = max(16, 2 * (n + more - 1))
+            self._t, self._human, self._robot = (
+                _grow(a[self._start: self._end], cap) for a in (self._t, self._human, self._robot)
+            )
+        self._start, self._end = 0, n
+
     def _append(self, t: float, human: np.ndarray, robot: np.ndarray) -> None:
-        if self._end == len(self._t):
-            n = len(self)
-            if 0 < n <= self._start:  # half the buffer or more is dead: move the live part down
-                for a in (self._t, self._human, self._robot):
-                    a[:n] = a[self._start: self._end]
-            else:  # grow geometrically: amortised O(1) appends
-                cap = max(16, 2 * n)
-                self._t, self._human, self._robot = (
-                    _grow(a[self._start: self._end], cap) for a in (self._t, self._human, self._robot)
-                )
-            self._start, self._end = 0, n
+        self._reserve(1)
         self._t[self._end] = t
         self._human[self._end] = human
         self._robot[self._end] = robot

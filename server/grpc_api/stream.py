@@ -1,9 +1,9 @@
 """One StreamForecast call: the client's messages in, forecasts and statuses out.
 
 Two tasks share the session. The reader applies each client message as it arrives (settings,
-candidate set, observation), so the state is always the newest; when an observation is due a
-forecast it leaves a job in a one-place slot, and it wakes the responder only when it left a job or
-a status. The responder sends queued statuses and computes the job in the slot. A job that arrives
+candidate set, an observation or a burst of them), so the state is always the newest; when an
+observation is due a forecast it leaves a job in a one-place slot (a burst: its newest observation),
+and it wakes the responder only when it left a job or a status. The responder sends queued statuses and computes the job in the slot. A job that arrives
 while a forecast is computing replaces any job still waiting (latest wins, counted in ``skipped``),
 so a stream never queues stale work and one slow stream never holds up another: each forecast is one
 await on the shared executor.
@@ -47,6 +47,7 @@ log = logging.getLogger("server.grpc.stream")
 
 Code = pb.StreamStatusCode
 MAX_GAP_LIMIT_S = 10.0
+MAX_BURST = 1200  # observations in one ObservationBurst: 10 s at 120 Hz
 OUTBOX_LIMIT = 256  # statuses waiting for the client; past it the reader waits (back-pressure)
 CANDIDATES_FIELD = "candidate_set.candidates"
 ROBOT_KINDS = {"robot_keypoints": "keypoints", "robot_joint_positions": "joint_positions"}
@@ -136,7 +137,11 @@ class StreamSession:
             self._status(Code.STREAM_STATUS_INVALID_ARGUMENT, "", "not a valid StreamRequest message; ignored",
                          index, 0.0)
             return
-        t = request.observation.t if request.HasField("observation") else 0.0
+        burst = request.HasField("observations")
+        if request.HasField("observation"):
+            t = request.observation.t
+        else:  # a burst is answered for its newest observation
+            t = request.observations.t[-1] if burst and request.observations.t else 0.0
         try:
             config = self._settings(request.settings) if request.HasField("settings") else self.config
             candidates = self._candidate_set(request.candidate_set, config) if request.HasField("candidate_set") else None
@@ -150,8 +155,13 @@ class StreamSession:
             observation = self._observation(request.observation, config) if request.HasField("observation") else None
             reset = False
             if observation is not None:
+                if burst:
+                    raise InvalidInput("observations", "send observation or observations in one message, not both")
                 # _observation checked the arrays against the card this history is made for
                 reset = history.check_time(observation[0], observation[3], prefix="observation", max_gap_s=config.max_gap_s)
+            elif burst:
+                observation = self._burst(request.observations, config)
+                reset = history.check_burst(observation[0], observation[3], max_gap_s=config.max_gap_s)
         except Rejected as rejected:
             self._status(Code.Value(f"STREAM_STATUS_{rejected.code}"),
                          rejected.field, rejected.message, index, t)
@@ -172,12 +182,15 @@ class StreamSession:
         if candidates is not None:
             self.candidates = candidates
         if observation is not None:
-            self.history.add(*observation, reset=reset)
+            if burst:
+                self.history.extend(*observation, reset=reset)
+            else:
+                self.history.add(*observation, reset=reset)
             if reset:
-                self._status(Code.STREAM_STATUS_HISTORY_RESET, "observation.t",
+                self._status(Code.STREAM_STATUS_HISTORY_RESET, "observations.t" if burst else "observation.t",
                              f"more than {config.max_gap_s:g} s since the previous observation: history restarted",
                              index, t)
-            self._observed(index, observation[0])
+            self._observed(index, t, "observations.t" if burst else "observation.t")
 
     def _settings(self, settings: pb.StreamSettings) -> StreamConfig:
         version = convert.version_of(settings.version, "settings.version")
@@ -233,24 +246,43 @@ class StreamSession:
         usual = self._usual_observation(observation, config)
         if usual is not None:
             return usual
+        return (observation.t, *self._arrays(observation, config, "observation"))
+
+    def _burst(self, burst: pb.ObservationBurst, config: StreamConfig):
+        """(t [N], human [N, J, 3], robot [N, ...], robot kind) of a burst, each array checked as
+        `_observation` checks one observation's; the times are checked against the history after."""
+        t = np.array(burst.t, dtype=np.float64)
+        if not 0 < len(t) <= MAX_BURST:
+            raise InvalidInput("observations.t", f"holds {len(t)} times; a burst has 1 to {MAX_BURST} observations")
+        if not np.isfinite(t).all():
+            i = int(np.flatnonzero(~np.isfinite(t))[0])
+            raise InvalidInput(f"observations.t[{i}]", "must be a finite number of seconds")
+        return (t, *self._arrays(burst, config, "observations", len(t)))
+
+    def _arrays(self, message, config: StreamConfig, prefix: str, count: int | None = None):
+        """(human, robot, robot kind) of an Observation, or of an ObservationBurst of ``count``
+        observations (one more leading axis), checked against the model's card, as float64."""
         card, bound = config.card, self.service.settings.max_coordinate_m
-        if not observation.HasField("human"):
-            raise InvalidInput("observation.human", f"is required (shape [{len(card.human_joints)}, 3])")
+        lead, axes = ((), ()) if count is None else ((count,), ("observations",))
+        human_shape = (*lead, len(card.human_joints), 3)
+        if not message.HasField("human"):
+            raise InvalidInput(f"{prefix}.human", f"is required (shape {list(human_shape)})")
         human = v.array(
-            convert.tensor_to_array(observation.human, "observation.human"),
-            (len(card.human_joints), 3), "observation.human", names=("joints", "coordinates (x, y, z)"), bound=bound,
+            convert.tensor_to_array(message.human, f"{prefix}.human"), human_shape, f"{prefix}.human",
+            names=(*axes, "joints", "coordinates (x, y, z)"), bound=bound, dtype=np.float64,
         )
-        which = observation.WhichOneof("robot")
+        which = message.WhichOneof("robot")
         if which is None:
-            raise InvalidInput("observation", "give exactly one of robot_keypoints, robot_joint_positions")
-        field = f"observation.{which}"
-        robot = convert.tensor_to_array(getattr(observation, which), field)
+            raise InvalidInput(prefix, "give exactly one of robot_keypoints, robot_joint_positions")
+        field = f"{prefix}.{which}"
+        robot = convert.tensor_to_array(getattr(message, which), field)
         if which == "robot_keypoints":
-            robot = v.array(robot, (len(card.robot_keypoints), 3), field,
-                            names=("keypoints", "coordinates (x, y, z)"), bound=bound)
+            robot = v.array(robot, (*lead, len(card.robot_keypoints), 3), field,
+                            names=(*axes, "keypoints", "coordinates (x, y, z)"), bound=bound, dtype=np.float64)
         else:
-            robot = v.array(robot, (self._dof(config),), field, names=("joint positions (rad)",), dtype=np.float64)
-        return observation.t, human, robot, ROBOT_KINDS[which]
+            robot = v.array(robot, (*lead, self._dof(config)), field, names=(*axes, "joint positions (rad)"),
+                            dtype=np.float64)
+        return human, robot, ROBOT_KINDS[which]
 
     def _usual_observation(self, observation: pb.Observation, config: StreamConfig):
         """`_observation` in one pass for what nearly every message is (tensors of the exact shape,
@@ -258,35 +290,37 @@ class StreamSession:
         Arrays are float64, as the history keeps them."""
         card = config.card
         which = observation.WhichOneof("robot")
-        human, robot = observation.human, getattr(observation, which) if which else None
-        if robot is None or human.shape != [len(card.human_joints), 3]:
+        if which is None:
             return None
-        if which == "robot_keypoints":
-            if robot.shape != [len(card.robot_keypoints), 3]:
-                return None
-        elif robot.shape != [self._dof(config)]:
+        human, robot = observation.human, getattr(observation, which)
+        joints, keypoints = len(card.human_joints), which == "robot_keypoints"
+        if human.shape != [joints, 3] or robot.shape != ([len(card.robot_keypoints), 3] if keypoints else [self._dof(config)]):
             return None
-        human_values = np.array(human.data, dtype=np.float64)
-        robot_values = np.array(robot.data, dtype=np.float64)
-        if human_values.size != 3 * len(card.human_joints) or robot_values.size != math.prod(robot.shape):
+        human_data, robot_data = human.data[:], robot.data[:]  # lists: numpy reads them twice as fast
+        if len(human_data) != 3 * joints or len(robot_data) != math.prod(robot.shape):
             return None
         bound = self.service.settings.max_coordinate_m
-        if not np.abs(human_values).max() <= bound:  # NaN fails too
-            return None
-        if not (np.abs(robot_values).max() <= bound if which == "robot_keypoints" else np.isfinite(robot_values).all()):
-            return None
-        human_values.shape, robot_values.shape = tuple(human.shape), tuple(robot.shape)
-        return observation.t, human_values, robot_values, ROBOT_KINDS[which]
+        if keypoints:  # one reduction checks both (NaN fails it too)
+            values = np.array(human_data + robot_data, dtype=np.float64)
+            if not np.abs(values).max() <= bound:
+                return None
+            human_values, robot_values = values[: 3 * joints], values[3 * joints:]
+        else:
+            human_values, robot_values = np.array(human_data, np.float64), np.array(robot_data, np.float64)
+            if not (np.abs(human_values).max() <= bound and np.isfinite(robot_values).all()):
+                return None
+        return observation.t, human_values.reshape(joints, 3), robot_values.reshape(tuple(robot.shape)), ROBOT_KINDS[which]
 
-    def _observed(self, index: int, t: float) -> None:
-        """A new observation is in: answer it now if it is due (at most ``max_rate_hz``)."""
+    def _observed(self, index: int, t: float, field: str) -> None:
+        """A new observation is in (``field``: where its time was sent): answer it now if it is due (at
+        most ``max_rate_hz``)."""
         if not self.gate.due(t):
             return
         self.gate.mark(t)
         try:
             window = self.history.window()
         except InsufficientHistory as short:
-            self._status(Code.STREAM_STATUS_INSUFFICIENT_HISTORY, "observation.t",
+            self._status(Code.STREAM_STATUS_INSUFFICIENT_HISTORY, field,
                          f"{short.have_s:.3f} s of history since the stream (re)started; the model needs "
                          f"{short.need_s:.3f} s ({self.history.frames} frames at {self.history.rate_hz:g} Hz)",
                          index, t)

@@ -6,6 +6,9 @@ The planner pushes observations as its sensors deliver them and reads forecasts 
         stream.push(t, human_9x3, robot_keypoints=kp_2x3)
         update = stream.get(timeout=0.1)          # or: for update in stream: ...
 
+`push_many` sends several observations in one message (an ObservationBurst), e.g. the eight a
+120 Hz sensor gives between two 15 Hz forecasts: the forecast comes as soon, at a fraction of the cost.
+
 The server forecasts from the history of *this* stream, so a reconnect alone would start from an
 empty history and the planner would be blind for a second. The helper therefore keeps the last
 second of observations and, after a drop, opens a new stream and sends settings, candidates and that
@@ -82,6 +85,40 @@ def observation(t: float, human, robot=None, *, robot_keypoints=None, robot_join
     return message
 
 
+def observation_burst(times, human, robot=None, *, robot_keypoints=None, robot_joints=None) -> pb.ObservationBurst:
+    """An ObservationBurst of N observations, oldest first: times [N], human [N, 9, 3]; robot keypoints
+    [N, 2, 3] or joint angles [N, 7] (`robot` is either, told apart by its shape)."""
+    times = np.asarray(times, dtype=np.float64)
+    if times.ndim != 1 or not len(times):
+        raise ValueError(f"push_many: times must be a non-empty list of seconds, got shape {list(times.shape)}")
+    if not np.all(np.diff(times) > 0):
+        raise ValueError("push_many: times must increase strictly")
+    n = len(times)
+    if robot is not None:
+        if np.shape(robot) == (n, 7):
+            robot_joints = robot
+        else:
+            robot_keypoints = robot
+    message = pb.ObservationBurst(t=times.tolist(), human=wire_proto.tensor(as_array(human, (n, 9, 3), "human")))
+    if robot_keypoints is not None:
+        message.robot_keypoints.CopyFrom(wire_proto.tensor(as_array(robot_keypoints, (n, 2, 3), "robot_keypoints")))
+    elif robot_joints is not None:
+        message.robot_joint_positions.CopyFrom(wire_proto.tensor(as_array(robot_joints, (n, 7), "robot_joints")))
+    else:
+        raise ValueError("push_many: give the robot as keypoints [N, 2, 3] or joint angles [N, 7]")
+    return message
+
+
+def _observations(burst: pb.ObservationBurst, first: int) -> list[pb.Observation]:
+    """The burst's observations from index ``first`` on, one message each (what a re-opened stream sends)."""
+    which = burst.WhichOneof("robot")
+    human = np.asarray(burst.human.data, np.float32).reshape(tuple(burst.human.shape))
+    robot_tensor = getattr(burst, which)
+    robot = np.asarray(robot_tensor.data, np.float32).reshape(tuple(robot_tensor.shape))
+    return [pb.Observation(t=burst.t[i], human=wire_proto.tensor(human[i]), **{which: wire_proto.tensor(robot[i])})
+            for i in range(first, len(burst.t))]
+
+
 class StreamState:
     """What a stream must remember to be re-opened: settings, candidates and the last `keep_s` of
     observations; and which answers of a re-opened stream are about re-sent messages. No I/O."""
@@ -109,16 +146,35 @@ class StreamState:
 
     def record(self, message: pb.Observation, candidates=None) -> pb.StreamRequest:
         """Keep one observation (times must increase) and return the message that sends it."""
-        if self.history and message.t <= self.history[-1].t:
-            raise ValueError(f"push: t={message.t} is not after the previous observation (t={self.history[-1].t})")
+        self._check_after(message.t, "push")
         new_set = None if candidates is None else candidate_set(candidates)
         self.history.append(message)
-        cut = message.t - self.keep_s  # keep `keep_s`, plus the one observation just before it
-        while len(self.history) > 1 and self.history[1].t <= cut:
-            self.history.popleft()
+        self._trim()
         if new_set is not None:
             self.candidates = new_set
         return pb.StreamRequest(candidate_set=new_set, observation=message)
+
+    def record_burst(self, burst: pb.ObservationBurst, candidates=None) -> pb.StreamRequest:
+        """Keep the observations of a burst (the last `keep_s` of them) and return the message that
+        sends them together."""
+        self._check_after(burst.t[0], "push_many")
+        new_set = None if candidates is None else candidate_set(candidates)
+        cut = burst.t[-1] - self.keep_s
+        first = max(0, int(np.searchsorted(np.asarray(burst.t), cut, side="right")) - 1)
+        self.history.extend(_observations(burst, first))
+        self._trim()
+        if new_set is not None:
+            self.candidates = new_set
+        return pb.StreamRequest(candidate_set=new_set, observations=burst)
+
+    def _check_after(self, t: float, call: str) -> None:
+        if self.history and t <= self.history[-1].t:
+            raise ValueError(f"{call}: t={t} is not after the previous observation (t={self.history[-1].t})")
+
+    def _trim(self) -> None:
+        cut = self.history[-1].t - self.keep_s  # keep `keep_s`, plus the one observation just before it
+        while len(self.history) > 1 and self.history[1].t <= cut:
+            self.history.popleft()
 
     def opening(self) -> list[pb.StreamRequest]:
         """What a new connection sends first: settings with candidates, then the kept history."""
@@ -202,6 +258,16 @@ class ForecastStream:
         message = observation(t, human, robot, robot_keypoints=robot_keypoints, robot_joints=robot_joints)
         with self._lock:
             self._send(self.state.record(message, candidates))
+
+    def push_many(self, times, human, robot=None, *, robot_keypoints=None, robot_joints=None,
+                  candidates=None) -> None:
+        """Send N observations in one message, oldest first: times [N], human [N, 9, 3], robot
+        keypoints [N, 2, 3] or joint angles [N, 7]. For forecasts at a lower rate than the sensor's:
+        the observations of each output period together cost both ends far less than one message
+        each, and the forecast (for the newest of them) comes as soon."""
+        burst = observation_burst(times, human, robot, robot_keypoints=robot_keypoints, robot_joints=robot_joints)
+        with self._lock:
+            self._send(self.state.record_burst(burst, candidates))
 
     def _send(self, message: pb.StreamRequest) -> None:
         if self._requests is not None:  # while disconnected, the kept history is what gets sent later
@@ -318,6 +384,12 @@ class AsyncForecastStream:
     def push(self, t: float, human, robot=None, *, robot_keypoints=None, robot_joints=None, candidates=None) -> None:
         message = observation(t, human, robot, robot_keypoints=robot_keypoints, robot_joints=robot_joints)
         self._send(self.state.record(message, candidates))
+
+    def push_many(self, times, human, robot=None, *, robot_keypoints=None, robot_joints=None,
+                  candidates=None) -> None:
+        """`ForecastStream.push_many`: N observations in one message."""
+        burst = observation_burst(times, human, robot, robot_keypoints=robot_keypoints, robot_joints=robot_joints)
+        self._send(self.state.record_burst(burst, candidates))
 
     def _send(self, message: pb.StreamRequest) -> None:
         if self._requests is not None:
