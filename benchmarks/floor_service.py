@@ -106,9 +106,12 @@ class Floor(pb_grpc.ForecastServiceServicer):
             index += 1
             if request.HasField("settings") and request.settings.max_rate_hz > 0:
                 period = 1.0 / request.settings.max_rate_hz
-            if not request.HasField("observation"):
+            if request.HasField("observation"):
+                t = request.observation.t
+            elif request.HasField("observations") and request.observations.t:
+                t = request.observations.t[-1]  # a burst: answered for its newest observation
+            else:
                 continue
-            t = request.observation.t
             if last is not None and t - last < period - 1e-9:
                 continue
             last = t

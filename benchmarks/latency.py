@@ -15,7 +15,8 @@ One command, one machine, every figure side by side:
    several concurrencies, from a load generator in its own process (``loadgen.py``); K swept at
    concurrency 1, over HTTP also with the compact answer (``Accept: application/octet-stream``);
    the HTTP figures cross-checked with ``wrk``.
-5. Streams: N ``StreamForecast`` streams at 120 Hz in, 15 Hz out (``stream_load.py``); the same
+5. Streams: N ``StreamForecast`` streams at 120 Hz in, 15 Hz out (``stream_load.py``), one message
+   per observation, and with the 8 observations of each output period in one message; the same
    unary and stream loads against the transport floor (``floor_service.py``), and against one
    server process per core beside one process (``INTERACT_PROCESSES``; the one-process figures are
    section 4's where the clients are the same).
@@ -50,6 +51,7 @@ from benchmarks import (  # noqa: E402
 REPO = Path(__file__).resolve().parents[1]
 MODEL = REPO / "model_store" / "interact" / "1" / "model.onnx"
 TARGETS = ("http-v1", "http-kserve-json", "http-kserve-binary", "grpc")
+BURST = 8  # observations per ObservationBurst: 120 Hz in, 15 Hz out, one message per forecast
 # Server settings tried in "ways there" (each on a fresh server); the first is the shipped default.
 SWEEP = (
     ("defaults", {}),
@@ -103,12 +105,14 @@ class Bench:
             f"p99 {result.get('p99_ms', 0):.3f} ms, {result['throughput_rps']:.0f}/s, errors {result['errors']}")
         return result
 
-    def streams(self, server: servers.Server, streams: int, aligned: bool = False, channels: int = 1) -> dict:
+    def streams(self, server: servers.Server, streams: int, aligned: bool = False, channels: int = 1,
+                burst: int = 1) -> dict:
         args = ["--address", server.grpc, "--streams", str(streams), "--duration", str(self.duration_s),
-                "--warmup", str(max(1.5, self.warmup_s)), "--channels", str(channels)]
+                "--warmup", str(max(1.5, self.warmup_s)), "--channels", str(channels), "--burst", str(burst)]
         result = self._child("stream_load.py", args + (["--aligned"] if aligned else []),
                              timeout=self.duration_s + 120)
-        log(f"streams N={streams}{' aligned' if aligned else ''}: p99 {result.get('p99_ms', 0):.2f} ms, "
+        log(f"streams N={streams}{' aligned' if aligned else ''}{f' burst {burst}' if burst > 1 else ''}: "
+            f"p99 {result.get('p99_ms', 0):.2f} ms, "
             f"forecasts {result['forecasts']}/{result['expected_forecasts']}, skipped {result['skipped']}")
         return result
 
@@ -250,6 +254,10 @@ def run(args: argparse.Namespace) -> dict:
         results["streams"] = [bench.streams(server, n) for n in args.streams]
         if not args.quick:
             results["streams"].append(bench.streams(server, max(args.streams), aligned=True))
+        # The observations of each output period in one message (an ObservationBurst)
+        results["streams"].append(bench.streams(server, max(args.streams), burst=BURST))
+        if not args.quick:
+            results["streams"].append(bench.streams(server, max(args.streams), aligned=True, burst=BURST))
         results["service_metrics"] = {"mean_batch": report.mean_batch(server.get("/metrics").decode())}
         cores = len(os.sched_getaffinity(0))
         results["processes"] = {"count": cores, "rows": spread_load(bench, server, max(args.streams), 1, service)}
@@ -259,6 +267,7 @@ def run(args: argparse.Namespace) -> dict:
         log("transport floor")
         results["floor"] = [bench.load(floor, target, 8, c) for target in ("http-v1", "grpc") for c in (1, 16)]
         results["floor_streams"] = [bench.streams(floor, n) for n in args.streams]
+        results["floor_streams"].append(bench.streams(floor, max(args.streams), burst=BURST))
 
     # 5c. One server process per core, beside the one process of section 4 under the same clients
     if cores > 1:

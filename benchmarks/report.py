@@ -86,7 +86,19 @@ def _setup(row: dict) -> str:
         extra.append(f"{row['processes']} processes")
     if row.get("channels", 1) > 1:
         extra.append(f"{row['channels']} channels")
+    if row.get("burst", 1) > 1:
+        extra.append(f"{row['burst']} observations per message")
     return what + (f", {', '.join(extra)}" if extra else "")
+
+
+def _per_message(row: dict) -> str:
+    return f", {row['burst']} observations per message" if row.get("burst", 1) > 1 else ""
+
+
+def _stream_label(row: dict) -> str:
+    """A streams table's first cell: how many, aligned or not, observations per message."""
+    label = f"{row['streams']}{' aligned' if row.get('aligned') else ''}"
+    return label + (f", {row['burst']} per message" if row.get("burst", 1) > 1 else "")
 
 
 def ort_alone_rps(results: dict) -> float:
@@ -163,10 +175,10 @@ def targets(results: dict) -> list[dict]:
             return s.get("p99_ms", 1e9) < 10 and s["skipped"] == 0 and s["forecasts"] > 0
 
         s = min(streams, key=lambda s: (not stream_ok(s), s.get("p99_ms", 1e9)))
-        floor = _find(results.get("floor_streams") or [], streams=32)
         others = [f"{_setup(o)}: p99 {o.get('p99_ms', float('nan')):.1f} ms" for o in streams if o is not s]
-        if floor:
-            others.append(f"grpc.aio alone, answering prebuilt bytes: p99 {floor.get('p99_ms', float('nan')):.1f} ms")
+        for floor in (r for r in results.get("floor_streams") or [] if r["streams"] == 32):
+            others.append(f"grpc.aio alone, answering prebuilt bytes{_per_message(floor)}: "
+                          f"p99 {floor.get('p99_ms', float('nan')):.1f} ms")
         add("32 streams, 120 Hz in / 15 Hz out: p99 and forecasts skipped",
             f"p99 {s.get('p99_ms', float('nan')):.2f} ms, skipped {s['skipped']} of {s['forecasts'] + s['skipped']} "
             f"({_setup(s)})", "< 10 ms, 0 skipped", stream_ok(s), "; ".join(others))
@@ -281,7 +293,9 @@ def markdown(results: dict, png_name: str) -> str:
         "",
         "Latency from an observation written to the forecast for it read. Streams are spread over one "
         "output period (independent sensors); *aligned*: every stream in the same phase, so all their "
-        "forecasts fall due at once (the worst case). A model called at 15 Hz runs from cold caches: "
+        "forecasts fall due at once (the worst case); *8 per message*: each stream sends the 8 observations "
+        "of an output period in one `ObservationBurst`, written at the newest one's time (latency from that "
+        "write). A model called at 15 Hz runs from cold caches: "
         f"the raw ORT call at that pace takes p50 {paced['p50_ms']:.3f} / p99 {paced['p99_ms']:.3f} ms "
         f"(back to back: {raw8['p50_ms']:.3f} / {raw8['p99_ms']:.3f} ms); *x raw* uses the paced figure.",
         "",
@@ -290,7 +304,7 @@ def markdown(results: dict, png_name: str) -> str:
     ]
     for s in results.get("streams", []):
         lines.append(
-            f"| {s['streams']}{' aligned' if s.get('aligned') else ''} | {s['forecasts']} / {s['expected_forecasts']} | "
+            f"| {_stream_label(s)} | {s['forecasts']} / {s['expected_forecasts']} | "
             f"{_ms(s.get('p50_ms'))} | {_ms(s.get('p90_ms'))} | {_ms(s.get('p99_ms'))} | "
             f"{s['skipped']} ({s['skipped_fraction']:.1%}) | {_x(_ratio(s.get('p99_ms'), paced['p99_ms']))} | "
             f"{s['client_late_ticks']} |"
@@ -453,9 +467,10 @@ def floor_section(results: dict) -> list[str]:
             "|---|---|---|---|---|---|",
         ]
         for r in results["floor_streams"]:
-            s = _find(results.get("streams") or [], streams=r["streams"], aligned=False)
+            s = next((x for x in results.get("streams") or [] if x["streams"] == r["streams"] and not x.get("aligned")
+                      and x.get("burst", 1) == r.get("burst", 1)), None)
             lines.append(
-                f"| {r['streams']} | {r['forecasts']} / {r['expected_forecasts']} | {_ms(r.get('p50_ms'))} | "
+                f"| {_stream_label(r)} | {r['forecasts']} / {r['expected_forecasts']} | {_ms(r.get('p50_ms'))} | "
                 f"{_ms(r.get('p90_ms'))} | {_ms(r.get('p99_ms'))} | {_ms(s and s.get('p99_ms'))} |"
             )
     return lines

@@ -33,6 +33,15 @@ def test_stream_driver_gets_forecasts(server):
     assert result["skipped"] < result["forecasts"]  # two slow streams: most due forecasts are answered
 
 
+def test_stream_driver_sends_bursts_to_the_service_and_the_floor(server):
+    """With --burst 8 each message carries one output period's observations: one forecast per message."""
+    result = stream_load.run(f"127.0.0.1:{server.grpc_port}", streams=2, duration_s=0.6, warmup_s=1.2, burst=8)
+    assert result["burst"] == 8 and result["forecasts"] > 0 and result["statuses"] == {}
+    with servers.start_floor() as floor:
+        floored = stream_load.run(floor.grpc, streams=2, duration_s=0.6, warmup_s=1.2, burst=8)
+    assert floored["forecasts"] >= result["forecasts"] * 0.8
+
+
 def test_the_peer_answers_the_same_body():
     with servers.start_peer() as peer:
         result = loadgen.run("http-v1", peer.http, k=2, concurrency=1, duration_s=0.3, warmup_s=0.1)
@@ -250,6 +259,11 @@ def test_targets_consider_every_layout_the_processes_section_ran():
     found = {t["target"]: t for t in report.targets(results)}
     streams = found["32 streams, 120 Hz in / 15 Hz out: p99 and forecasts skipped"]
     assert streams["met"] and "(32 streams, 32 channels)" in streams["measured"]
+    # bursts count too, and say so
+    results["streams"].append(stream_row(6.0, burst=8))
+    streams = {t["target"]: t for t in report.targets(results)}["32 streams, 120 Hz in / 15 Hz out: p99 and forecasts skipped"]
+    assert "(32 streams, 8 observations per message)" in streams["measured"]
+    assert "32 streams, 32 channels: p99 8.0 ms" in streams["detail"]
     throughput = found["Throughput at c=16 / ONNX Runtime alone (best interface)"]
     assert throughput["met"] and "gRPC Forecast, 16 channels: 3600/s" in throughput["measured"]
     assert throughput["detail"].count("gRPC Forecast 20%") == 1
