@@ -9,6 +9,8 @@ each the best of five rounds (the machine's noise only adds):
 - ``observation_us``: an observation that is not due a forecast (read, checked, appended);
 - ``due_observation_us``: one that is due (the same, plus the 15 Hz window resampled and the job
   left for the responder);
+- ``burst_observation_us``: an observation that comes with 7 others in one ``ObservationBurst``
+  (``burst_of_8_us`` the whole message), none due;
 - ``forecast_us``: the responder's share of a forecast without the model (the request built from
   the window, clearances, ranking, the response message), measured with a model that answers at once;
 - ``read_observation_us``: an observation not due a forecast through the session's two tasks, as a
@@ -51,6 +53,21 @@ def _messages(pb, n: int, rate_hz: float = 120.0) -> list:
             robot_keypoints=_tensor(pb, robot + 0.01 * rng.standard_normal(robot.shape)),
         ))
         out.append(pb.StreamRequest.FromString(message.SerializeToString()))
+    return out
+
+
+def _bursts(pb, messages: list, size: int) -> list:
+    """The observations of ``messages``, ``size`` to an ObservationBurst, as they come off the wire."""
+    out = []
+    for a in range(0, len(messages) - size + 1, size):
+        group = [m.observation for m in messages[a: a + size]]
+        burst = pb.ObservationBurst(
+            t=[o.t for o in group],
+            human=pb.Tensor(shape=[size, *group[0].human.shape], data=[x for o in group for x in o.human.data]),
+            robot_keypoints=pb.Tensor(shape=[size, *group[0].robot_keypoints.shape],
+                                      data=[x for o in group for x in o.robot_keypoints.data]),
+        )
+        out.append(pb.StreamRequest.FromString(pb.StreamRequest(observations=burst).SerializeToString()))
     return out
 
 
@@ -115,9 +132,28 @@ def measure(number: int = 2000, repeat: int = 5) -> dict:
                 wall.append((time.perf_counter() - started) / (number // 4) * 1e6)
         finally:
             del model.run
+        # The same observations 8 to a message (an ObservationBurst), none due: the cost per observation
+        bursts = _bursts(pb, messages, 8)
+        session = StreamSession(service, StreamMetrics(CollectorRegistry()), 1.0)
+        session.handle(0, pb.StreamRequest(candidate_set=candidates))
+        for i in range(1, 25):  # a full window of history
+            session.handle(i, bursts[i])
+        session.gate.max_rate_hz = 1e-9
+        session.slot.take()
+        session.outbox.clear()
+        next_burst = iter(range(25, len(bursts)))
+
+        def observe_burst() -> None:
+            i = next(next_burst)
+            session.handle(i, bursts[i])
+
+        burst = min(timeit.repeat(observe_burst, number=number // 8, repeat=repeat)) / (number // 8) * 1e6
+        if session.outbox:
+            raise RuntimeError(f"a burst was refused: {session.outbox[0]}")
         await service.close(5)
         return {"observation_us": round(observation, 1), "due_observation_us": round(due, 1),
-                "forecast_us": round(min(cpu), 1), "forecast_wall_us": round(min(wall), 1)}
+                "forecast_us": round(min(cpu), 1), "forecast_wall_us": round(min(wall), 1),
+                "burst_of_8_us": round(burst, 1), "burst_observation_us": round(burst / 8, 1)}
 
     return asyncio.run(run())
 
