@@ -11,7 +11,8 @@ Three surfaces, each a hypothesis property whose cases are counted by the status
   of random fields; then, on the wire, unknown fields added (every wire type, deep groups), truncated,
   or bytes flipped. Sent as raw bytes (identity serializers), so the server's own decoding is tried.
 - ``stream``: ``StreamForecast`` calls with random interleavings of observations (in order,
-  duplicated, out of order, far-future and non-finite timestamps, robot kind changes), candidate
+  duplicated, out of order, far-future and non-finite timestamps, robot kind changes), bursts of
+  them (good, with times that repeat, go back, jump or are not numbers, mutated fields), candidate
   sets (good and bad), settings (other model, unknown model or version, rates and gaps of any value,
   base poses) and messages made as for ``grpc``; ended by half-closing (then a good second of
   observations must be forecast: the stream survived), or cancelled midway.
@@ -450,6 +451,17 @@ def observation(t: float, robot: str = "keypoints", human_value: float = 0.5) ->
     return pb.StreamRequest(observation=o)
 
 
+def burst(times, robot: str = "keypoints") -> pb.StreamRequest:
+    """Observations at ``times`` in one ObservationBurst."""
+    n = len(times)
+    b = pb.ObservationBurst(t=list(times), human=_tensor(np.full((n, *HUMAN), 0.5)))
+    if robot == "keypoints":
+        b.robot_keypoints.CopyFrom(_tensor(np.zeros((n, *KEYPOINTS))))
+    else:
+        b.robot_joint_positions.CopyFrom(_tensor(np.tile([0.0, -0.3, 0.0, -2.2, 0.0, 2.0, 0.8], (n, 1))))
+    return pb.StreamRequest(observations=b)
+
+
 def good_candidates(k: int = 2) -> pb.CandidateSet:
     return pb.CandidateSet(candidates=[pb.Candidate(id=f"g{i}", keypoints=_tensor(np.full(KEYPOINTS, 0.1 * i)))
                                        for i in range(k)])
@@ -460,7 +472,8 @@ def stream_step(draw, clock: list) -> list:
     """One client message for a stream (as bytes) and how ``clock`` (the last good time) moves."""
     kind = draw(st.sampled_from(["next"] * 6 + ["duplicate", "older", "future", "odd time", "robot joints",
                                                 "candidates", "bad candidates", "settings", "descriptor",
-                                                "garbage", "combined"]))
+                                                "garbage", "combined", "burst", "burst", "odd burst",
+                                                "bad burst"]))
     t = clock[0]
     if kind == "next":
         clock[0] = t + draw(st.sampled_from([1 / 15, 1 / 30, 1 / 120, 0.2, 0.6]))
@@ -507,6 +520,24 @@ def stream_step(draw, clock: list) -> list:
         return [(data, f"{kind} ({how})")]
     if kind == "garbage":
         return [(draw(st.binary(min_size=1, max_size=128)), kind)]
+    if kind == "burst":
+        n = draw(st.integers(1, 16))
+        times = t + np.arange(1, n + 1) * draw(st.sampled_from([1 / 120, 1 / 15, 0.2]))
+        clock[0] = float(times[-1])
+        return [(burst(times.tolist(), draw(st.sampled_from(["keypoints"] * 3 + ["joints"]))).SerializeToString(), kind)]
+    if kind == "odd burst":  # times that repeat, go back, jump, or are not numbers; none, or past the limit
+        times = draw(st.sampled_from([
+            [t + 0.01, t + 0.01], [t + 0.02, t + 0.01], [t + 0.01, t + 5.0], [t, t + 0.01], [t - 1.0, t + 0.01],
+            [t + 0.01, math.nan], [math.inf], [], (t + np.arange(1, 1300) / 120).tolist(),
+        ]))
+        return [(burst(times).SerializeToString(), kind)]
+    if kind == "bad burst":  # a good burst with one to three fields set to random or boundary values
+        message = burst([t + 1 / 120, t + 2 / 120])
+        if draw(st.booleans()):
+            message.observation.CopyFrom(observation(t + 3 / 120).observation)
+        else:
+            _mutate(draw, message.observations)
+        return [(message.SerializeToString(), kind)]
     clock[0] = t + 1 / 15  # combined: settings, candidates and an observation in one message
     message = observation(clock[0])
     message.candidate_set.CopyFrom(good_candidates(2))
@@ -840,10 +871,11 @@ def campaign_streams(channel, tally: Tally, examples: int, seed: int | None = 0)
 
 def _time_of(data: bytes) -> float:
     try:
-        t = pb.StreamRequest.FromString(data).observation.t
+        message = pb.StreamRequest.FromString(data)
     except Exception:  # noqa: BLE001 - garbage has no time
         return 0.0
-    return t if math.isfinite(t) else 0.0
+    times = [message.observation.t, *message.observations.t]
+    return max((t for t in times if math.isfinite(t)), default=0.0)
 
 
 def campaign_http(port: int, tally: Tally, examples: int, seed: int | None = 0) -> None:

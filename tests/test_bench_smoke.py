@@ -315,9 +315,11 @@ def test_stream_session_costs_are_measured():
     from benchmarks import stream_session
 
     figures = stream_session.measure(number=40, repeat=5)  # the best of 5: a burst of load elsewhere hits one
-    assert set(figures) == {"observation_us", "due_observation_us", "forecast_us", "forecast_wall_us"}
+    assert set(figures) == {"observation_us", "due_observation_us", "forecast_us", "forecast_wall_us",
+                            "burst_of_8_us", "burst_observation_us"}
     assert all(value > 0 for value in figures.values())
     assert figures["due_observation_us"] > figures["observation_us"]  # a due one also resamples the window
+    assert figures["burst_observation_us"] < figures["observation_us"]  # 8 in a message share its checks
 
     through_reader = stream_session.measure_reader(number=40, repeat=1)
     assert set(through_reader) == {"read_observation_us", "loop_turn_us"}
