@@ -131,6 +131,9 @@ def test_joint_and_pose_candidates_match_http(server, stub, comad_window):
         (lambda r: setattr(r.candidates[2], "id", "c0"), "candidates[2].id"),
         (lambda r: r.candidates[3].ClearField("keypoints"), "candidates[3]"),
         (lambda r: r.candidates[0].keypoints.shape.__setitem__(0, 3), "candidates[0].keypoints.data"),
+        # a negative axis on the first candidate (the one whose layout the others are compared with)
+        (lambda r: r.candidates[0].keypoints.shape.__setitem__(0, -2), "candidates[0].keypoints.shape"),
+        (lambda r: r.candidates[0].keypoints.shape.__setitem__(1, -3), "candidates[0].keypoints.shape"),
         (lambda r: r.ClearField("candidates"), "candidates"),
         (lambda r: setattr(r, "version", -2), "version"),
     ],

@@ -257,6 +257,9 @@ def test_bad_messages_get_a_status_and_the_stream_goes_on(server, episode):
         (pb.StreamRequest(candidate_set=bad_candidates),
          Code.STREAM_STATUS_INVALID_ARGUMENT, "candidate_set.candidates[1].keypoints"),
         (pb.StreamRequest(candidate_set=pb.CandidateSet()), Code.STREAM_STATUS_INVALID_ARGUMENT, "candidate_set.candidates"),
+        (pb.StreamRequest(candidate_set=pb.CandidateSet(candidates=[
+            pb.Candidate(id="a", keypoints=pb.Tensor(shape=[-2, 3], data=[0.0] * 6))])),
+         Code.STREAM_STATUS_INVALID_ARGUMENT, "candidate_set.candidates[0].keypoints.shape"),
         (pb.StreamRequest(settings=pb.StreamSettings(model="nope")), Code.STREAM_STATUS_NOT_FOUND, "settings.model"),
         (pb.StreamRequest(settings=pb.StreamSettings(max_rate_hz=-1)), Code.STREAM_STATUS_INVALID_ARGUMENT, "settings.max_rate_hz"),
         # One bad part spoils the whole message: its observation must not be taken either.

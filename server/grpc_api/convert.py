@@ -27,6 +27,9 @@ _SMALL = 32  # below this many values, reading the repeated field directly is as
 
 
 def _varint(value: int) -> bytes:
+    """The unsigned varint of ``value`` >= 0 (a negative one would never end: Python's shift keeps -1)."""
+    if value < 0:
+        raise ValueError(f"a varint of {value}: only counts >= 0 are written here")
     out = bytearray()
     while True:
         byte = value & 0x7F
@@ -112,7 +115,7 @@ def _same_shape_values(tensors) -> np.ndarray | None:
     the usual candidate set, instead of a conversion per tensor. None when any tensor differs (another
     shape, a data count that does not fit it, unknown fields): those are read one by one."""
     shape = tuple(tensors[0].shape)
-    if not shape:
+    if not shape or min(shape) < 1:  # no shape, or a dimension the full check refuses by name
         return None
     head = _tensor_head(shape)
     width = len(head) + 4 * math.prod(shape)
