@@ -138,6 +138,7 @@ class StreamSession:
                          index, 0.0)
             return
         burst = request.HasField("observations")
+        time_field = "observations.t" if burst else "observation.t"
         if request.HasField("observation"):
             t = request.observation.t
         else:  # a burst is answered for its newest observation
@@ -187,10 +188,10 @@ class StreamSession:
             else:
                 self.history.add(*observation, reset=reset)
             if reset:
-                self._status(Code.STREAM_STATUS_HISTORY_RESET, "observations.t" if burst else "observation.t",
+                self._status(Code.STREAM_STATUS_HISTORY_RESET, time_field,
                              f"more than {config.max_gap_s:g} s since the previous observation: history restarted",
                              index, t)
-            self._observed(index, t, "observations.t" if burst else "observation.t")
+            self._observed(index, t, time_field)
 
     def _settings(self, settings: pb.StreamSettings) -> StreamConfig:
         version = convert.version_of(settings.version, "settings.version")
