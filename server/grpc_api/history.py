@@ -203,7 +203,8 @@ class History:
         max_gap_s = self.max_gap_s if max_gap_s is None else max_gap_s
         steps = np.diff(t)
         if len(steps):
-            bad = np.flatnonzero(~(steps > np.maximum(TIME_EPS_S, 8.0 * np.spacing(np.abs(t[1:])))))
+            same = np.maximum(TIME_EPS_S, 8.0 * np.spacing(np.abs(t[1:])))  # `tolerance` of each time
+            bad = np.flatnonzero(~(steps > same))
             if len(bad):
                 i = int(bad[0]) + 1
                 raise Rejected(INVALID_ARGUMENT, f"{prefix}.t",
@@ -219,9 +220,7 @@ class History:
     def extend(self, t: np.ndarray, human: np.ndarray, robot: np.ndarray, robot_kind: str, reset: bool) -> None:
         """Append several observations that `check_burst` accepted (``reset``: what it answered)."""
         if reset or not len(self):
-            self.clear()
-            self.robot_kind = robot_kind
-            self._robot = np.empty((0,) + robot.shape[1:])
+            self._restart(robot_kind, robot.shape[1:])
         n = len(t)
         self._reserve(n)
         end = self._end + n
@@ -243,12 +242,16 @@ class History:
         if reset is None:
             reset = self.check(t, human, robot, robot_kind, prefix)
         if reset or not len(self):
-            self.clear()
-            self.robot_kind = robot_kind
-            self._robot = np.empty((0,) + robot.shape)
+            self._restart(robot_kind, robot.shape)
         self._append(t, human, robot)
         self._trim()
         return reset
+
+    def _restart(self, robot_kind: str, robot_shape: tuple[int, ...]) -> None:
+        """An empty history whose robot is sent as ``robot_kind``, each observation's of ``robot_shape``."""
+        self.clear()
+        self.robot_kind = robot_kind
+        self._robot = np.empty((0,) + tuple(robot_shape))
 
     def _reserve(self, more: int) -> None:
         """Room for ``more`` observations after the last one."""

@@ -144,6 +144,8 @@ class StreamSession:
         else:  # a burst is answered for its newest observation
             t = request.observations.t[-1] if burst and request.observations.t else 0.0
         try:
+            if burst and request.HasField("observation"):
+                raise InvalidInput("observations", "send observation or observations in one message, not both")
             config = self._settings(request.settings) if request.HasField("settings") else self.config
             candidates = self._candidate_set(request.candidate_set, config) if request.HasField("candidate_set") else None
             if candidates is None and config is not self.config and self.candidates is not None:
@@ -156,8 +158,6 @@ class StreamSession:
             observation = self._observation(request.observation, config) if request.HasField("observation") else None
             reset = False
             if observation is not None:
-                if burst:
-                    raise InvalidInput("observations", "send observation or observations in one message, not both")
                 # _observation checked the arrays against the card this history is made for
                 reset = history.check_time(observation[0], observation[3], prefix="observation", max_gap_s=config.max_gap_s)
             elif burst:

@@ -67,22 +67,30 @@ def candidate_set(candidates) -> pb.CandidateSet:
     return pb.CandidateSet(candidates=[wire_proto.candidate(c) for c in candidate_list(candidates)])
 
 
-def observation(t: float, human, robot=None, *, robot_keypoints=None, robot_joints=None) -> pb.Observation:
-    """An Observation message: human [9, 3]; robot keypoints [2, 3] or joint angles [7] (`robot` is
+def _with_arrays(message, lead: tuple[int, ...], human, robot, robot_keypoints, robot_joints, call: str):
+    """``message`` (an Observation, or an ObservationBurst with the leading axis ``lead``) holding
+    human [*lead, 9, 3] and robot keypoints [*lead, 2, 3] or joint angles [*lead, 7] (`robot` is
     either, told apart by its shape)."""
     if robot is not None:
-        if np.shape(robot) == (7,):
+        if np.shape(robot) == (*lead, 7):
             robot_joints = robot
         else:
             robot_keypoints = robot
-    message = pb.Observation(t=float(t), human=wire_proto.tensor(as_array(human, (9, 3), "human")))
+    message.human.CopyFrom(wire_proto.tensor(as_array(human, (*lead, 9, 3), "human")))
     if robot_keypoints is not None:
-        message.robot_keypoints.CopyFrom(wire_proto.tensor(as_array(robot_keypoints, (2, 3), "robot_keypoints")))
+        message.robot_keypoints.CopyFrom(wire_proto.tensor(as_array(robot_keypoints, (*lead, 2, 3), "robot_keypoints")))
     elif robot_joints is not None:
-        message.robot_joint_positions.CopyFrom(wire_proto.tensor(as_array(robot_joints, (7,), "robot_joints")))
+        message.robot_joint_positions.CopyFrom(wire_proto.tensor(as_array(robot_joints, (*lead, 7), "robot_joints")))
     else:
-        raise ValueError("push: give the robot as keypoints [2, 3] or joint angles [7]")
+        axis = "N, " if lead else ""
+        raise ValueError(f"{call}: give the robot as keypoints [{axis}2, 3] or joint angles [{axis}7]")
     return message
+
+
+def observation(t: float, human, robot=None, *, robot_keypoints=None, robot_joints=None) -> pb.Observation:
+    """An Observation message: human [9, 3]; robot keypoints [2, 3] or joint angles [7] (`robot` is
+    either, told apart by its shape)."""
+    return _with_arrays(pb.Observation(t=float(t)), (), human, robot, robot_keypoints, robot_joints, "push")
 
 
 def observation_burst(times, human, robot=None, *, robot_keypoints=None, robot_joints=None) -> pb.ObservationBurst:
@@ -93,20 +101,8 @@ def observation_burst(times, human, robot=None, *, robot_keypoints=None, robot_j
         raise ValueError(f"push_many: times must be a non-empty list of seconds, got shape {list(times.shape)}")
     if not np.all(np.diff(times) > 0):
         raise ValueError("push_many: times must increase strictly")
-    n = len(times)
-    if robot is not None:
-        if np.shape(robot) == (n, 7):
-            robot_joints = robot
-        else:
-            robot_keypoints = robot
-    message = pb.ObservationBurst(t=times.tolist(), human=wire_proto.tensor(as_array(human, (n, 9, 3), "human")))
-    if robot_keypoints is not None:
-        message.robot_keypoints.CopyFrom(wire_proto.tensor(as_array(robot_keypoints, (n, 2, 3), "robot_keypoints")))
-    elif robot_joints is not None:
-        message.robot_joint_positions.CopyFrom(wire_proto.tensor(as_array(robot_joints, (n, 7), "robot_joints")))
-    else:
-        raise ValueError("push_many: give the robot as keypoints [N, 2, 3] or joint angles [N, 7]")
-    return message
+    return _with_arrays(pb.ObservationBurst(t=times.tolist()), (len(times),), human, robot, robot_keypoints,
+                        robot_joints, "push_many")
 
 
 def _observations(burst: pb.ObservationBurst, first: int) -> list[pb.Observation]:
