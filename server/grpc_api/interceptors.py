@@ -1,27 +1,28 @@
-"""Server interceptors: the gRPC counterparts of the HTTP middlewares, wrapped around every method.
+"""The server's one interceptor: the gRPC counterpart of the HTTP middlewares, around every method.
 
-``RequestInterceptor`` (outermost) gives each call a request id (the client's ``x-request-id``
-metadata when it is a safe token, else fresh) and sends it back: in the trailing metadata of a
-unary call (with its status, whatever the status; no extra message on the wire), in the initial
-metadata of a streaming one (its first answer). It logs one line per call with ``access_log`` (and
-every call that failed on the server's side), opens a trace span when tracing is on, and guards
-things grpc would otherwise answer badly:
+``CallInterceptor`` gives each call a request id (the client's ``x-request-id`` metadata when it is a
+safe token, else fresh) and sends it back: in the trailing metadata of a unary call (with its status,
+whatever the status; no extra message on the wire), in the initial metadata of a streaming one (its
+first answer). It logs one line per call with ``access_log`` (and every call that failed on the
+server's side), opens a trace span when tracing is on, and:
 
-- a request that is not a valid protobuf message is INVALID_ARGUMENT ("request is not a valid
-  ForecastRequest message"), not UNKNOWN with the parser's exception text; in a StreamForecast
+- with authentication on, refuses calls without an accepted ``authorization: Bearer <token>``
+  metadata entry with UNAUTHENTICATED before the request is even parsed; services named in
+  ``auth_open_grpc`` (health, by default) are open;
+- refuses inference calls with RESOURCE_EXHAUSTED, before they are converted or validated, while the
+  server is full (``server.admission``);
+- answers a request that is not a valid protobuf message with INVALID_ARGUMENT ("request is not a
+  valid ForecastRequest message"), not UNKNOWN with the parser's exception text; in a StreamForecast
   call it reaches the stream, which answers it with a status and goes on;
-- an exception a servicer let escape is INTERNAL "internal error", logged with the request id,
-  not UNKNOWN with the exception's text;
-- metadata a servicer sends back is made valid: a value that came from the client (the path of a
-  bad field, say, naming an input ``"a\nb"``) is escaped to printable ASCII, where grpc would
-  otherwise fail the whole answer with INTERNAL "Invalid metadata".
+- answers an exception a servicer let escape with INTERNAL "internal error", logged with the
+  request id, not UNKNOWN with the exception's text;
+- makes metadata a servicer sends back valid: a value that came from the client (the path of a bad
+  field, say, naming an input ``"a\nb"``) is escaped to printable ASCII, where grpc would otherwise
+  fail the whole answer with INTERNAL "Invalid metadata".
 
-``AuthInterceptor`` refuses calls without an accepted ``authorization: Bearer <token>`` metadata
-entry with UNAUTHENTICATED before the request is even parsed; services named in
-``auth_open_grpc`` (health, by default) are open.
-
-``AdmissionInterceptor`` refuses inference calls with RESOURCE_EXHAUSTED, before they are converted
-or validated, while the server is full (``server.admission``).
+grpc.aio runs a server's interceptors on every call, so each method's wrapped handler is built on its
+first call and kept: per call, the interceptor is a dictionary lookup (and the token check when
+authentication is on), and everything a call needs is read from its own context.
 """
 
 from __future__ import annotations
@@ -121,28 +122,71 @@ class _SafeContext:
 
 
 def _metadata(details: grpc.HandlerCallDetails, key: str):
-    for item in details.invocation_metadata or ():
+    return _metadata_value(details.invocation_metadata, key)
+
+
+def _metadata_value(metadata, key: str):
+    for item in metadata or ():
         if item.key == key:
             return item.value
     return None
 
 
-# --- request id, logs, traces, guards -------------------------------------------------------------
+# --- the interceptor -------------------------------------------------------------------------------
 
 
-class RequestInterceptor(grpc.aio.ServerInterceptor):
-    def __init__(self, *, access_log: bool = False, tracer=None, record_failure=None):
+class CallInterceptor(grpc.aio.ServerInterceptor):
+    def __init__(
+        self,
+        *,
+        access_log: bool = False,
+        tracer=None,
+        record_failure=None,
+        tokens: TokenSet | None = None,
+        open_services: frozenset[str] = frozenset(),
+        on_refusal=None,
+        service=None,
+        admission: Admission | None = None,
+    ):
         self.access_log = access_log
         self.tracer = tracer
-        self.record_failure = record_failure  # Forecaster.record_failure: malformed requests count too
+        self.record_failure = record_failure  # Forecaster.record_failure: malformed and refused calls count too
+        self.tokens = tokens if tokens is not None and tokens.enabled else None
+        self.open_services = open_services
+        self.on_refusal = on_refusal
+        self.service = service
+        self.admission = admission
+        self._handlers: dict[tuple[str, bool], grpc.RpcMethodHandler] = {}  # (method, refused) -> wrapped
 
     async def intercept_service(self, continuation, details: grpc.HandlerCallDetails):
-        handler = await continuation(details)
+        method = details.method
+        refused = self.tokens is not None and not self._authenticated(method, details)
+        handler = self._handlers.get((method, refused))
         if handler is None:
-            return None
+            found = await continuation(details)
+            if found is None:
+                return None
+            handler = self._handlers[(method, refused)] = self._wrap(method, found, refused)
+        if refused and self.on_refusal is not None:
+            self.on_refusal()
+        return handler
+
+    def _authenticated(self, method: str, details: grpc.HandlerCallDetails) -> bool:
+        service = method.lstrip("/").partition("/")[0]
+        return service in self.open_services or self.tokens.accepts_header(_metadata(details, "authorization"))
+
+    def _wrap(self, method: str, handler: grpc.RpcMethodHandler, refused: bool) -> grpc.RpcMethodHandler:
+        """``handler`` with the request id, logs, traces and guards around it: the servicer's own
+        behaviour, or (``refused``) UNAUTHENTICATED for a call without an accepted token, whose
+        request is never parsed."""
         kind, behavior, factory = _kind(handler)
-        method = details.method.lstrip("/")
+        name = method.lstrip("/")
         message = _message_name(handler.request_deserializer)
+        deserializer = None if refused else _guarded(handler.request_deserializer)
+        if refused:
+            behavior = _deny_stream if handler.response_streaming else _deny_unary
+        elif self.admission is not None and kind == "unary_unary" and method in INFER_GRPC_METHODS:
+            behavior = self._admitted(behavior)
         begin, finish, record_failure = self._begin, self._finish, self.record_failure
 
         async def reject(context):
@@ -157,7 +201,7 @@ class RequestInterceptor(grpc.aio.ServerInterceptor):
         if kind in ("unary_unary", "stream_unary"):
 
             async def wrapped(request, context):
-                info, token, span = await begin(method, details, context, streaming=False)
+                info, token, span = await begin(name, context, streaming=False)
                 try:
                     if isinstance(request, MalformedMessage):
                         await reject(context)
@@ -174,12 +218,12 @@ class RequestInterceptor(grpc.aio.ServerInterceptor):
         else:
 
             async def wrapped(request, context):
-                info, token, span = await begin(method, details, context, streaming=True)
+                info, token, span = await begin(name, context, streaming=True)
                 try:
                     if isinstance(request, MalformedMessage):
                         await reject(context)
                     if kind == "stream_stream":
-                        request = _checked_stream(request, context, reject, method in TOLERANT_STREAMS)
+                        request = _checked_stream(request, context, reject, name in TOLERANT_STREAMS)
                     result = behavior(request, _SafeContext(context))
                     if inspect.isasyncgen(result):
                         async for response in result:
@@ -192,19 +236,39 @@ class RequestInterceptor(grpc.aio.ServerInterceptor):
                 finally:
                     finish(info, token, span, context)
 
-        return factory(
-            wrapped,
-            request_deserializer=_guarded(handler.request_deserializer),
-            response_serializer=handler.response_serializer,
-        )
+        return factory(wrapped, request_deserializer=deserializer, response_serializer=handler.response_serializer)
 
-    async def _begin(self, method: str, details, context, *, streaming: bool):
-        request_id = request_context.accept_request_id(_metadata(details, request_context.HEADER))
+    def _admitted(self, behavior):
+        """``behavior`` behind the admission count: RESOURCE_EXHAUSTED, with the executor's details and
+        ``retry-after-ms``, while the server is full. The count is taken when the call's behaviour
+        starts and given back when it ends, so calls that never start (cancelled, oversized) hold nothing."""
+        service, admission = self.service, self.admission
+
+        async def admitted(request, context):
+            if not admission.enter():
+                error = Overloaded(service.executor.retry_after_s)
+                info = request_context.current()
+                arrived = info.started if info is not None else time.monotonic()
+                service.record_failure(error, "grpc", arrived)
+                if info is not None:
+                    info.code = "overloaded"
+                service.metrics.refusal_duration.labels("grpc").observe(time.monotonic() - arrived)
+                await abort(context, error)
+            try:
+                return await behavior(request, context)
+            finally:
+                admission.leave()
+
+        return admitted
+
+    async def _begin(self, method: str, context, *, streaming: bool):
+        metadata = context.invocation_metadata()
+        request_id = request_context.accept_request_id(_metadata_value(metadata, request_context.HEADER))
         info = RequestInfo(request_id, "grpc", method)
         token = request_context.begin(info)
         span = None
         if self.tracer is not None:
-            carrier = {m.key: m.value for m in details.invocation_metadata or () if isinstance(m.value, str)}
+            carrier = {m.key: m.value for m in metadata or () if isinstance(m.value, str)}
             service, _, name = method.partition("/")
             span = self.tracer.start(
                 method, carrier, {"rpc.system": "grpc", "rpc.service": service, "rpc.method": name}, info
@@ -266,7 +330,7 @@ async def _checked_stream(requests, context, reject, tolerant: bool = False):
         yield request
 
 
-# --- tokens -----------------------------------------------------------------------------------------
+# --- calls without an accepted token ----------------------------------------------------------------
 
 
 async def _deny(context) -> None:
@@ -283,64 +347,3 @@ async def _deny_unary(request, context):
 async def _deny_stream(request, context):
     await _deny(context)
     yield  # never reached: it makes this an async generator, as streaming handlers are
-
-
-class AuthInterceptor(grpc.aio.ServerInterceptor):
-    def __init__(self, tokens: TokenSet, open_services: frozenset[str], on_refusal=None):
-        self.tokens = tokens
-        self.open_services = open_services
-        self.on_refusal = on_refusal
-
-    async def intercept_service(self, continuation, details: grpc.HandlerCallDetails):
-        service = details.method.lstrip("/").partition("/")[0]
-        if service in self.open_services or self.tokens.accepts_header(_metadata(details, "authorization")):
-            return await continuation(details)
-        handler = await continuation(details)
-        if handler is None:
-            return None
-        if self.on_refusal is not None:
-            self.on_refusal()
-        kind, _, factory = _kind(handler)
-        deny = _deny_stream if handler.response_streaming else _deny_unary
-        return factory(deny, request_deserializer=None, response_serializer=handler.response_serializer)
-
-
-# --- early refusal ------------------------------------------------------------------------------------
-
-
-class AdmissionInterceptor(grpc.aio.ServerInterceptor):
-    """RESOURCE_EXHAUSTED for inference calls past the bounds of ``server.admission``, before the
-    request is converted or validated: the same status, details and ``retry-after-ms`` as the
-    executor's refusal. The count is taken when the call's handler starts and given back when it
-    ends, so calls that never start (cancelled, oversized) hold nothing."""
-
-    def __init__(self, service, admission: Admission):
-        self.service = service
-        self.admission = admission
-
-    async def intercept_service(self, continuation, details: grpc.HandlerCallDetails):
-        handler = await continuation(details)
-        if details.method not in INFER_GRPC_METHODS or handler is None:
-            return handler
-        if handler.request_streaming or handler.response_streaming:
-            return handler
-        behavior, service, admission = handler.unary_unary, self.service, self.admission
-
-        async def admitted(request, context):
-            if not admission.enter():
-                error = Overloaded(service.executor.retry_after_s)
-                info = request_context.current()
-                arrived = info.started if info is not None else time.monotonic()
-                service.record_failure(error, "grpc", arrived)
-                if info is not None:
-                    info.code = "overloaded"
-                service.metrics.refusal_duration.labels("grpc").observe(time.monotonic() - arrived)
-                await abort(context, error)
-            try:
-                return await behavior(request, context)
-            finally:
-                admission.leave()
-
-        return grpc.unary_unary_rpc_method_handler(
-            admitted, request_deserializer=handler.request_deserializer, response_serializer=handler.response_serializer
-        )

@@ -4,8 +4,9 @@ Sharing the loop with uvicorn means one process, one executor, one set of metric
 protocols. Health (`grpc.health.v1`) reports SERVING only while the runtime is ready (models loaded
 and warmed, not shutting down); reflection lists every service so tools like grpcurl work as is.
 
-Interceptors (`interceptors.py`) give every call a request id, log and trace it, and check its
-bearer token when authentication is on; TLS (and client-certificate checks) come from `server.tls`.
+One interceptor (`interceptors.py`) gives every call a request id, logs and traces it, checks its
+bearer token when authentication is on and refuses inference calls while the server is full; TLS
+(and client-certificate checks) come from `server.tls`.
 Limits: `grpc_max_receive_bytes` per message, `grpc_max_concurrent_rpcs` calls at once,
 `max_streams` forecast streams.
 """
@@ -27,7 +28,7 @@ from server.core import Forecaster
 from server.grpc_api.forecast_service import ForecastServicer
 from forecast_proto.inference import grpc_predict_v2_pb2, grpc_predict_v2_pb2_grpc
 from forecast_proto.interact.v1 import forecast_pb2, forecast_pb2_grpc
-from server.grpc_api.interceptors import AdmissionInterceptor, AuthInterceptor, RequestInterceptor
+from server.grpc_api.interceptors import CallInterceptor
 from server.grpc_api.kserve import InferenceServicer
 from server.grpc_api.metrics import StreamMetrics
 
@@ -61,20 +62,18 @@ class GrpcServer:
         self.forecast = ForecastServicer(service, self.metrics)
         self.health = HealthServicer()
         tokens = TokenSet.from_settings(settings) if tokens is None else tokens
-        interceptors = [
-            RequestInterceptor(access_log=settings.access_log, tracer=tracer, record_failure=service.record_failure)
-        ]
-        if tokens.enabled:
-            interceptors.append(
-                AuthInterceptor(
-                    tokens,
-                    open_grpc_services(settings.auth_open_grpc),
-                    on_refusal=service.metrics.auth_failures.labels("grpc").inc,
-                )
-            )
-        interceptors.append(AdmissionInterceptor(service, service.admission))
+        interceptor = CallInterceptor(
+            access_log=settings.access_log,
+            tracer=tracer,
+            record_failure=service.record_failure,
+            tokens=tokens,
+            open_services=open_grpc_services(settings.auth_open_grpc),
+            on_refusal=service.metrics.auth_failures.labels("grpc").inc,
+            service=service,
+            admission=service.admission,
+        )
         self._server = grpc.aio.server(
-            interceptors=interceptors,
+            interceptors=[interceptor],
             options=[
                 # A port in use is an error, not a second listener; unless several server processes
                 # share it on purpose (server.processes).
