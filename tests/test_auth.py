@@ -131,6 +131,22 @@ def test_grpc_accepts_tokens_and_health_is_open(channel):
     assert health.Check(health_pb2.HealthCheckRequest(), timeout=10).status == health_pb2.HealthCheckResponse.SERVING
 
 
+def test_grpc_judges_every_call_by_its_own_token_and_gives_it_its_own_id(channel):
+    """The server keeps one wrapped handler per method and per verdict: calls that alternate between
+    refused and accepted on one method each get their own verdict and their own request id."""
+    stub = pb_grpc.ForecastServiceStub(channel)
+    for attempt in range(3):
+        with pytest.raises(grpc.RpcError) as error:
+            stub.Forecast.with_call(still_grpc_request(), metadata=(("x-request-id", f"refused-{attempt}"),), timeout=10)
+        assert error.value.code() == grpc.StatusCode.UNAUTHENTICATED
+        assert dict(error.value.trailing_metadata())["x-request-id"] == f"refused-{attempt}"
+        response, call = stub.Forecast.with_call(
+            still_grpc_request(), timeout=10,
+            metadata=(("authorization", f"Bearer {ENV_TOKENS[attempt % 2]}"), ("x-request-id", f"accepted-{attempt}")))
+        assert response.forecasts[0].id == "a"
+        assert dict(call.trailing_metadata())["x-request-id"] == f"accepted-{attempt}"
+
+
 def test_the_client_library_sends_its_token_over_grpc(server, comad_window):
     w = comad_window
     target = f"127.0.0.1:{server.grpc_port}"
