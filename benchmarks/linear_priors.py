@@ -1,7 +1,7 @@
 """What each training source teaches, read off the simplest learned forecaster: a linear map from the
 last second to the next, fitted in closed form to one source at a time and judged on recorded motion.
 
-    python benchmarks/linear_priors.py      # ~2 min on 2 cores; writes benchmarks/results/linear_priors.{md,json}
+    python benchmarks/linear_priors.py      # ~1 min on 2 cores; writes benchmarks/results/linear_priors.{md,json}
 
 The model (``fit_linear``): ridge regression from the history (every joint relative to the last pose,
 15 frames) to the next 15 frames. *Equivariant*: one map for the two horizontal axes and one for the
