@@ -74,15 +74,10 @@ def _rows(rel: np.ndarray, frame: str) -> list[np.ndarray]:
 def fit_linear(sources: list[np.ndarray], lam: float, frame: str = "equivariant") -> list[np.ndarray]:
     """Ridge weights per axis group, mapping the history's frames to the forecast's, from windows
     [N, T + F, J, 3] of every source (each source weighted by its windows)."""
-    groups = None
-    for human in sources:
-        parts = _rows(_relative(human, frame)[0], frame)
-        groups = [[] for _ in parts] if groups is None else groups
-        for g, rows in zip(groups, parts):
-            g.append(rows)
+    per_source = [_rows(_relative(human, frame)[0], frame) for human in sources]
     weights = []
-    for g in groups:
-        rows = np.concatenate(g)
+    for group in zip(*per_source):  # one axis group, every source's samples
+        rows = np.concatenate(group)
         width = rows.shape[1] // (T + F) * T
         x, y = rows[:, :width], rows[:, width:]
         weights.append(np.linalg.solve(x.T @ x + lam * np.eye(x.shape[1]), x.T @ y))
@@ -154,13 +149,14 @@ class RegimeGate:
         return self._sigmoid(self._design(regime_features(human)) @ self.weight)
 
 
-def stalled(human: np.ndarray, seed: int = 0, held: float = 0.3) -> np.ndarray:
-    """Windows whose frames are held at random (probability ``held`` each), as CoMaD's recorder holds them."""
-    rng = np.random.default_rng(seed)
-    keep = rng.random(human.shape[:2]) >= held
-    keep[:, 0] = True
-    index = np.maximum.accumulate(np.where(keep, np.arange(human.shape[1]), 0), axis=1)
-    return np.take_along_axis(human, index[:, :, None, None], axis=1)
+def stalled(human: np.ndarray, seed: int = 0) -> np.ndarray:
+    """Every window with frames held at random, as CoMaD's recorder holds them (``interact.train.stall``)."""
+    import torch
+
+    from interact.train import stall
+
+    held = stall({"human": torch.from_numpy(np.ascontiguousarray(human))}, torch.Generator().manual_seed(seed), 1.0)
+    return held["human"].numpy()
 
 
 def blended(gate: RegimeGate, inside, outside):
@@ -188,7 +184,7 @@ def sets(episodes: int) -> dict[str, W.Windows]:
     return out
 
 
-def forecasters(data: dict[str, np.ndarray]) -> tuple[dict, dict[str, str]]:
+def forecasters(data: dict[str, np.ndarray]) -> tuple[dict, RegimeGate]:
     hr, hh, mocap = data["generated H-R"], data["generated H-H"], data["mocap training clips"]
     models = {}
     for lam in LAMBDAS:
@@ -200,7 +196,7 @@ def forecasters(data: dict[str, np.ndarray]) -> tuple[dict, dict[str, str]]:
     inside = linear_forecaster(fit_linear([hr], LAMBDAS[-1]))
     outside = linear_forecaster(fit_linear([mocap], LAMBDAS[-1]))
     models[f"blend by the regime gate (generated H-R against the mocap clips), lambda = {LAMBDAS[-1]:g}"] = blended(gate, inside, outside)
-    return models, {"gate": gate}
+    return models, gate
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -211,10 +207,10 @@ def main(argv: list[str] | None = None) -> int:
     if not real.mocap_available():
         raise SystemExit("needs holosoma-retargeting (pip install --no-deps holosoma-retargeting==0.1.0)")
     started = time.time()
-    models, parts = forecasters(sources(args.episodes))
+    models, gate = forecasters(sources(args.episodes))
     windows = sets(args.episodes)
     report = real.evaluate(models, windows)
-    weights = {name: round(float(parts["gate"](np.asarray(w.human)).mean()), 2) for name, w in windows.items()}
+    weights = {name: round(float(gate(np.asarray(w.human)).mean()), 2) for name, w in windows.items()}
     text = TEXT + (" The regime gate's mean weight on the generated H-R map, per set: " +
                    ", ".join(f"{name} {p:.2f}" for name, p in weights.items()) + ".")
     write_table(report, ["zero velocity", "constant velocity", *models], windows, ("all",), "linear forecast, fitted",

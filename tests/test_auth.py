@@ -131,10 +131,18 @@ def test_grpc_accepts_tokens_and_health_is_open(channel):
     assert health.Check(health_pb2.HealthCheckRequest(), timeout=10).status == health_pb2.HealthCheckResponse.SERVING
 
 
-def test_grpc_judges_every_call_by_its_own_token_and_gives_it_its_own_id(channel):
+def _grpc_auth_failures(server) -> float:
+    metrics = httpx.get(server.url + "/metrics", timeout=10).text
+    line = next(x for x in metrics.splitlines() if x.startswith('interact_auth_failures_total{protocol="grpc"}'))
+    return float(line.split()[-1])
+
+
+def test_grpc_judges_every_call_by_its_own_token_and_gives_it_its_own_id(server, channel):
     """The server keeps one wrapped handler per method and per verdict: calls that alternate between
-    refused and accepted on one method each get their own verdict and their own request id."""
+    refused and accepted on one method each get their own verdict and their own request id, and every
+    refusal is counted."""
     stub = pb_grpc.ForecastServiceStub(channel)
+    refused_before = _grpc_auth_failures(server)
     for attempt in range(3):
         with pytest.raises(grpc.RpcError) as error:
             stub.Forecast.with_call(still_grpc_request(), metadata=(("x-request-id", f"refused-{attempt}"),), timeout=10)
@@ -145,6 +153,7 @@ def test_grpc_judges_every_call_by_its_own_token_and_gives_it_its_own_id(channel
             metadata=(("authorization", f"Bearer {ENV_TOKENS[attempt % 2]}"), ("x-request-id", f"accepted-{attempt}")))
         assert response.forecasts[0].id == "a"
         assert dict(call.trailing_metadata())["x-request-id"] == f"accepted-{attempt}"
+    assert _grpc_auth_failures(server) == refused_before + 3
 
 
 def test_the_client_library_sends_its_token_over_grpc(server, comad_window):

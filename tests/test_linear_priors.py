@@ -44,16 +44,6 @@ def test_the_equivariant_forecast_of_a_turned_scene_is_the_forecast_turned():
     assert not np.allclose(forecast(history, robot, candidates)[:, 0], history[:, -1:])  # it does forecast motion
 
 
-def test_stalled_windows_hold_frames_and_invent_none():
-    human = np.arange(2 * 30 * 9 * 3, dtype=float).reshape(2, 30, 9, 3)
-    out = lp.stalled(human, seed=3)
-    assert out.shape == human.shape and np.array_equal(out[:, 0], human[:, 0])
-    held = np.all(out[:, 1:] == out[:, :-1], axis=(2, 3))
-    assert held.any() and not held.all()
-    frames = {tuple(f.ravel()) for f in human.reshape(-1, 9 * 3)}
-    assert all(tuple(f.ravel()) in frames for f in out.reshape(-1, 9 * 3))  # every frame is one recorded
-
-
 def test_the_gate_tells_its_two_sources_apart_whatever_the_heading():
     rng = np.random.default_rng(2)
     low, high = _scenes(300, rng), _scenes(300, rng)

@@ -35,7 +35,7 @@ from typing import Any, Callable
 import grpc
 
 from server import request_context
-from server.admission import INFER_GRPC_METHODS, Admission
+from server.admission import INFER_GRPC_METHODS
 from server.auth import TokenSet
 from server.errors import MalformedBody, Overloaded
 from server.grpc_api.status import abort
@@ -121,10 +121,6 @@ class _SafeContext:
         await self._context.send_initial_metadata(_valid_metadata(metadata))
 
 
-def _metadata(details: grpc.HandlerCallDetails, key: str):
-    return _metadata_value(details.invocation_metadata, key)
-
-
 def _metadata_value(metadata, key: str):
     for item in metadata or ():
         if item.key == key:
@@ -138,24 +134,19 @@ def _metadata_value(metadata, key: str):
 class CallInterceptor(grpc.aio.ServerInterceptor):
     def __init__(
         self,
+        service,
         *,
         access_log: bool = False,
         tracer=None,
-        record_failure=None,
         tokens: TokenSet | None = None,
         open_services: frozenset[str] = frozenset(),
-        on_refusal=None,
-        service=None,
-        admission: Admission | None = None,
     ):
+        """``service``: the Forecaster whose admission count, failure records and metrics calls share."""
+        self.service = service
         self.access_log = access_log
         self.tracer = tracer
-        self.record_failure = record_failure  # Forecaster.record_failure: malformed and refused calls count too
         self.tokens = tokens if tokens is not None and tokens.enabled else None
         self.open_services = open_services
-        self.on_refusal = on_refusal
-        self.service = service
-        self.admission = admission
         self._handlers: dict[tuple[str, bool], grpc.RpcMethodHandler] = {}  # (method, refused) -> wrapped
 
     async def intercept_service(self, continuation, details: grpc.HandlerCallDetails):
@@ -167,13 +158,14 @@ class CallInterceptor(grpc.aio.ServerInterceptor):
             if found is None:
                 return None
             handler = self._handlers[(method, refused)] = self._wrap(method, found, refused)
-        if refused and self.on_refusal is not None:
-            self.on_refusal()
+        if refused:
+            self.service.metrics.auth_failures.labels("grpc").inc()
         return handler
 
     def _authenticated(self, method: str, details: grpc.HandlerCallDetails) -> bool:
         service = method.lstrip("/").partition("/")[0]
-        return service in self.open_services or self.tokens.accepts_header(_metadata(details, "authorization"))
+        return service in self.open_services or self.tokens.accepts_header(
+            _metadata_value(details.invocation_metadata, "authorization"))
 
     def _wrap(self, method: str, handler: grpc.RpcMethodHandler, refused: bool) -> grpc.RpcMethodHandler:
         """``handler`` with the request id, logs, traces and guards around it: the servicer's own
@@ -185,17 +177,16 @@ class CallInterceptor(grpc.aio.ServerInterceptor):
         deserializer = None if refused else _guarded(handler.request_deserializer)
         if refused:
             behavior = _deny_stream if handler.response_streaming else _deny_unary
-        elif self.admission is not None and kind == "unary_unary" and method in INFER_GRPC_METHODS:
+        elif kind == "unary_unary" and method in INFER_GRPC_METHODS:
             behavior = self._admitted(behavior)
-        begin, finish, record_failure = self._begin, self._finish, self.record_failure
+        begin, finish, record_failure = self._begin, self._finish, self.service.record_failure
 
         async def reject(context):
             error = MalformedBody("body", f"request is not a valid {message} message")
             info = request_context.current()
             if info is not None:
                 info.code = "malformed_body"
-                if record_failure is not None:
-                    record_failure(error, "grpc", info.started)
+                record_failure(error, "grpc", info.started)
             await context.abort(grpc.StatusCode.INVALID_ARGUMENT, error.reason)
 
         if kind in ("unary_unary", "stream_unary"):
@@ -242,7 +233,7 @@ class CallInterceptor(grpc.aio.ServerInterceptor):
         """``behavior`` behind the admission count: RESOURCE_EXHAUSTED, with the executor's details and
         ``retry-after-ms``, while the server is full. The count is taken when the call's behaviour
         starts and given back when it ends, so calls that never start (cancelled, oversized) hold nothing."""
-        service, admission = self.service, self.admission
+        service, admission = self.service, self.service.admission
 
         async def admitted(request, context):
             if not admission.enter():

@@ -63,14 +63,11 @@ class GrpcServer:
         self.health = HealthServicer()
         tokens = TokenSet.from_settings(settings) if tokens is None else tokens
         interceptor = CallInterceptor(
+            service,
             access_log=settings.access_log,
             tracer=tracer,
-            record_failure=service.record_failure,
             tokens=tokens,
             open_services=open_grpc_services(settings.auth_open_grpc),
-            on_refusal=service.metrics.auth_failures.labels("grpc").inc,
-            service=service,
-            admission=service.admission,
         )
         self._server = grpc.aio.server(
             interceptors=[interceptor],
