@@ -61,6 +61,7 @@ SWEEP = (
     ("2 workers x 1 ORT thread", {"INTERACT_WORKERS": "2"}),
     ("1 worker x 2 ORT threads", {"INTERACT_ORT_INTRA_THREADS": "2"}),
     ("a lone request through the queue too", {"INTERACT_INLINE_WHEN_ALONE": "0"}),
+    ("Python's own garbage-collector threshold (700)", {"INTERACT_GC_THRESHOLD": "700"}),
     ("a server process per core", {"INTERACT_PROCESSES": "0"}),
 )
 

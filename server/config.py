@@ -24,7 +24,7 @@ ENV_PREFIX = "INTERACT_"
 GROUPS = {
     "server": (
         "http_host", "http_port", "grpc_host", "grpc_port", "processes", "workers", "ort_intra_threads",
-        "ort_inter_threads", "batch_max_rows", "batch_max_delay_us", "inline_when_alone", "warmup_runs",
+        "ort_inter_threads", "batch_max_rows", "batch_max_delay_us", "inline_when_alone", "gc_threshold", "warmup_runs",
         "warmup_delay_s", "shutdown_grace_s", "robot", "robot_base_pose", "robot_paths",
     ),
     "limits": (
@@ -103,6 +103,13 @@ class Settings:
         metadata={
             "help": "an HTTP request alone in the process (no other request or stream in progress) computes on "
             "the event loop's thread, skipping the hand-off to an inference thread"
+        },
+    )
+    gc_threshold: int = field(
+        default=10_000,
+        metadata={
+            "help": "container objects made (net of those freed) before Python's garbage collector runs a "
+            "collection; Python's own default is 700 (0: no automatic collection)"
         },
     )
     max_body_bytes: int = field(default=4 * 1024 * 1024, metadata={"help": "largest request body accepted"})
@@ -220,7 +227,7 @@ class Settings:
             if getattr(self, name) < 1:
                 raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
         for name in ("max_queue", "warmup_runs", "warmup_delay_s", "http_port", "grpc_port", "batch_max_delay_us",
-                     "processes"):
+                     "processes", "gc_threshold"):
             if getattr(self, name) < 0:
                 raise ValueError(f"{name} must be >= 0, got {getattr(self, name)}")
         if not self.stream_max_gap_s > 0:

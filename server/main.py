@@ -14,6 +14,7 @@ that names the setting.
 from __future__ import annotations
 
 import asyncio
+import gc
 import logging
 import signal
 from typing import Awaitable, Callable, Sequence
@@ -173,6 +174,17 @@ async def serve(settings: Settings, *, tls=None, tokens: TokenSet | None = None,
         log.info("stopped%s", "" if drained else " (some inference work did not finish in time)")
 
 
+def tune_garbage_collector(threshold: int) -> None:
+    """Python's cyclic collector, set for a process whose requests make many short-lived containers.
+
+    A forecast's parsed JSON is a few hundred lists that die with its request. At Python's default
+    threshold (700 net new containers) sixteen requests in flight start a collection every few
+    requests, and a full one (every object of the process: ~60 ms of a stopped event loop here)
+    every few hundred; none of them finds garbage, since nothing on the request path forms a
+    reference cycle. At 10,000 none runs under load (``benchmarks/latency_notes.md``)."""
+    gc.set_threshold(threshold, *gc.get_threshold()[1:])
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     """The ``interact-server`` console script."""
     settings = Settings.from_args(argv)
@@ -190,6 +202,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         return 2
     if worker is None and settings.process_count > 1:
         return supervise(settings, argv)
+    tune_garbage_collector(settings.gc_threshold)
     try:
         import uvloop  # optional: a faster event loop
     except ImportError:

@@ -18,6 +18,8 @@
 - ``interact_model_reload_duration_seconds``: how long a load (read, check, warm up) took.
 - ``interact_model_store_polls_total``: looks at the store by ``model_control=poll`` (a stalled watch
   stops counting).
+- ``python_gc_collections_total{generation}``, ``python_gc_objects_collected_total{generation}``:
+  Python's garbage collections, each a pause of the event loop (``gc_threshold`` sets how often).
 - ``interact_refusal_duration_seconds{protocol}``: from an inference request's arrival to its early
   refusal (overload) being sent: what a refusal costs the server.
 
@@ -33,6 +35,7 @@ from prometheus_client import (
     CONTENT_TYPE_LATEST,  # noqa: F401  (re-exported for the /metrics route)
     CollectorRegistry,
     Counter,
+    GCCollector,
     Gauge,
     Histogram,
     disable_created_metrics,
@@ -75,6 +78,7 @@ class Metrics:
     def __init__(self, registry: CollectorRegistry | None = None):
         self.registry = registry or CollectorRegistry()
         r = self.registry
+        GCCollector(registry=r)  # python_gc_collections_total{generation} and objects collected: loop pauses
         self.requests = Counter(
             "interact_requests", "Requests by outcome", ["model", "version", "protocol", "code"], registry=r
         )
