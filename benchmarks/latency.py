@@ -11,7 +11,8 @@ One command, one machine, every figure side by side:
    of two callers; latency when called at 15 Hz, as a stream calls it).
 3. Ways there: server settings (micro-batching, its delay, thread layout) swept, each on a fresh
    server, so the chosen defaults are measured choices; the int8 graph and the codecs in process.
-4. Service level, K = 8 (and first one request's steps in process, ``request_steps.py``): HTTP ``/v1/forecast``, KServe JSON and binary, gRPC ``Forecast``, at
+4. Service level, K = 8 (and first one request's steps in process, ``request_steps.py``, and inside
+   a running server under load, ``server_steps.py``): HTTP ``/v1/forecast``, KServe JSON and binary, gRPC ``Forecast``, at
    several concurrencies, from a load generator in its own process (``loadgen.py``); K swept at
    concurrency 1, over HTTP also with the compact answer (``Accept: application/octet-stream``);
    the HTTP figures cross-checked with ``wrk``.
@@ -238,6 +239,8 @@ def run(args: argparse.Namespace) -> dict:
     # 4a. One request taken apart, in process: what each step costs
     log("request steps")
     results["request_steps"] = bench._child("request_steps.py", [], timeout=300)
+    log("request steps inside the running server")
+    results["server_steps"] = bench._child("server_steps.py", ["--duration", str(args.duration)], timeout=600)
 
     # 4. + 5. Service level and streams, with the shipped defaults
     with servers.start_service() as server:

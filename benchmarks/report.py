@@ -646,6 +646,40 @@ def steps_section(results: dict) -> list[str]:
     for key, us in steps["http_us"].items():
         lines.append(f"| {STEP_NAMES.get(key, key)} | {us:.0f} | {us / total:.0%} |")
     lines.append(f"| all steps | {total:.0f} | 100% |")
+    return lines + server_steps_table(results.get("server_steps"))
+
+
+def server_steps_table(runs: list[dict] | None) -> list[str]:
+    """``benchmarks/server_steps.py``: the same steps timed inside the running server under load."""
+    if not runs:
+        return []
+    from benchmarks.server_steps import STEP_NAMES as NAMES
+
+    heads = [f"{INTERFACES[r['target']]}, c={r['concurrency']} ({r['client']})" for r in runs]
+    lines = [
+        "",
+        "The same steps inside the running server, under load (`python benchmarks/server_steps.py`: the server "
+        "with each step's functions timed by the CPU time of the thread that ran them, driven by `loadgen.py`; "
+        "microseconds of CPU per answered request). *loop outside the steps*: the event loop thread's CPU "
+        "beyond the timed steps it ran: uvicorn or grpc.aio, the middlewares, the hand-off to the inference "
+        "thread and back. The model runs on the loop's thread for a lone HTTP request, on the inference "
+        "thread otherwise.",
+        "",
+        "| | " + " | ".join(heads) + " |",
+        "|---|" + "---|" * len(runs),
+    ]
+    for step, name in NAMES.items():
+        lines.append(f"| {name} | " + " | ".join(f"{r['steps_us'][step]:.0f}" for r in runs) + " |")
+    rows = (
+        ("loop outside the steps", lambda r: f"{r['loop_outside_steps_us']:.0f}"),
+        ("the event loop thread, in all", lambda r: f"{r['loop_thread_us']:.0f}"),
+        ("the inference thread, in all", lambda r: f"{r['inference_thread_us']:.0f}"),
+        ("the process, every thread", lambda r: f"{r['process_us']:.0f}"),
+        ("garbage collections (generation 0 / 1 / 2)", lambda r: " / ".join(str(r["collections"][g]) for g in "012")),
+        ("requests/s", lambda r: f"{r['throughput_rps']:.0f}"),
+    )
+    for name, cell in rows:
+        lines.append(f"| {name} | " + " | ".join(cell(r) for r in runs) + " |")
     return lines
 
 

@@ -335,6 +335,24 @@ def test_request_steps_time_every_step_of_a_forecast():
     assert figures["http_sum_us"] == pytest.approx(sum(figures["http_us"].values()), abs=1.0)
 
 
+def test_server_steps_time_every_step_inside_a_loaded_server():
+    """Each step's CPU inside the running server, on the thread that ran it, and the report's table of them."""
+    from benchmarks import server_steps
+
+    runs = server_steps.measure([1, 4], duration=0.5)
+    by = {(r["target"], r["concurrency"]): r for r in runs}
+    assert set(by) == {("http-v1", 1), ("http-v1", 4), ("grpc", 1), ("grpc", 4)}
+    for (target, c), r in by.items():
+        assert r["answered"] > 0 and set(r["steps_us"]) == set(server_steps.STEPS)
+        parsed = {step for step, us in r["steps_us"].items() if us > 0}
+        assert parsed == set(server_steps.STEPS) - ({"parse"} if target == "grpc" else set()), (target, c, r)
+        assert r["loop_thread_us"] > 0 and r["process_us"] >= r["loop_thread_us"]
+    assert by[("http-v1", 1)]["model_on_loop_us"] > 0  # a lone HTTP request runs the model on the loop
+    assert by[("grpc", 1)]["model_on_loop_us"] == 0 and by[("grpc", 1)]["inference_thread_us"] > 0
+    table = "\n".join(report.server_steps_table(runs))
+    assert "| check the arrays |" in table and "HTTP /v1/forecast, c=4 (raw)" in table and "gRPC Forecast, c=1 (aio)" in table
+
+
 def test_two_checkouts_are_compared_under_the_same_load(tmp_path):
     """Both servers answer every call and stream run, and the figures name the commits compared."""
     from benchmarks import compare_trees
