@@ -70,20 +70,22 @@ def serve(argv: list[str]) -> int:
     import importlib
 
     cpu = collections.defaultdict(float)  # "step/loop" or "step/other" (the thread that ran it) -> CPU seconds
-    calls = collections.Counter()
     inference_threads: set[int] = set()
     loop = threading.main_thread().native_id
+    inside = threading.local()  # a timed function called by another (query_of calls model_of) counts once
 
     def timed(step: str, function):
         @functools.wraps(function)
         def wrapper(*args, **kwargs):
-            started = time.thread_time()
+            if getattr(inside, "step", None) is not None:
+                return function(*args, **kwargs)
+            inside.step, started = step, time.thread_time()
             try:
                 return function(*args, **kwargs)
             finally:
                 thread = threading.get_native_id()
                 cpu[f"{step}/{'loop' if thread == loop else 'other'}"] += time.thread_time() - started
-                calls[step] += 1
+                inside.step = None
                 if thread != loop:
                     inference_threads.add(thread)
 
@@ -102,7 +104,7 @@ def serve(argv: list[str]) -> int:
 
     def snapshot(*_) -> None:
         path = Path(os.environ[SNAPSHOT_ENV])
-        figures = {"cpu_s": dict(cpu), "calls": dict(calls), "loop_thread": loop,
+        figures = {"cpu_s": dict(cpu), "loop_thread": loop,
                    "inference_threads": sorted(inference_threads), "gc": dict(collections_by_generation)}
         path.with_suffix(".tmp").write_text(json.dumps(figures))
         path.with_suffix(".tmp").replace(path)
@@ -176,7 +178,7 @@ def measure(concurrency: list[int], duration: float, env: dict | None = None) ->
 
     path = Path(tempfile.mkdtemp(prefix="server-steps-")) / "counters.json"
     script = [sys.executable, str(Path(__file__).resolve()), "--serve"]
-    with servers.start_service({SNAPSHOT_ENV: str(path), **(env or {})}, command=script) as server:
+    with servers.start_service({SNAPSHOT_ENV: str(path), **(env or {})}, launcher=script) as server:
         return [run(server, path, target, client, c, duration)
                 for target, client in (("http-v1", "raw"), ("grpc", "aio")) for c in concurrency]
 

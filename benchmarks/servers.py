@@ -157,14 +157,14 @@ def _environment(env: Mapping[str, str] | None, root: Path = REPO) -> dict[str, 
 
 
 def start_service(env: Mapping[str, str] | None = None, timeout: float = 90.0, args: Sequence[str] = (),
-                  wait: bool = True, root: Path = REPO, name: str = "service", command: Sequence[str] = ()):
+                  wait: bool = True, root: Path = REPO, name: str = "service", launcher: Sequence[str] = ()):
     """The forecasting service (``python -m server``): HTTP and gRPC in one process (``args``: more flags;
     ``wait=False``: return as soon as it is started, not once it is ready; ``root``: another checkout
-    of this project to run the server of, with its own model store; ``command``: what to run instead of
+    of this project to run the server of, with its own model store; ``launcher``: what to run instead of
     ``python -m server``, taking the same flags, such as a wrapper that times the server's steps)."""
     http_port, grpc_port = free_port(), free_port()
     command = [
-        *(command or (sys.executable, "-m", "server")), "--http-host", HOST, "--http-port", str(http_port),
+        *(launcher or (sys.executable, "-m", "server")), "--http-host", HOST, "--http-port", str(http_port),
         "--grpc-host", HOST, "--grpc-port", str(grpc_port), *args,
     ]  # fmt: skip
     ready = "/v2/health/ready" if wait else None

@@ -24,8 +24,8 @@ ENV_PREFIX = "INTERACT_"
 GROUPS = {
     "server": (
         "http_host", "http_port", "grpc_host", "grpc_port", "processes", "workers", "ort_intra_threads",
-        "ort_inter_threads", "batch_max_rows", "batch_max_delay_us", "inline_when_alone", "gc_threshold", "warmup_runs",
-        "warmup_delay_s", "shutdown_grace_s", "robot", "robot_base_pose", "robot_paths",
+        "ort_inter_threads", "batch_max_rows", "batch_max_delay_us", "inline_when_alone", "gc_threshold",
+        "warmup_runs", "warmup_delay_s", "shutdown_grace_s", "robot", "robot_base_pose", "robot_paths",
     ),
     "limits": (
         "max_candidates", "max_batch", "max_queue", "max_inflight", "max_streams", "stream_max_gap_s",
