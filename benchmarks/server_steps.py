@@ -118,14 +118,6 @@ def serve(argv: list[str]) -> int:
 # --- the measuring side ------------------------------------------------------------------------------
 
 
-def _thread_cpu_s(pid: int, tid: int) -> float:
-    try:
-        fields = Path(f"/proc/{pid}/task/{tid}/stat").read_text().rsplit(")", 1)[1].split()
-    except FileNotFoundError:
-        return 0.0
-    return (int(fields[11]) + int(fields[12])) / servers.CLOCK_TICKS
-
-
 def _snapshot(server: servers.Server, path: Path) -> dict:
     path.unlink(missing_ok=True)
     os.kill(server.pid, signal.SIGUSR1)
@@ -135,7 +127,7 @@ def _snapshot(server: servers.Server, path: Path) -> dict:
             raise RuntimeError(f"no step counters from the server:\n{server.logs()[-2000:]}")
         time.sleep(0.01)
     figures = json.loads(path.read_text())
-    figures["threads"] = {tid: _thread_cpu_s(server.pid, tid)
+    figures["threads"] = {tid: servers._cpu_s(server.pid, tid)
                           for tid in [figures["loop_thread"], *figures["inference_threads"]]}
     figures["process_cpu_s"] = server.cpu_s()
     return figures
@@ -157,7 +149,7 @@ def run(server: servers.Server, path: Path, target: str, client: str, concurrenc
     elsewhere = {step: per_request("cpu_s", f"{step}/other") for step in STEPS}
 
     def thread_us(tid: int) -> float:
-        return (_thread_cpu_s(server.pid, tid) - before["threads"].get(tid, 0.0)) / answered * 1e6
+        return (after["threads"][tid] - before["threads"].get(tid, 0.0)) / answered * 1e6
 
     loop_us = thread_us(after["loop_thread"])
     inference_us = sum(thread_us(t) for t in after["inference_threads"])
@@ -173,14 +165,15 @@ def run(server: servers.Server, path: Path, target: str, client: str, concurrenc
     }  # fmt: skip
 
 
-def measure(concurrency: list[int], duration: float, env: dict | None = None) -> list[dict]:
+def measure(concurrency: list[int], duration: float) -> list[dict]:
     import tempfile
 
-    path = Path(tempfile.mkdtemp(prefix="server-steps-")) / "counters.json"
     script = [sys.executable, str(Path(__file__).resolve()), "--serve"]
-    with servers.start_service({SNAPSHOT_ENV: str(path), **(env or {})}, launcher=script) as server:
-        return [run(server, path, target, client, c, duration)
-                for target, client in (("http-v1", "raw"), ("grpc", "aio")) for c in concurrency]
+    with tempfile.TemporaryDirectory(prefix="server-steps-") as folder:
+        path = Path(folder) / "counters.json"
+        with servers.start_service({SNAPSHOT_ENV: str(path)}, launcher=script) as server:
+            return [run(server, path, target, client, c, duration)
+                    for target, client in (("http-v1", "raw"), ("grpc", "aio")) for c in concurrency]
 
 
 def main() -> None:

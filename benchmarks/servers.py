@@ -97,9 +97,11 @@ def stop_process(process: subprocess.Popen, timeout: float = 15.0) -> int:
     return process.returncode
 
 
-def _cpu_s(pid: int) -> float:
+def _cpu_s(pid: int, thread: int | None = None) -> float:
+    """CPU seconds (user + system) of process ``pid``, or of its one ``thread`` (a native thread id)."""
+    stat = f"/proc/{pid}/stat" if thread is None else f"/proc/{pid}/task/{thread}/stat"
     try:
-        fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+        fields = Path(stat).read_text().rsplit(")", 1)[1].split()
     except FileNotFoundError:  # it ended meanwhile
         return 0.0
     return (int(fields[11]) + int(fields[12])) / CLOCK_TICKS
