@@ -346,7 +346,10 @@ def test_server_steps_time_every_step_inside_a_loaded_server():
         assert r["answered"] > 0 and set(r["steps_us"]) == set(server_steps.STEPS)
         parsed = {step for step, us in r["steps_us"].items() if us > 0}
         assert parsed == set(server_steps.STEPS) - ({"parse"} if target == "grpc" else set()), (target, c, r)
-        assert r["loop_thread_us"] > 0 and r["process_us"] >= r["loop_thread_us"]
+        # /proc counts the process and each thread in clock ticks, each rounded on its own: the process
+        # covers its loop thread to within those two roundings
+        roundings_us = 2e6 / servers.CLOCK_TICKS / r["answered"]
+        assert r["loop_thread_us"] > 0 and r["process_us"] >= r["loop_thread_us"] - roundings_us
     assert by[("http-v1", 1)]["model_on_loop_us"] > 0  # a lone HTTP request runs the model on the loop
     assert by[("grpc", 1)]["model_on_loop_us"] == 0 and by[("grpc", 1)]["inference_thread_us"] > 0
     table = "\n".join(report.server_steps_table(runs))
