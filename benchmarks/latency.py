@@ -24,7 +24,8 @@ One command, one machine, every figure side by side:
 6. The peer (``peer_service.py``: FastAPI + torch eager, a pass per candidate), same load.
 7. The strong peers (``strong_peers.py``: a tuned FastAPI and a plain grpc.aio servicer on the same
    graph), the service and the transport floor, each with the cheapest client and with the clients
-   people use (httpx; the generated stub and grpc.aio), at c = 1 and 16, one after the other.
+   people use (httpx; the generated stub and grpc.aio), at c = 1 and 16, one after the other; then at
+   c = 1 once more, all of them and the raw ORT call in alternating blocks (``c1_gaps.py``).
 
 Writes ``<out>.md``, ``<out>.json`` and ``<out>.png``. Every server listens on 127.0.0.1 on free
 ports and is stopped before the next starts.
@@ -46,7 +47,7 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from benchmarks import (  # noqa: E402
-    codecs, k_scaling, loadgen, model_latency, paired_clients, payloads, quantized, raw_ort, report, servers,
+    c1_gaps, codecs, k_scaling, loadgen, model_latency, paired_clients, payloads, quantized, raw_ort, report, servers,
 )
 
 REPO = Path(__file__).resolve().parents[1]
@@ -293,10 +294,14 @@ def run(args: argparse.Namespace) -> dict:
         results["clients"] = clients_section(bench, args.peer_duration)
         log("the raw call with the idle gaps a c=1 client leaves")
         results["raw_gapped"] = raw_with_client_gaps(results["clients"], args.raw_repeats)
-        log("what httpx costs each server, call by call")
         with servers.start_service() as service, servers.start_strong_peers() as peer, servers.start_floor() as floor:
+            log("what httpx costs each server, call by call")
             results["client_penalty"] = paired_clients.measure(
                 {"service": service.http, "strong-peers": peer.http, "floor": floor.http})
+            log("c = 1 at the same moments: the raw call, the floor, the strong peer, the service")
+            results["c1_gaps"] = c1_gaps.measure(
+                {"service": service, "strong-peers": peer, "floor": floor},
+                **({"rounds": 2, "block": 6, "skip": 2} if args.quick else {"rounds": 16}))
 
     results["load_average_end"] = load_average()
     results["finished"] = time.strftime("%Y-%m-%d %H:%M:%S")

@@ -491,15 +491,23 @@ def client_targets(results: dict) -> list[dict]:
     def at(server, target, client, c):
         return _find(rows, server=server, target=target, client=client, concurrency=c)
 
+    blocks = results.get("c1_gaps")
     for client in ("raw", "httpx"):
         ours, floor = at("service", "http-v1", client, 1), at("floor", "http-v1", client, 1)
-        if ours and floor:
+        if blocks:
+            over = blocks["gaps"]["service"][client]["p50_ms"]
+            measured = _blocks_measured(blocks, client)
+        elif ours and floor:
             over = ours["p50_ms"] - floor["p50_ms"] - raw8
-            out.append({"target": f"HTTP /v1/forecast, K=8, c=1, {CLIENT_NAMES[client]}: p50 over the floor + raw ORT",
-                        "measured": f"{over:+.3f} ms ({ours['p50_ms']:.3f} vs floor {floor['p50_ms']:.3f} + raw {raw8:.3f})",
-                        "goal": "<= 0.5 ms", "met": over <= 0.5,
-                        "detail": "; ".join(filter(None, [_gapped_detail(results, ours, floor, "http-v1", client),
-                                                          _penalty_detail(results) if client == "httpx" else ""]))})
+            measured = f"{over:+.3f} ms ({ours['p50_ms']:.3f} vs floor {floor['p50_ms']:.3f} + raw {raw8:.3f})"
+        else:
+            continue
+        out.append({"target": f"HTTP /v1/forecast, K=8, c=1, {CLIENT_NAMES[client]}: p50 over the floor + raw ORT",
+                    "measured": measured, "goal": "<= 0.5 ms", "met": over <= 0.5,
+                    "detail": "; ".join(filter(None, [
+                        _blocks_detail(blocks, client, ours, floor, raw8),
+                        _gapped_detail(results, ours, floor, "http-v1", client) if ours and floor else "",
+                        _penalty_detail(results) if client == "httpx" else ""]))})
     ours, peer = at("service", "http-v1", "httpx", 16), at("strong-peers", "http-v1", "httpx", 16)
     floor16 = at("floor", "http-v1", "httpx", 16)
     if ours and peer and peer["throughput_rps"] > 0:
@@ -514,15 +522,50 @@ def client_targets(results: dict) -> list[dict]:
                         "measured": f"{cpu / peer_cpu:.2f} ({cpu:.0f} vs {peer_cpu:.0f} us)", "goal": "<= 0.5",
                         "met": cpu / peer_cpu <= 0.5, "detail": _cpu_bound(results, floor16, 0.5 * peer_cpu)})
     ours, floor, peer = at("service", "grpc", "aio", 1), at("floor", "grpc", "aio", 1), at("strong-peers", "grpc", "aio", 1)
-    if ours and floor:
+    if blocks:
+        over = blocks["gaps"]["service"]["aio"]["p50_ms"]
+        peer_p50 = blocks["p50_ms"].get("strong-peers/aio")
+        beaten = peer_p50 is not None and blocks["p50_ms"]["service/aio"] < peer_p50
+        measured = f"{_blocks_measured(blocks, 'aio')}; peer {_ms(peer_p50)}"
+    elif ours and floor:
         over = ours["p50_ms"] - floor["p50_ms"] - raw8
         beaten = peer is not None and ours["p50_ms"] < peer["p50_ms"]
-        out.append({"target": "gRPC Forecast, K=8, c=1, grpc.aio: p50 over the floor + raw ORT, and below the plain peer",
-                    "measured": f"{over:+.3f} ms ({ours['p50_ms']:.3f} vs floor {floor['p50_ms']:.3f} + raw {raw8:.3f}; "
-                                f"peer {_ms(peer and peer['p50_ms'])})",
-                    "goal": "<= 0.3 ms, below the peer", "met": over <= 0.3 and beaten,
-                    "detail": _gapped_detail(results, ours, floor, "grpc", "aio")})
+        measured = (f"{over:+.3f} ms ({ours['p50_ms']:.3f} vs floor {floor['p50_ms']:.3f} + raw {raw8:.3f}; "
+                    f"peer {_ms(peer and peer['p50_ms'])})")
+    else:
+        return out
+    out.append({"target": "gRPC Forecast, K=8, c=1, grpc.aio: p50 over the floor + raw ORT, and below the plain peer",
+                "measured": measured, "goal": "<= 0.3 ms, below the peer", "met": over <= 0.3 and beaten,
+                "detail": "; ".join(filter(None, [
+                    _blocks_detail(blocks, "aio", ours, floor, raw8),
+                    _gapped_detail(results, ours, floor, "grpc", "aio") if ours and floor else ""]))})
     return out
+
+
+def _blocks_measured(blocks: dict, client: str) -> str:
+    """A c = 1 gap from the same-moment blocks: the gap, then the three p50s it comes from."""
+    p50 = blocks["p50_ms"]
+    return (f"{blocks['gaps']['service'][client]['p50_ms']:+.3f} ms ({p50['service/' + client]:.3f} vs floor "
+            f"{p50['floor/' + client]:.3f} + raw {p50['raw']:.3f}, in alternating blocks)")
+
+
+def _blocks_detail(blocks: dict | None, client: str, ours: dict | None, floor: dict | None, raw8: float) -> str:
+    """What the blocks say beside the service's gap: the strong peer's gap, the spread over rounds, and
+    the same gap from the rows measured one server after another."""
+    if not blocks:
+        return ""
+    ours_gap = blocks["gaps"]["service"][client]
+    parts = [f"raw call, floor, strong peer and service took blocks of {blocks['block']} calls in turn, "
+             f"{blocks['rounds']} rounds (`benchmarks/c1_gaps.py`); per round the service's gap was "
+             f"{ours_gap['min_ms']:+.3f} to {ours_gap['max_ms']:+.3f} ms"]
+    peer = blocks["gaps"].get("strong-peers", {}).get(client)
+    if peer:
+        parts.append(f"the strong peer, which only parses, runs the model and writes the answer, is {peer['p50_ms']:+.3f} ms "
+                     "over the same floor + raw")
+    if ours and floor:
+        parts.append(f"one server after another: {ours['p50_ms'] - floor['p50_ms'] - raw8:+.3f} ms "
+                     f"({ours['p50_ms']:.3f} vs floor {floor['p50_ms']:.3f} + raw {raw8:.3f})")
+    return "; ".join(parts)
 
 
 def _gapped_detail(results: dict, ours: dict, floor: dict, target: str, client: str) -> str:
@@ -603,7 +646,30 @@ def clients_section(results: dict) -> list[str]:
                 f"{_rps(many and many['throughput_rps'])} | {_ms(many and many.get('p99_ms'))} | "
                 f"{_rps(many and many.get('server_cpu_us_per_request'))} |"
             )
-    return lines + penalty_lines(results)
+    return lines + blocks_lines(results) + penalty_lines(results)
+
+
+def blocks_lines(results: dict) -> list[str]:
+    """``benchmarks/c1_gaps.py``: the c = 1 gaps over the floor + the raw call, all at the same moments."""
+    blocks = results.get("c1_gaps")
+    if not blocks:
+        return []
+    p50 = blocks["p50_ms"]
+    lines = ["", f"The same c = 1 comparison at the same moments (`benchmarks/c1_gaps.py`): the raw ORT call (in the "
+             f"benchmark's process, {p50['raw']:.3f} ms) and every server with every client took blocks of "
+             f"{blocks['block']} calls in turn, {blocks['rounds']} rounds, the first {blocks['skip']} of each block "
+             "not counted; p50 over the pooled calls. The c = 1 targets above are judged on these. *gap*: p50 minus "
+             "the floor's with the same client minus the raw call's; *per round*: the same from each round's blocks.",
+             "", "| server | client | p50 | gap over floor + raw | per round |", "|---|---|---|---|---|"]
+    for server in SERVERS:
+        for client in ("raw", "httpx", "aio"):
+            if f"{server}/{client}" not in p50:
+                continue
+            gap = blocks["gaps"].get(server, {}).get(client)
+            spread = f"{gap['min_ms']:+.3f} to {gap['max_ms']:+.3f}" if gap else "-"
+            lines.append(f"| {SERVERS[server]} | {CLIENT_NAMES[client]} | {_ms(p50[f'{server}/{client}'])} | "
+                         f"{'-' if not gap else format(gap['p50_ms'], '+.3f')} | {spread} |")
+    return lines
 
 
 def penalty_lines(results: dict) -> list[str]:

@@ -408,3 +408,52 @@ def test_targets_against_the_peer_say_whether_the_floor_forbids_them(floor_rps, 
     assert f"= {floor_cpu_us + 600:.0f} us, against the goal's 700 us" in cpu["detail"]
     verdict = "within reach" if reachable else "out of reach for any server"
     assert throughput["detail"].startswith(verdict) and cpu["detail"].startswith(verdict)
+
+
+def test_c1_gaps_time_the_raw_call_and_every_server_and_client_in_alternating_blocks(server):
+    """One block per (server, client) and the raw call, round after round; each gap is the server's p50
+    minus the floor's with the same client minus the raw call's."""
+    from types import SimpleNamespace
+
+    from benchmarks import c1_gaps
+
+    service = SimpleNamespace(http=f"127.0.0.1:{server.port}", grpc=f"127.0.0.1:{server.grpc_port}")
+    with servers.start_floor() as floor:
+        measured = c1_gaps.measure({"service": service, "floor": floor}, rounds=2, block=5, skip=1, model=MODEL)
+    p50 = measured["p50_ms"]
+    assert set(p50) == {"raw"} | {f"{s}/{c}" for s in ("service", "floor") for c in c1_gaps.CLIENTS}
+    assert all(ms > 0 for ms in p50.values())
+    assert measured["calls"] == 2 * 4 and set(measured["gaps"]) == {"service"}
+    for client, gap in measured["gaps"]["service"].items():
+        assert gap["p50_ms"] == pytest.approx(p50[f"service/{client}"] - p50[f"floor/{client}"] - p50["raw"])
+        assert gap["min_ms"] <= gap["max_ms"]
+
+
+def test_the_c1_targets_are_judged_on_the_blocks_where_the_run_has_them():
+    """Measured one server after another the service misses by 1.5 ms; at the same moments it is 0.3 ms
+    over, which meets the HTTP goal, and the strong peer's gap is shown beside it."""
+    results = {"raw": {"8": {"p50_ms": 1.0, "cpu_us_per_call": 600.0}}, "machine": {"cpus": 2},
+               "clients": [{**_client_row("service", 400.0, 1500.0, concurrency=1), "p50_ms": 3.2},
+                           {**_client_row("floor", 2000.0, 100.0, concurrency=1), "p50_ms": 0.7}]}
+    sequential = {t["target"]: t for t in report.client_targets(results)}
+    target = "HTTP /v1/forecast, K=8, c=1, httpx: p50 over the floor + raw ORT"
+    assert not sequential[target]["met"] and sequential[target]["measured"].startswith("+1.500 ms")
+    gaps = {"p50_ms": 0.3, "min_ms": 0.2, "max_ms": 0.4}
+    results["c1_gaps"] = {
+        "p50_ms": {"raw": 0.5, "service/raw": 1.0, "service/httpx": 1.5, "service/aio": 2.0, "floor/raw": 0.2,
+                   "floor/httpx": 0.7, "floor/aio": 0.6, "strong-peers/raw": 0.9, "strong-peers/httpx": 1.4,
+                   "strong-peers/aio": 2.5},
+        "gaps": {"service": {"raw": dict(gaps), "httpx": dict(gaps), "aio": {"p50_ms": 0.9, "min_ms": 0.8, "max_ms": 1.0}},
+                 "strong-peers": {c: {"p50_ms": 0.2, "min_ms": 0.1, "max_ms": 0.3} for c in ("raw", "httpx", "aio")}},
+        "k": 8, "rounds": 16, "block": 60, "skip": 10, "calls": 800}
+    paired = {t["target"]: t for t in report.client_targets(results)}
+    assert paired[target]["met"]
+    assert paired[target]["measured"] == "+0.300 ms (1.500 vs floor 0.700 + raw 0.500, in alternating blocks)"
+    assert "the strong peer, which only parses, runs the model and writes the answer, is +0.200 ms" in paired[target]["detail"]
+    assert "one server after another: +1.500 ms" in paired[target]["detail"]
+    grpc = paired["gRPC Forecast, K=8, c=1, grpc.aio: p50 over the floor + raw ORT, and below the plain peer"]
+    assert not grpc["met"]  # below the peer (2.0 < 2.5 ms), but 0.9 ms over the floor + raw, against 0.3
+    assert grpc["measured"] == "+0.900 ms (2.000 vs floor 0.600 + raw 0.500, in alternating blocks); peer 2.500"
+    table = "\n".join(report.blocks_lines(results))
+    assert "| this service | httpx | 1.500 | +0.300 | +0.200 to +0.400 |" in table
+    assert "| transport floor | grpc.aio | 0.600 | - | - |" in table
