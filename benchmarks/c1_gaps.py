@@ -92,17 +92,17 @@ def _runner() -> asyncio.Runner:
     return asyncio.Runner(loop_factory=uvloop.new_event_loop)
 
 
-def measure(addresses: dict[str, servers.Server], k: int = 8, rounds: int = 8, block: int = 60, skip: int = 10,
+def measure(running: dict[str, servers.Server], k: int = 8, rounds: int = 8, block: int = 60, skip: int = 10,
             model: Path = servers.REPO / "model_store" / "interact" / "1" / "model.onnx") -> dict:
     """{"p50_ms": {pair: ms}, "gaps": {server: {client: {"p50_ms", "min_ms", "max_ms"}}}, ...} for the
-    servers in ``addresses`` ("service", "strong-peers", "floor"; the floor is required). The gap's p50
+    ``running`` servers by name ("service", "strong-peers", "floor"; the floor is required). The gap's p50
     comes from the pooled calls; min and max are over the rounds, each from that round's blocks."""
     session = raw_ort.session(model)
     feeds = raw_ort._feeds(session, k)
     runner = _runner()
     pairs: dict[str, object] = {"raw": SyncBlock(lambda: session.run(None, feeds))}
     try:
-        for name, server in addresses.items():
+        for name, server in running.items():
             http = HttpClient(server.http, k)
             pairs[f"{name}/raw"] = SyncBlock(http, http.close)
             pooled = HttpxClient(server.http, k)
@@ -133,7 +133,7 @@ def measure(addresses: dict[str, servers.Server], k: int = 8, rounds: int = 8, b
                         "min_ms": min(gap(m, name, client) for m in per_round),
                         "max_ms": max(gap(m, name, client) for m in per_round)}
                for client in CLIENTS}
-        for name in addresses if name != "floor"
+        for name in running if name != "floor"
     }
     return {"p50_ms": p50, "gaps": gaps, "k": k, "rounds": rounds, "block": block, "skip": skip,
             "calls": rounds * (block - skip)}
@@ -146,8 +146,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("-k", "--candidates", type=int, default=8)
     args = parser.parse_args(argv)
     with servers.start_service() as service, servers.start_strong_peers() as peer, servers.start_floor() as floor:
-        addresses = {"service": service, "strong-peers": peer, "floor": floor}
-        print(json.dumps(measure(addresses, args.candidates, args.rounds, args.block)))
+        running = {"service": service, "strong-peers": peer, "floor": floor}
+        print(json.dumps(measure(running, args.candidates, args.rounds, args.block)))
     return 0
 
 

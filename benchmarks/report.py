@@ -555,7 +555,7 @@ def _blocks_detail(blocks: dict | None, client: str, ours: dict | None, floor: d
     if not blocks:
         return ""
     ours_gap = blocks["gaps"]["service"][client]
-    parts = [f"raw call, floor, strong peer and service took blocks of {blocks['block']} calls in turn, "
+    parts = [f"the raw call and every server took blocks of {blocks['block']} calls in turn, "
              f"{blocks['rounds']} rounds (`benchmarks/c1_gaps.py`); per round the service's gap was "
              f"{ours_gap['min_ms']:+.3f} to {ours_gap['max_ms']:+.3f} ms"]
     peer = blocks["gaps"].get("strong-peers", {}).get(client)
