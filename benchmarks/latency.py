@@ -25,7 +25,8 @@ One command, one machine, every figure side by side:
 7. The strong peers (``strong_peers.py``: a tuned FastAPI and a plain grpc.aio servicer on the same
    graph), the service and the transport floor, each with the cheapest client and with the clients
    people use (httpx; the generated stub and grpc.aio), at c = 1 and 16, one after the other; then at
-   c = 1 once more, all of them and the raw ORT call in alternating blocks (``c1_gaps.py``).
+   c = 1 once more, all of them and the raw ORT call in alternating blocks (``c1_gaps.py``), and at
+   c = 16 with httpx in rounds, one server after the other within each round.
 
 Writes ``<out>.md``, ``<out>.json`` and ``<out>.png``. Every server listens on 127.0.0.1 on free
 ports and is stopped before the next starts.
@@ -145,6 +146,16 @@ def clients_section(bench: Bench, duration_s: float) -> list[dict]:
         with start() as server:
             for target, client in loadgen.CLIENT_RUNS:
                 rows += [bench.load(server, target, 8, c, duration_s, client=client) for c in (1, 16)]
+    return rows
+
+
+def c16_rounds(bench: Bench, running: dict[str, servers.Server], rounds: int, duration_s: float) -> list[dict]:
+    """K = 8 at c = 16 with httpx on each server in turn, round after round, the order rotating: the
+    throughput and CPU ratios then compare runs seconds apart instead of minutes (rows carry ``round``)."""
+    rows, names = [], list(running)
+    for r in range(rounds):
+        for name in names[r % len(names):] + names[:r % len(names)]:
+            rows.append({**bench.load(running[name], "http-v1", 8, 16, duration_s, client="httpx"), "round": r})
     return rows
 
 
@@ -298,10 +309,12 @@ def run(args: argparse.Namespace) -> dict:
             log("what httpx costs each server, call by call")
             results["client_penalty"] = paired_clients.measure(
                 {"service": service.http, "strong-peers": peer.http, "floor": floor.http})
+            running = {"service": service, "strong-peers": peer, "floor": floor}
             log("c = 1 at the same moments: the raw call, the floor, the strong peer, the service")
             results["c1_gaps"] = c1_gaps.measure(
-                {"service": service, "strong-peers": peer, "floor": floor},
-                **({"rounds": 2, "block": 6, "skip": 2} if args.quick else {"rounds": 16}))
+                running, **({"rounds": 2, "block": 6, "skip": 2} if args.quick else {"rounds": 16}))
+            log("c = 16 with httpx: the service, the strong peer and the floor in turn")
+            results["c16_rounds"] = c16_rounds(bench, running, 1 if args.quick else 4, args.sweep_duration)
 
     results["load_average_end"] = load_average()
     results["finished"] = time.strftime("%Y-%m-%d %H:%M:%S")

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import json
 import re
+import statistics
 from pathlib import Path
 
 from benchmarks import loadgen, model_latency
@@ -510,7 +511,10 @@ def client_targets(results: dict) -> list[dict]:
                         _penalty_detail(results) if client == "httpx" else ""]))})
     ours, peer = at("service", "http-v1", "httpx", 16), at("strong-peers", "http-v1", "httpx", 16)
     floor16 = at("floor", "http-v1", "httpx", 16)
-    if ours and peer and peer["throughput_rps"] > 0:
+    rounds = c16_round_ratios(results)
+    if rounds:
+        out += _c16_round_targets(results, rounds, ours, peer)
+    elif ours and peer and peer["throughput_rps"] > 0:
         ratio = ours["throughput_rps"] / peer["throughput_rps"]
         out.append({"target": "HTTP /v1/forecast, K=8, c=16, httpx: throughput / the strong peer's",
                     "measured": f"{ratio:.2f}x ({ours['throughput_rps']:.0f}/s vs {peer['throughput_rps']:.0f}/s)",
@@ -539,6 +543,56 @@ def client_targets(results: dict) -> list[dict]:
                 "detail": "; ".join(filter(None, [
                     _blocks_detail(blocks, "aio", ours, floor, raw8),
                     _gapped_detail(results, ours, floor, "grpc", "aio") if ours and floor else ""]))})
+    return out
+
+
+def c16_round_ratios(results: dict) -> list[dict]:
+    """Per round of ``c16_rounds``, the service's, the strong peer's and the floor's rows and the ratios."""
+    out = []
+    for r in sorted({row["round"] for row in results.get("c16_rounds") or ()}):
+        row = {row["server"]: row for row in results["c16_rounds"] if row["round"] == r}
+        ours, peer = row.get("service"), row.get("strong-peers")
+        if not ours or not peer or not peer["throughput_rps"]:
+            continue
+        cpu, peer_cpu = ours.get("server_cpu_us_per_request"), peer.get("server_cpu_us_per_request")
+        out.append({"round": r, "service": ours, "peer": peer, "floor": row.get("floor"),
+                    "throughput": ours["throughput_rps"] / peer["throughput_rps"],
+                    "cpu": cpu / peer_cpu if cpu and peer_cpu else None})
+    return out
+
+
+def _c16_round_targets(results: dict, rounds: list[dict], ours: dict | None, peer: dict | None) -> list[dict]:
+    """The c = 16 targets against the strong peer, from the rounds: the median ratio over the rounds,
+    and the floor's bound from the median floor row."""
+    def median(values):
+        values = [x for x in values if x is not None]
+        return float(statistics.median(values)) if values else None
+
+    floors = [r["floor"] for r in rounds if r["floor"]]
+    floor = {key: median(f.get(key) for f in floors) for key in ("throughput_rps", "server_cpu_us_per_request")} if floors else None
+    peer_rps = median(r["peer"]["throughput_rps"] for r in rounds)
+    ratios = [r["throughput"] for r in rounds]
+    span = f"{len(rounds)} rounds, {min(ratios):.2f}-{max(ratios):.2f}x"
+    sequential = (f"one server after another: {ours['throughput_rps'] / peer['throughput_rps']:.2f}x "
+                  f"({ours['throughput_rps']:.0f}/s vs {peer['throughput_rps']:.0f}/s)") if ours and peer else ""
+    out = [{"target": "HTTP /v1/forecast, K=8, c=16, httpx: throughput / the strong peer's",
+            "measured": f"{median(ratios):.2f}x (median of {span}; {median(r['service']['throughput_rps'] for r in rounds):.0f}/s "
+                        f"vs {peer_rps:.0f}/s)",
+            "goal": ">= 1.5x", "met": median(ratios) >= 1.5,
+            "detail": "; ".join(filter(None, [_throughput_bound(results, floor, 1.5 * peer_rps), sequential]))}]
+    cpus = [r["cpu"] for r in rounds if r["cpu"] is not None]
+    if cpus:
+        peer_cpu = median(r["peer"].get("server_cpu_us_per_request") for r in rounds)
+        ours_cpu = median(r["service"].get("server_cpu_us_per_request") for r in rounds)
+        sequential_cpu = ""
+        if ours and peer and ours.get("server_cpu_us_per_request") and peer.get("server_cpu_us_per_request"):
+            sequential_cpu = (f"one server after another: {ours['server_cpu_us_per_request'] / peer['server_cpu_us_per_request']:.2f} "
+                              f"({ours['server_cpu_us_per_request']:.0f} vs {peer['server_cpu_us_per_request']:.0f} us)")
+        out.append({"target": "HTTP /v1/forecast, K=8, c=16, httpx: server CPU per request / the strong peer's",
+                    "measured": f"{median(cpus):.2f} (median of {len(cpus)} rounds, {min(cpus):.2f}-{max(cpus):.2f}; "
+                                f"{ours_cpu:.0f} vs {peer_cpu:.0f} us)",
+                    "goal": "<= 0.5", "met": median(cpus) <= 0.5,
+                    "detail": "; ".join(filter(None, [_cpu_bound(results, floor, 0.5 * peer_cpu), sequential_cpu]))})
     return out
 
 
@@ -646,7 +700,27 @@ def clients_section(results: dict) -> list[str]:
                 f"{_rps(many and many['throughput_rps'])} | {_ms(many and many.get('p99_ms'))} | "
                 f"{_rps(many and many.get('server_cpu_us_per_request'))} |"
             )
-    return lines + blocks_lines(results) + penalty_lines(results)
+    return lines + blocks_lines(results) + rounds_lines(results) + penalty_lines(results)
+
+
+def rounds_lines(results: dict) -> list[str]:
+    """``c16_rounds``: c = 16 with httpx, the service, the strong peer and the floor in turn, per round."""
+    rounds = c16_round_ratios(results)
+    if not rounds:
+        return []
+    lines = ["", "The same c = 16 comparison in rounds: within each round the service, the strong peer and the floor "
+             "each took the same httpx load, one after the other (the first server rotating), so a round's ratios "
+             "compare runs seconds apart. The c = 16 targets above are judged on the median over the rounds.", "",
+             "| round | this service (per s) | strong peer (per s) | floor (per s) | throughput ratio | "
+             "CPU per request: service / peer (us) | CPU ratio |", "|---|---|---|---|---|---|---|"]
+    for r in rounds:
+        floor = r["floor"]
+        lines.append(
+            f"| {r['round'] + 1} | {_rps(r['service']['throughput_rps'])} | {_rps(r['peer']['throughput_rps'])} | "
+            f"{_rps(floor and floor['throughput_rps'])} | {r['throughput']:.2f}x | "
+            f"{_rps(r['service'].get('server_cpu_us_per_request'))} / {_rps(r['peer'].get('server_cpu_us_per_request'))} | "
+            f"{'-' if r['cpu'] is None else format(r['cpu'], '.2f')} |")
+    return lines
 
 
 def blocks_lines(results: dict) -> list[str]:

@@ -457,3 +457,41 @@ def test_the_c1_targets_are_judged_on_the_blocks_where_the_run_has_them():
     table = "\n".join(report.blocks_lines(results))
     assert "| this service | httpx | 1.500 | +0.300 | +0.200 to +0.400 |" in table
     assert "| transport floor | grpc.aio | 0.600 | - | - |" in table
+
+
+def test_the_c16_targets_are_judged_on_the_median_round_where_the_run_has_rounds():
+    """One server after another the service looks slower than the strong peer; in rounds it is 1.6x on
+    the median, and the CPU ratio and the floor's bound come from the rounds too."""
+    results = {"raw": {"8": {"p50_ms": 0.6, "cpu_us_per_call": 600.0}}, "machine": {"cpus": 2},
+               "clients": [_client_row("service", 500.0, 1500.0), _client_row("strong-peers", 800.0, 1400.0),
+                           _client_row("floor", 20000.0, 20.0)]}
+    sequential = {t["target"]: t for t in report.client_targets(results)}
+    target = "HTTP /v1/forecast, K=8, c=16, httpx: throughput / the strong peer's"
+    assert sequential[target]["measured"].startswith("0.62x")
+    results["c16_rounds"] = [
+        {**_client_row(server, rps, cpu), "round": r}
+        for r, (ours, theirs) in enumerate(((960.0, 600.0), (1000.0, 500.0), (700.0, 1000.0)))
+        for server, rps, cpu in (("service", ours, 1000.0), ("strong-peers", theirs, 2500.0), ("floor", 20000.0, 20.0))]
+    found = {t["target"]: t for t in report.client_targets(results)}
+    throughput = found[target]
+    assert throughput["met"]  # rounds: 1.6x, 2.0x, 0.7x
+    assert throughput["measured"] == "1.60x (median of 3 rounds, 0.70-2.00x; 960/s vs 600/s)"
+    assert throughput["detail"].startswith("within reach: the floor answers 20000/s")
+    assert "against the goal's 900/s" in throughput["detail"]
+    assert throughput["detail"].endswith("one server after another: 0.62x (500/s vs 800/s)")
+    cpu = found["HTTP /v1/forecast, K=8, c=16, httpx: server CPU per request / the strong peer's"]
+    assert cpu["met"] and cpu["measured"] == "0.40 (median of 3 rounds, 0.40-0.40; 1000 vs 2500 us)"
+    assert "= 620 us, against the goal's 1250 us" in cpu["detail"]
+    table = "\n".join(report.rounds_lines(results))
+    assert "| 3 | 700 | 1000 | 20000 | 0.70x | 1000 / 2500 | 0.40 |" in table
+
+
+def test_c16_rounds_load_each_server_in_turn_the_first_one_rotating():
+    from benchmarks import latency
+
+    bench = latency.Bench(0.3, 0.1)
+    with servers.start_service() as service, servers.start_floor() as floor:
+        rows = latency.c16_rounds(bench, {"service": service, "floor": floor}, rounds=2, duration_s=0.3)
+    assert [(row["round"], row["server"]) for row in rows] == [(0, "service"), (0, "floor"), (1, "floor"), (1, "service")]
+    assert all(row["concurrency"] == 16 and row["client"] == "httpx" and row["answered"] > 0 for row in rows)
+    assert all(row["server_cpu_us_per_request"] > 0 for row in rows)
