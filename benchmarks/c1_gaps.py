@@ -1,6 +1,6 @@
 """The c = 1 targets measured at the same moments: the raw ORT call, the floor, the strong peer, the service.
 
-    python benchmarks/c1_gaps.py        # starts the three servers, ~1 min; prints one JSON object
+    python benchmarks/c1_gaps.py        # starts the three servers, ~20 s; prints one JSON object
 
 A c = 1 target compares the service's p50 with the transport floor's plus the raw ORT call's. Measured
 minutes apart, the three differ by the machine's drift as well (the raw call alone has taken 0.55 ms in

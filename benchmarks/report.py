@@ -550,12 +550,12 @@ def c16_round_ratios(results: dict) -> list[dict]:
     """Per round of ``c16_rounds``, the service's, the strong peer's and the floor's rows and the ratios."""
     out = []
     for r in sorted({row["round"] for row in results.get("c16_rounds") or ()}):
-        row = {row["server"]: row for row in results["c16_rounds"] if row["round"] == r}
-        ours, peer = row.get("service"), row.get("strong-peers")
+        by_server = {row["server"]: row for row in results["c16_rounds"] if row["round"] == r}
+        ours, peer = by_server.get("service"), by_server.get("strong-peers")
         if not ours or not peer or not peer["throughput_rps"]:
             continue
         cpu, peer_cpu = ours.get("server_cpu_us_per_request"), peer.get("server_cpu_us_per_request")
-        out.append({"round": r, "service": ours, "peer": peer, "floor": row.get("floor"),
+        out.append({"round": r, "service": ours, "peer": peer, "floor": by_server.get("floor"),
                     "throughput": ours["throughput_rps"] / peer["throughput_rps"],
                     "cpu": cpu / peer_cpu if cpu and peer_cpu else None})
     return out
