@@ -60,6 +60,8 @@ def _explain_layout(value: Any, shape: Sequence[int], field: str, names: Sequenc
     """Walk a nested list and say where it departs from ``shape`` (error path only)."""
 
     def walk(node: Any, depth: int, path: str) -> InvalidInput | None:
+        if isinstance(node, np.ndarray) and node.dtype.kind in "biuf":
+            return _explain_array_layout(node, shape, depth, path, names)
         if depth == len(shape):
             if isinstance(node, (bool, np.bool_)) or not isinstance(node, (int, float, np.number)):
                 return InvalidInput(path, f"must be a number, got {describe(node)}")
@@ -82,6 +84,30 @@ def _explain_layout(value: Any, shape: Sequence[int], field: str, names: Sequenc
     error = walk(value, 0, field)
     expected = "x".join(str(n) for n in shape)
     return error or InvalidInput(field, f"expected an array of shape {expected}")
+
+
+def _explain_array_layout(
+    node: np.ndarray, shape: Sequence[int], depth: int, path: str, names: Sequence[str]
+) -> InvalidInput | None:
+    """`_explain_layout` for a numeric array, read off its shape: every row of an array has the same
+    layout, so the first row at each axis stands for all. Walking its values instead would build a
+    Python list per row, hundreds of millions of them for an empty tensor that declares large axes."""
+    for axis in range(depth, max(len(shape), depth + node.ndim)):
+        got = node.shape[axis - depth] if axis - depth < node.ndim else None
+        if axis == len(shape):  # an axis more than expected: a list where a number belongs
+            return InvalidInput(path, f"must be a number, got a list of {got}")
+        what = names[axis] if axis < len(names) else "values"
+        if got is None:  # an axis fewer: a number where a list belongs
+            number = "a boolean" if node.dtype.kind == "b" else ("float" if node.dtype.kind == "f" else "int")
+            return InvalidInput(path, f"expected a list of {shape[axis]} {what}, got {number}")
+        if got != shape[axis]:
+            return InvalidInput(path, f"expected {shape[axis]} {what}, got {got}")
+        if got == 0:
+            return None
+        path += "[0]"
+    if node.dtype.kind == "b" and node.size:
+        return InvalidInput(path, "must be a number, got a boolean")
+    return None
 
 
 def array(

@@ -95,6 +95,28 @@ def test_an_observation_with_seventy_axes_is_refused_by_field(before, channel):
     assert answers[-1].status.code == pb.STREAM_STATUS_OK
 
 
+def test_a_burst_tensor_declaring_large_empty_axes_is_refused_by_field(before, channel):
+    # before: explaining the wrong shape turned the empty [3930, 1852, 69, 0, 5916] tensor into nested
+    # lists, one per row (500 million): the server grew past 20 GB and was killed
+    good = _good_second(100.0)
+    odd = campaign.burst([100.5, 100.51])
+    odd.observations.human.CopyFrom(pb.Tensor(shape=[3930, 1852, 69, 0, 5916]))
+    answers = _stream(channel, good[:9] + [odd.SerializeToString()] + good[9:])
+    bad = [a for a in answers if a.message_index == 9]
+    assert [(a.status.code, a.status.field) for a in bad] == [(pb.STREAM_STATUS_INVALID_ARGUMENT, "observations.human")]
+    assert "expected 2 observations, got 3930" in bad[0].status.message
+    assert answers[-1].status.code == pb.STREAM_STATUS_OK
+
+
+def test_a_forecast_tensor_declaring_large_empty_axes_is_invalid_argument(before, channel):
+    request = campaign.valid_forecast()
+    request.human_history.CopyFrom(pb.Tensor(shape=[3930, 1852, 0, 69]))
+    with pytest.raises(grpc.RpcError) as error:
+        channel.unary_unary("/interact.v1.ForecastService/Forecast")(request.SerializeToString(), timeout=10)
+    assert error.value.code() == grpc.StatusCode.INVALID_ARGUMENT
+    assert error.value.details() == "human_history: expected 15 frames, got 3930"
+
+
 @pytest.mark.parametrize("shape", [[2**40, 2**40], [2**32, 2**32], [0, 2**62], [1] * 70])
 def test_kserve_shapes_past_any_tensor_are_invalid_argument(before, channel, shape):
     # before: np.prod wrapped at 64 bits (or numpy refused the rank): INTERNAL

@@ -206,3 +206,32 @@ def test_numbers_too_large_for_a_float_are_named():
         v.array([1.0, 2**64, 2.0], (3,), "f", bound=BOUND)
     assert error.value.field == "f[1]" and "bound" in error.value.reason
     assert v.array([2**64, 1, 2], (3,), "f").dtype == np.float32  # no bound: a big, but finite, number
+
+
+@PROFILE
+@given(array=hnp.arrays(hnp.floating_dtypes() | hnp.integer_dtypes() | hnp.boolean_dtypes(),
+                        hnp.array_shapes(min_dims=0, max_dims=4, min_side=0, max_side=3)),
+       shape=st.lists(st.integers(0, 3), max_size=3))
+def test_a_numpy_array_is_explained_as_its_nested_lists_would_be(array, shape):
+    # the error for a tensor names the same field and reason as for the same values sent as JSON lists
+    names = ("frames", "joints", "coordinates")[: len(shape)]
+    as_array = v._explain_layout(array, shape, "t", names)
+    as_lists = v._explain_layout(array.tolist(), shape, "t", names)
+    assert (as_array.field, as_array.reason) == (as_lists.field, as_lists.reason)
+
+
+def test_an_empty_tensor_with_large_axes_is_refused_without_building_its_rows():
+    # before: the error's walk turned the array into nested lists, one per row: a [3930, 1852, 69, 0,
+    # 5916] tensor in a stream's burst made 500 million of them and the server ran out of memory
+    import tracemalloc
+
+    tracemalloc.start()
+    try:
+        with pytest.raises(InvalidInput) as error:
+            v.array(np.empty((2000, 2000, 0), np.float32), (2, 9, 3), "observations.human",
+                    names=("observations", "joints", "coordinates (x, y, z)"))
+        peak = tracemalloc.get_traced_memory()[1]
+    finally:
+        tracemalloc.stop()
+    assert (error.value.field, error.value.reason) == ("observations.human", "expected 2 observations, got 2000")
+    assert peak < 1_000_000  # bytes; the rows as lists would take ~250 MB
