@@ -60,7 +60,7 @@ def _explain_layout(value: Any, shape: Sequence[int], field: str, names: Sequenc
     """Walk a nested list and say where it departs from ``shape`` (error path only)."""
 
     def walk(node: Any, depth: int, path: str) -> InvalidInput | None:
-        if isinstance(node, np.ndarray) and node.dtype.kind in "biuf":
+        if isinstance(node, np.ndarray) and (node.dtype.kind in "biuf" or not node.size):
             return _explain_array_layout(node, shape, depth, path, names)
         if depth == len(shape):
             if isinstance(node, (bool, np.bool_)) or not isinstance(node, (int, float, np.number)):
@@ -89,9 +89,10 @@ def _explain_layout(value: Any, shape: Sequence[int], field: str, names: Sequenc
 def _explain_array_layout(
     node: np.ndarray, shape: Sequence[int], depth: int, path: str, names: Sequence[str]
 ) -> InvalidInput | None:
-    """`_explain_layout` for a numeric array, read off its shape: every row of an array has the same
-    layout, so the first row at each axis stands for all. Walking its values instead would build a
-    Python list per row, hundreds of millions of them for an empty tensor that declares large axes."""
+    """`_explain_layout` for a numeric or an empty array, read off its shape: every row of an array has
+    the same layout, so the first row at each axis stands for all. Walking its values instead would
+    build a Python list per row, hundreds of millions of them for an empty tensor that declares large
+    axes."""
     for axis in range(depth, max(len(shape), depth + node.ndim)):
         got = node.shape[axis - depth] if axis - depth < node.ndim else None
         if axis == len(shape):  # an axis more than expected: a list where a number belongs
