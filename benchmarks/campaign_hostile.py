@@ -722,7 +722,7 @@ def send_http(port: int, case: dict) -> tuple[int | None, bytes]:
     with socket.create_connection(("127.0.0.1", port), timeout=30) as sock:
         try:
             _send_framed(sock, case, headers)
-        except (BrokenPipeError, ConnectionResetError):
+        except OSError:  # a broken pipe or reset, or the half-close of a socket the server already closed
             pass  # the server answered (or closed) before the whole body was sent: read what it said
         return _read_status(sock)
 
