@@ -511,20 +511,9 @@ def client_targets(results: dict) -> list[dict]:
                         _penalty_detail(results) if client == "httpx" else ""]))})
     ours, peer = at("service", "http-v1", "httpx", 16), at("strong-peers", "http-v1", "httpx", 16)
     floor16 = at("floor", "http-v1", "httpx", 16)
-    rounds = c16_round_ratios(results)
-    if rounds:
-        out += _c16_round_targets(results, rounds, ours, peer)
-    elif ours and peer and peer["throughput_rps"] > 0:
-        ratio = ours["throughput_rps"] / peer["throughput_rps"]
-        out.append({"target": "HTTP /v1/forecast, K=8, c=16, httpx: throughput / the strong peer's",
-                    "measured": f"{ratio:.2f}x ({ours['throughput_rps']:.0f}/s vs {peer['throughput_rps']:.0f}/s)",
-                    "goal": ">= 1.5x", "met": ratio >= 1.5,
-                    "detail": _throughput_bound(results, floor16, 1.5 * peer["throughput_rps"])})
-        cpu, peer_cpu = ours.get("server_cpu_us_per_request"), peer.get("server_cpu_us_per_request")
-        if cpu and peer_cpu:
-            out.append({"target": "HTTP /v1/forecast, K=8, c=16, httpx: server CPU per request / the strong peer's",
-                        "measured": f"{cpu / peer_cpu:.2f} ({cpu:.0f} vs {peer_cpu:.0f} us)", "goal": "<= 0.5",
-                        "met": cpu / peer_cpu <= 0.5, "detail": _cpu_bound(results, floor16, 0.5 * peer_cpu)})
+    rounds, sequential = c16_round_ratios(results), _c16_pair(ours, peer, floor16)
+    if rounds or sequential:
+        out += _c16_targets(results, rounds or [sequential], sequential if rounds else None)
     ours, floor, peer = at("service", "grpc", "aio", 1), at("floor", "grpc", "aio", 1), at("strong-peers", "grpc", "aio", 1)
     if blocks:
         over = blocks["gaps"]["service"]["aio"]["p50_ms"]
@@ -546,53 +535,62 @@ def client_targets(results: dict) -> list[dict]:
     return out
 
 
+def _c16_pair(ours: dict | None, peer: dict | None, floor: dict | None) -> dict | None:
+    """The service's, the strong peer's and the floor's c = 16 rows, and the service's ratios to the peer."""
+    if not ours or not peer or not peer["throughput_rps"]:
+        return None
+    cpu, peer_cpu = ours.get("server_cpu_us_per_request"), peer.get("server_cpu_us_per_request")
+    return {"service": ours, "peer": peer, "floor": floor, "throughput": ours["throughput_rps"] / peer["throughput_rps"],
+            "cpu": cpu / peer_cpu if cpu and peer_cpu else None}
+
+
 def c16_round_ratios(results: dict) -> list[dict]:
-    """Per round of ``c16_rounds``, the service's, the strong peer's and the floor's rows and the ratios."""
+    """``_c16_pair`` for each round of ``c16_rounds`` (with its ``round``)."""
     out = []
     for r in sorted({row["round"] for row in results.get("c16_rounds") or ()}):
         by_server = {row["server"]: row for row in results["c16_rounds"] if row["round"] == r}
-        ours, peer = by_server.get("service"), by_server.get("strong-peers")
-        if not ours or not peer or not peer["throughput_rps"]:
-            continue
-        cpu, peer_cpu = ours.get("server_cpu_us_per_request"), peer.get("server_cpu_us_per_request")
-        out.append({"round": r, "service": ours, "peer": peer, "floor": by_server.get("floor"),
-                    "throughput": ours["throughput_rps"] / peer["throughput_rps"],
-                    "cpu": cpu / peer_cpu if cpu and peer_cpu else None})
+        pair = _c16_pair(by_server.get("service"), by_server.get("strong-peers"), by_server.get("floor"))
+        if pair:
+            out.append({**pair, "round": r})
     return out
 
 
-def _c16_round_targets(results: dict, rounds: list[dict], ours: dict | None, peer: dict | None) -> list[dict]:
-    """The c = 16 targets against the strong peer, from the rounds: the median ratio over the rounds,
-    and the floor's bound from the median floor row."""
+def _c16_targets(results: dict, pairs: list[dict], one_after_another: dict | None) -> list[dict]:
+    """The c = 16 targets against the strong peer: the median over ``pairs`` (the rounds, or the one
+    pair measured one server after another), and the floor's bound from the median floor row. With
+    rounds, ``one_after_another`` is shown beside them."""
     def median(values):
         values = [x for x in values if x is not None]
         return float(statistics.median(values)) if values else None
 
-    floors = [r["floor"] for r in rounds if r["floor"]]
+    def over(values, unit: str) -> str:
+        return f"median of {len(values)} rounds, {min(values):.2f}-{max(values):.2f}{unit}; " if one_after_another else ""
+
+    floors = [pair["floor"] for pair in pairs if pair["floor"]]
     floor = {key: median(f.get(key) for f in floors) for key in ("throughput_rps", "server_cpu_us_per_request")} if floors else None
-    peer_rps = median(r["peer"]["throughput_rps"] for r in rounds)
-    ratios = [r["throughput"] for r in rounds]
-    span = f"{len(rounds)} rounds, {min(ratios):.2f}-{max(ratios):.2f}x"
-    sequential = (f"one server after another: {ours['throughput_rps'] / peer['throughput_rps']:.2f}x "
-                  f"({ours['throughput_rps']:.0f}/s vs {peer['throughput_rps']:.0f}/s)") if ours and peer else ""
+    ratios = [pair["throughput"] for pair in pairs]
+    ratio, peer_rps = median(ratios), median(pair["peer"]["throughput_rps"] for pair in pairs)
+    beside = one_after_another or {}
     out = [{"target": "HTTP /v1/forecast, K=8, c=16, httpx: throughput / the strong peer's",
-            "measured": f"{median(ratios):.2f}x (median of {span}; {median(r['service']['throughput_rps'] for r in rounds):.0f}/s "
+            "measured": f"{ratio:.2f}x ({over(ratios, 'x')}{median(pair['service']['throughput_rps'] for pair in pairs):.0f}/s "
                         f"vs {peer_rps:.0f}/s)",
-            "goal": ">= 1.5x", "met": median(ratios) >= 1.5,
-            "detail": "; ".join(filter(None, [_throughput_bound(results, floor, 1.5 * peer_rps), sequential]))}]
-    cpus = [r["cpu"] for r in rounds if r["cpu"] is not None]
+            "goal": ">= 1.5x", "met": ratio >= 1.5,
+            "detail": "; ".join(filter(None, [
+                _throughput_bound(results, floor, 1.5 * peer_rps),
+                beside and (f"one server after another: {beside['throughput']:.2f}x ({beside['service']['throughput_rps']:.0f}/s "
+                            f"vs {beside['peer']['throughput_rps']:.0f}/s)")]))}]
+    cpus = [pair["cpu"] for pair in pairs if pair["cpu"] is not None]
     if cpus:
-        peer_cpu = median(r["peer"].get("server_cpu_us_per_request") for r in rounds)
-        ours_cpu = median(r["service"].get("server_cpu_us_per_request") for r in rounds)
-        sequential_cpu = ""
-        if ours and peer and ours.get("server_cpu_us_per_request") and peer.get("server_cpu_us_per_request"):
-            sequential_cpu = (f"one server after another: {ours['server_cpu_us_per_request'] / peer['server_cpu_us_per_request']:.2f} "
-                              f"({ours['server_cpu_us_per_request']:.0f} vs {peer['server_cpu_us_per_request']:.0f} us)")
+        peer_cpu = median(pair["peer"].get("server_cpu_us_per_request") for pair in pairs)
+        ours_cpu = median(pair["service"].get("server_cpu_us_per_request") for pair in pairs)
         out.append({"target": "HTTP /v1/forecast, K=8, c=16, httpx: server CPU per request / the strong peer's",
-                    "measured": f"{median(cpus):.2f} (median of {len(cpus)} rounds, {min(cpus):.2f}-{max(cpus):.2f}; "
-                                f"{ours_cpu:.0f} vs {peer_cpu:.0f} us)",
+                    "measured": f"{median(cpus):.2f} ({over(cpus, '')}{ours_cpu:.0f} vs {peer_cpu:.0f} us)",
                     "goal": "<= 0.5", "met": median(cpus) <= 0.5,
-                    "detail": "; ".join(filter(None, [_cpu_bound(results, floor, 0.5 * peer_cpu), sequential_cpu]))})
+                    "detail": "; ".join(filter(None, [
+                        _cpu_bound(results, floor, 0.5 * peer_cpu),
+                        beside.get("cpu") and (f"one server after another: {beside['cpu']:.2f} "
+                                               f"({beside['service']['server_cpu_us_per_request']:.0f} vs "
+                                               f"{beside['peer']['server_cpu_us_per_request']:.0f} us)")]))})
     return out
 
 
