@@ -56,6 +56,7 @@ from benchmarks.payloads import forecast_body, grpc_request, kserve_binary_body,
 from benchmarks.reliability_harness import metric_sum, proc_stats, scrape  # noqa: E402
 from forecast_proto.inference import grpc_predict_v2_pb2 as kpb  # noqa: E402
 from forecast_proto.interact.v1 import forecast_pb2 as pb  # noqa: E402
+from server.grpc_api.history import MAX_TIME_S  # noqa: E402
 
 # --- what an answer may be ----------------------------------------------------------------------------
 
@@ -875,7 +876,7 @@ def _time_of(data: bytes) -> float:
     except Exception:  # noqa: BLE001 - garbage has no time
         return 0.0
     times = [message.observation.t, *message.observations.t]
-    return max((t for t in times if math.isfinite(t)), default=0.0)
+    return max((t for t in times if abs(t) <= MAX_TIME_S), default=0.0)  # the times a stream can take
 
 
 def campaign_http(port: int, tally: Tally, examples: int, seed: int | None = 0) -> None:

@@ -108,6 +108,17 @@ def test_a_burst_tensor_declaring_large_empty_axes_is_refused_by_field(before, c
     assert answers[-1].status.code == pb.STREAM_STATUS_OK
 
 
+def test_a_time_past_any_clock_in_seconds_does_not_hold_the_stream(before, channel):
+    # before: a damaged observation at t = 6.9e16 s was taken, and every later observation in seconds
+    # was older than it: the stream never forecast again (float64 cannot step by 1/15 s there either)
+    good = _good_second(100.0)
+    odd = campaign.observation(6.937240272474986e16)
+    answers = _stream(channel, good[:9] + [odd.SerializeToString()] + good[9:])
+    bad = [a for a in answers if a.message_index == 9]
+    assert [(a.status.code, a.status.field) for a in bad] == [(pb.STREAM_STATUS_INVALID_ARGUMENT, "observation.t")]
+    assert answers[-1].status.code == pb.STREAM_STATUS_OK
+
+
 def test_a_forecast_tensor_declaring_large_empty_axes_is_invalid_argument(before, channel):
     request = campaign.valid_forecast()
     request.human_history.CopyFrom(pb.Tensor(shape=[3930, 1852, 0, 69]))

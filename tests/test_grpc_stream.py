@@ -252,6 +252,13 @@ def test_bad_messages_get_a_status_and_the_stream_goes_on(server, episode):
          Code.STREAM_STATUS_DUPLICATE_TIMESTAMP, "observation.t"),
         (pb.StreamRequest(observation=observation(times[100], human[120], robot[120])),
          Code.STREAM_STATUS_OUT_OF_ORDER, "observation.t"),
+        # Times no clock in seconds reaches (the first found by the hostile campaign): refused, so the
+        # stream's later observations in seconds are not older than them.
+        (pb.StreamRequest(observation=observation(6.937240272474986e16, human[120], robot[120])),
+         Code.STREAM_STATUS_INVALID_ARGUMENT, "observation.t"),
+        (pb.StreamRequest(observations=pb.ObservationBurst(
+            t=[t_next, 1.7e18], human=tensor(human[120:122]), robot_keypoints=tensor(robot[120:122]))),
+         Code.STREAM_STATUS_INVALID_ARGUMENT, "observations.t[1]"),
         (pb.StreamRequest(observation=pb.Observation(t=t_next, human=tensor(human[120]), robot_joint_positions=tensor(np.zeros(7)))),
          Code.STREAM_STATUS_INVALID_ARGUMENT, "observation.robot_joint_positions"),
         (pb.StreamRequest(candidate_set=bad_candidates),

@@ -105,6 +105,20 @@ def test_out_of_order_and_duplicate_are_rejected_without_changing_state():
     assert after.t == before.t
 
 
+@pytest.mark.parametrize("t", [1.7e12, 1.7e15, 1.7e18, 6.937240272474986e16, -1e308])
+def test_a_time_no_clock_in_seconds_reaches_is_refused_and_the_history_goes_on(t):
+    h = card_history()
+    feed(h, 1.7e9 + np.arange(130) / 120)
+    before = h.window()
+    with pytest.raises(Rejected) as e:
+        h.add(t, np.zeros((9, 3)), np.zeros((2, 3)), "keypoints", prefix="observation")
+    assert (e.value.code, e.value.field) == (INVALID_ARGUMENT, "observation.t")
+    assert "seconds" in e.value.message
+    np.testing.assert_array_equal(h.window().human, before.human)
+    feed(h, [1.7e9 + 130 / 120])  # the clock in seconds goes on
+    assert h.window().t == 1.7e9 + 130 / 120
+
+
 def test_gap_longer_than_limit_resets_history():
     h = card_history(max_gap_s=0.5)
     feed(h, np.arange(130) / 120)

@@ -21,6 +21,21 @@ from server.core import lost_points
 DEFAULT_MAX_GAP_S = 0.5
 # Timestamps closer than this count as the same instant (float rounding of client clocks).
 TIME_EPS_S = 1e-9
+# The largest |t| taken. Any clock counting seconds stays far inside it (Unix time is 1.8e9), and
+# float64 still tells a 1 kHz sensor's steps apart there (`tolerance` is 2 ms at 1e12 s). A clock in
+# milli-, micro- or nanoseconds, or a garbage value, lies beyond it; taken, it would hold the stream
+# there, every later observation in seconds being older.
+MAX_TIME_S = 1e12
+
+
+def time_error(t: float) -> str | None:
+    """Why ``t`` cannot be an observation's time, or None."""
+    if not math.isfinite(t):
+        return "must be a finite number of seconds"
+    if abs(t) > MAX_TIME_S:
+        return (f"t={t!r} is more than {MAX_TIME_S:g} s from its clock's epoch: timestamps are seconds "
+                "(milliseconds, microseconds or nanoseconds would be this large)")
+    return None
 
 
 def tolerance(t: float) -> float:
@@ -177,8 +192,8 @@ class History:
         """`check` for arrays already checked (this history's shapes, finite): the time, the robot's kind."""
         max_gap_s = self.max_gap_s if max_gap_s is None else max_gap_s
         p = f"{prefix}." if prefix else ""
-        if not math.isfinite(t):
-            raise Rejected(INVALID_ARGUMENT, f"{p}t", "must be a finite number of seconds")
+        if (error := time_error(t)) is not None:
+            raise Rejected(INVALID_ARGUMENT, f"{p}t", error)
         if self._end == self._start:
             return False
         last = float(self._t[self._end - 1])

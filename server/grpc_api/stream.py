@@ -35,12 +35,14 @@ from forecast_proto.interact.v1 import forecast_pb2 as pb
 from server.grpc_api.metrics import StreamMetrics
 from server.model_card import ModelCard
 from server.grpc_api.history import (
+    MAX_TIME_S,
     History,
     InsufficientHistory,
     LatestSlot,
     RateGate,
     Rejected,
     Window,
+    time_error,
 )
 
 log = logging.getLogger("server.grpc.stream")
@@ -255,9 +257,9 @@ class StreamSession:
         t = np.array(burst.t, dtype=np.float64)
         if not 0 < len(t) <= MAX_BURST:
             raise InvalidInput("observations.t", f"holds {len(t)} times; a burst has 1 to {MAX_BURST} observations")
-        if not np.isfinite(t).all():
-            i = int(np.flatnonzero(~np.isfinite(t))[0])
-            raise InvalidInput(f"observations.t[{i}]", "must be a finite number of seconds")
+        if not np.abs(t).max() <= MAX_TIME_S:  # NaN compares false
+            i = int(np.flatnonzero(~(np.abs(t) <= MAX_TIME_S))[0])
+            raise InvalidInput(f"observations.t[{i}]", time_error(float(t[i])))
         return (t, *self._arrays(burst, config, "observations", len(t)))
 
     def _arrays(self, message, config: StreamConfig, prefix: str, count: int | None = None):
