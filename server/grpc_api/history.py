@@ -22,7 +22,7 @@ DEFAULT_MAX_GAP_S = 0.5
 # Timestamps closer than this count as the same instant (float rounding of client clocks).
 TIME_EPS_S = 1e-9
 # The largest |t| taken. Any clock counting seconds stays far inside it (Unix time is 1.8e9), and
-# float64 still tells a 1 kHz sensor's steps apart there (`tolerance` is 2 ms at 1e12 s). A clock in
+# float64 still tells a 1 kHz sensor's steps apart there (`tolerance` is 0.98 ms at 1e12 s). A clock in
 # milli-, micro- or nanoseconds, or a garbage value, lies beyond it; taken, it would hold the stream
 # there, every later observation in seconds being older.
 MAX_TIME_S = 1e12
