@@ -22,8 +22,8 @@ DEFAULT_MAX_GAP_S = 0.5
 # Timestamps closer than this count as the same instant (float rounding of client clocks).
 TIME_EPS_S = 1e-9
 # The largest |t| taken. Any clock counting seconds stays far inside it (Unix time is 1.8e9), and
-# float64 still tells a 1 kHz sensor's steps apart there (`tolerance` is 0.98 ms at 1e12 s). A clock in
-# milli-, micro- or nanoseconds, or a garbage value, lies beyond it; taken, it would hold the stream
+# float64 still tells a 1 kHz sensor's steps apart there (`tolerance` is 0.98 ms at 1e12 s). Unix time
+# in milli-, micro- or nanoseconds, or a garbage value, lies beyond it; taken, it would hold the stream
 # there, every later observation in seconds being older.
 MAX_TIME_S = 1e12
 
@@ -34,7 +34,7 @@ def time_error(t: float) -> str | None:
         return "must be a finite number of seconds"
     if abs(t) > MAX_TIME_S:
         return (f"t={t!r} is more than {MAX_TIME_S:g} s from its clock's epoch: timestamps are seconds "
-                "(milliseconds, microseconds or nanoseconds would be this large)")
+                "(Unix time in milli-, micro- or nanoseconds is this large)")
     return None
 
 
