@@ -154,6 +154,50 @@ def test_body_time_and_slow_senders_hold_no_slot(server):
         assert answer.startswith(b"HTTP/1.1 408") and b"body did not arrive in time" in answer, answer[:300]
 
 
+def _answers(sock: socket.socket, count: int) -> list[tuple[int, bytes]]:
+    """``count`` HTTP/1.1 answers read off one connection, each as (status, body), framed by their
+    Content-Length."""
+    data, answers = b"", []
+    while len(answers) < count:
+        head_end = data.find(b"\r\n\r\n")
+        if head_end >= 0:
+            head = data[:head_end].decode("latin-1").lower()
+            length = int(head.split("content-length: ")[1].split("\r\n")[0])
+            if len(data) >= head_end + 4 + length:
+                answers.append((int(head.split(" ")[1]), data[head_end + 4: head_end + 4 + length]))
+                data = data[head_end + 4 + length:]
+                continue
+        chunk = sock.recv(65536)
+        assert chunk, f"the connection closed after {len(answers)} of {count} answers"
+        data += chunk
+    return answers
+
+
+@pytest.mark.parametrize("piece", [None, 997])
+def test_pipelined_requests_are_answered_in_order(server, piece):
+    # HTTP/1.1 lets a client write its next requests before the answers come; the guarded protocol's
+    # head and body timers must not lose or reorder them, in one write or in pieces that cut across
+    # heads and bodies, and the connection stays open for the next request after the head timeout.
+    requests = [
+        http_request("POST", "/v1/forecast", forecast_body(8)),
+        http_request("POST", "/v1/forecast", b'{"human_history": [1, 2'),
+        http_request("GET", "/v2/health/ready"),
+        http_request("POST", "/v1/forecast", forecast_body(3)),
+    ]
+    data = b"".join(requests)
+    with socket.create_connection(("127.0.0.1", server.port), timeout=10) as sock:
+        for start in range(0, len(data), piece or len(data)):
+            sock.sendall(data[start: start + (piece or len(data))])
+        answers = _answers(sock, len(requests))
+        time.sleep(0.6)  # past the 0.5 s head timeout, idle between requests
+        sock.sendall(requests[0])
+        answers += _answers(sock, 1)
+    assert [status for status, _ in answers] == [200, 400, 200, 200, 200]
+    assert [len(orjson.loads(body)["forecasts"]) for status, body in answers if b"forecasts" in body] == [8, 3, 8]
+    assert orjson.loads(answers[1][1])["field"] == "body"
+    assert orjson.loads(answers[2][1]) == {"ready": True}
+
+
 def test_requests_in_progress_bound(server):
     async def burst():
         async with httpx.AsyncClient(base_url=server.url, timeout=30,
