@@ -1,8 +1,9 @@
-"""Small helpers the tests share: where things are, and the CoMaD snapshot as model inputs."""
+"""Small helpers the tests share: where things are, the CoMaD snapshot as model inputs, HTTP answers off a socket."""
 
 from __future__ import annotations
 
 import json
+import socket
 from pathlib import Path
 
 import numpy as np
@@ -34,3 +35,22 @@ def snapshot_windows(history: int = 15, horizon: int = 15):
     goal = np.stack([robot[i + history + horizon - 1] for i in range(n)])[:, None]
     fut = np.stack([human[i + history:i + history + horizon] for i in range(n)])
     return hh, rh, goal, fut
+
+
+def http_answers(sock: socket.socket, count: int) -> list[tuple[int, bytes]]:
+    """``count`` HTTP/1.1 answers read off one connection, each as (status, body), framed by their
+    Content-Length."""
+    data, answers = b"", []
+    while len(answers) < count:
+        head_end = data.find(b"\r\n\r\n")
+        if head_end >= 0:
+            head = data[:head_end].decode("latin-1").lower()
+            length = int(head.split("content-length: ")[1].split("\r\n")[0])
+            if len(data) >= head_end + 4 + length:
+                answers.append((int(head.split(" ")[1]), data[head_end + 4: head_end + 4 + length]))
+                data = data[head_end + 4 + length:]
+                continue
+        chunk = sock.recv(65536)
+        assert chunk, f"the connection closed after {len(answers)} of {count} answers"
+        data += chunk
+    return answers

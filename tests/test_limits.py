@@ -19,6 +19,7 @@ from benchmarks.reliability_harness import proc_stats
 from forecast_proto.interact.v1 import forecast_pb2 as pb
 from forecast_proto.interact.v1 import forecast_pb2_grpc as pb_grpc
 from tests.conftest import metric, run_server, wait_until
+from tests.helpers import http_answers
 
 ENV = {
     "INTERACT_MAX_BODY_BYTES": str(256 * 1024),
@@ -154,25 +155,6 @@ def test_body_time_and_slow_senders_hold_no_slot(server):
         assert answer.startswith(b"HTTP/1.1 408") and b"body did not arrive in time" in answer, answer[:300]
 
 
-def _answers(sock: socket.socket, count: int) -> list[tuple[int, bytes]]:
-    """``count`` HTTP/1.1 answers read off one connection, each as (status, body), framed by their
-    Content-Length."""
-    data, answers = b"", []
-    while len(answers) < count:
-        head_end = data.find(b"\r\n\r\n")
-        if head_end >= 0:
-            head = data[:head_end].decode("latin-1").lower()
-            length = int(head.split("content-length: ")[1].split("\r\n")[0])
-            if len(data) >= head_end + 4 + length:
-                answers.append((int(head.split(" ")[1]), data[head_end + 4: head_end + 4 + length]))
-                data = data[head_end + 4 + length:]
-                continue
-        chunk = sock.recv(65536)
-        assert chunk, f"the connection closed after {len(answers)} of {count} answers"
-        data += chunk
-    return answers
-
-
 @pytest.mark.parametrize("piece", [None, 997])
 def test_pipelined_requests_are_answered_in_order(server, piece):
     # HTTP/1.1 lets a client write its next requests before the answers come; the guarded protocol's
@@ -188,14 +170,25 @@ def test_pipelined_requests_are_answered_in_order(server, piece):
     with socket.create_connection(("127.0.0.1", server.port), timeout=10) as sock:
         for start in range(0, len(data), piece or len(data)):
             sock.sendall(data[start: start + (piece or len(data))])
-        answers = _answers(sock, len(requests))
+        answers = http_answers(sock, len(requests))
         time.sleep(0.6)  # past the 0.5 s head timeout, idle between requests
         sock.sendall(requests[0])
-        answers += _answers(sock, 1)
+        answers += http_answers(sock, 1)
     assert [status for status, _ in answers] == [200, 400, 200, 200, 200]
     assert [len(orjson.loads(body)["forecasts"]) for status, body in answers if b"forecasts" in body] == [8, 3, 8]
     assert orjson.loads(answers[1][1])["field"] == "body"
     assert orjson.loads(answers[2][1]) == {"ready": True}
+
+
+def test_a_request_offering_h2c_keeps_the_body_time_limit(server):
+    # its head is parsed a second time, without the offer (server.http.protocol): the body's clock
+    # still runs from the head, and the route waiting for the body is told it is gone
+    started = time.monotonic()
+    answer = raw(server, b"POST /v1/forecast HTTP/1.1\r\nHost: x\r\nContent-Type: application/json\r\n"
+                         b"Content-Length: 100\r\nConnection: Upgrade, HTTP2-Settings\r\nUpgrade: h2c\r\n"
+                         b"HTTP2-Settings: AAMAAABkAARAAAAAAAIAAAAA\r\n\r\n[1,", wait=10)
+    assert answer.startswith(b"HTTP/1.1 408") and b"body did not arrive in time" in answer, answer[:300]
+    assert time.monotonic() - started < 5
 
 
 def test_requests_in_progress_bound(server):

@@ -12,12 +12,20 @@
 The timers cost nothing on the usual path: they are armed only when a read leaves a head or a body
 unfinished (and once per connection, for one that sends nothing at all). Body sizes are limited
 elsewhere (``max_body_bytes``, read by the routes).
+
+It also serves, as plain HTTP/1.1, a request that offers to switch protocols to one it does not take
+(``Upgrade: h2c``, which Java's ``HttpClient``, Spring's ``RestClient`` and ``curl --http2`` send by
+default), as RFC 9110 section 7.8 lets a server do. httptools ends such a request at its head: the
+route saw an empty body and said so, and a body sent after the head was read as the next request.
+The head is handed again, without the offer, to a new parser, which reads the body into the request
+already started and the connection's later requests as usual. WebSocket offers take uvicorn's path.
 """
 
 from __future__ import annotations
 
 import logging
 
+import httptools
 from uvicorn.protocols.http.httptools_impl import HttpToolsProtocol
 
 log = logging.getLogger("server.http")
@@ -34,6 +42,31 @@ class _HeadTooLarge(Exception):
     pass
 
 
+# What an offer to switch protocols adds to a request's head; without them it is a plain request.
+_OFFER_HEADERS = {b"upgrade", b"http2-settings"}
+
+
+class _RequestParser(httptools.HttpRequestParser):
+    """httptools' request parser that hands an offer to switch protocols, which the protocol does not
+    take, back to the protocol (httptools raises it where the request's body begins)."""
+
+    def __init__(self, protocol: "GuardedHttpToolsProtocol"):
+        super().__init__(protocol)
+        self._protocol = protocol
+        try:  # as uvicorn sets up its own parser: answer the first of pipelined requests sent with a close
+            self.set_dangerous_leniencies(lenient_data_after_close=True)
+        except AttributeError:  # httptools < 0.6.3
+            pass
+
+    def feed_data(self, data: bytes) -> None:
+        try:
+            super().feed_data(data)
+        except httptools.HttpParserUpgrade as upgrade:
+            if not self._protocol._serves_as_http1():
+                raise  # a WebSocket, or a CONNECT: uvicorn's own handling
+            self._protocol._go_on_as_http1(data[upgrade.args[0]:])
+
+
 class GuardedHttpToolsProtocol(HttpToolsProtocol):
     max_head_bytes = 64 * 1024
     head_timeout_s = 10.0
@@ -41,6 +74,9 @@ class GuardedHttpToolsProtocol(HttpToolsProtocol):
 
     def connection_made(self, transport) -> None:
         super().connection_made(transport)
+        self.parser = _RequestParser(self)
+        self._replaying = False  # the head of a request already started is being parsed again
+        self._replayed = None  # the last request whose head was parsed again (at most once each)
         self._head_bytes = self._raw_head_bytes = 0
         self._answered_early = False
         self._in_head = False  # a request's head has begun and is not complete
@@ -90,12 +126,37 @@ class GuardedHttpToolsProtocol(HttpToolsProtocol):
     def on_headers_complete(self) -> None:
         self._in_head, self._in_body = False, True
         self._cancel()
+        if self._replaying:  # its request is already under way; only its body is still to come
+            self._replaying = False
+            self.scope = self.cycle.scope
+            return
         super().on_headers_complete()
 
     def on_message_complete(self) -> None:
         self._in_body = False
         self._cancel()
         super().on_message_complete()
+
+    # --- offers to switch protocols ------------------------------------------------------------
+
+    def _serves_as_http1(self) -> bool:
+        """Whether the request whose offer to switch protocols the parser just met is served as HTTP/1.1."""
+        return self.cycle is not self._replayed and self.scope["method"] != "CONNECT" and not self._should_upgrade()
+
+    def _go_on_as_http1(self, rest: bytes) -> None:
+        """Parse the request's head again without the offer, then ``rest`` (its body and what follows),
+        into the request already started."""
+        lines = [b"%s %s HTTP/%s" % (self.scope["method"].encode(), self.url, self.parser.get_http_version().encode())]
+        for name, value in self.headers:  # uvicorn keeps names lower-cased
+            if name == b"connection":
+                value = b",".join(t for t in value.split(b",") if t.strip().lower() not in _OFFER_HEADERS)
+            if name not in _OFFER_HEADERS and value.strip():
+                lines.append(name + b": " + value)
+        self.cycle.more_body = True  # the first parser ended the request at its head
+        self.cycle.message_event.clear()
+        self.parser = _RequestParser(self)
+        self._replaying, self._replayed = True, self.cycle
+        self.parser.feed_data(b"\r\n".join(lines) + b"\r\n\r\n" + rest)
 
     # --- the size limit ------------------------------------------------------------------------
 
