@@ -80,6 +80,14 @@ def test_pipelined_requests_behind_an_offer_are_answered_in_order(server, plain)
     assert orjson.loads(answers[1][1])["field"] == "body"  # its own (truncated) body, not an empty one
 
 
+def test_a_thousand_offers_in_one_write_are_all_answered(server):
+    # each is parsed again by a parser of its own: in turn, not one call inside another (that ran past
+    # Python's recursion limit and reset the connection)
+    offer = http_request("GET", "/v2/health/live", headers={"Connection": "Upgrade", "Upgrade": "h2c"})
+    answers = exchange(server, [offer * 1000], 1000)
+    assert [status for status, _ in answers] == [200] * 1000
+
+
 @pytest.mark.skipif(shutil.which("curl") is None, reason="needs curl")
 def test_curl_http2_gets_its_forecast(server, plain):
     answer = subprocess.run(

@@ -59,12 +59,14 @@ class _RequestParser(httptools.HttpRequestParser):
             pass
 
     def feed_data(self, data: bytes) -> None:
-        try:
-            super().feed_data(data)
-        except httptools.HttpParserUpgrade as upgrade:
-            if not self._protocol._serves_as_http1():
-                raise  # a WebSocket, or a CONNECT: uvicorn's own handling
-            self._protocol._go_on_as_http1(data[upgrade.args[0]:])
+        parser = self
+        while True:  # a loop, not a call within a call: a read may hold any number of such requests
+            try:
+                return httptools.HttpRequestParser.feed_data(parser, data)
+            except httptools.HttpParserUpgrade as upgrade:
+                if not self._protocol._serves_as_http1():
+                    raise  # a WebSocket, or a CONNECT: uvicorn's own handling
+                parser, data = self._protocol._go_on_as_http1(data[upgrade.args[0]:])
 
 
 class GuardedHttpToolsProtocol(HttpToolsProtocol):
@@ -143,20 +145,22 @@ class GuardedHttpToolsProtocol(HttpToolsProtocol):
         """Whether the request whose offer to switch protocols the parser just met is served as HTTP/1.1."""
         return self.cycle is not self._replayed and self.scope["method"] != "CONNECT" and not self._should_upgrade()
 
-    def _go_on_as_http1(self, rest: bytes) -> None:
-        """Parse the request's head again without the offer, then ``rest`` (its body and what follows),
-        into the request already started."""
+    def _go_on_as_http1(self, rest: bytes) -> tuple["_RequestParser", bytes]:
+        """A new parser, and what it is to read: the request's head again without the offer, then
+        ``rest`` (its body and what follows), which go into the request already started."""
         lines = [b"%s %s HTTP/%s" % (self.scope["method"].encode(), self.url, self.parser.get_http_version().encode())]
         for name, value in self.headers:  # uvicorn keeps names lower-cased
             if name == b"connection":
                 value = b",".join(t for t in value.split(b",") if t.strip().lower() not in _OFFER_HEADERS)
-            if name not in _OFFER_HEADERS and value.strip():
+                if not value.strip():
+                    continue
+            if name not in _OFFER_HEADERS:
                 lines.append(name + b": " + value)
         self.cycle.more_body = True  # the first parser ended the request at its head
         self.cycle.message_event.clear()
         self.parser = _RequestParser(self)
         self._replaying, self._replayed = True, self.cycle
-        self.parser.feed_data(b"\r\n".join(lines) + b"\r\n\r\n" + rest)
+        return self.parser, b"\r\n".join(lines) + b"\r\n\r\n" + rest
 
     # --- the size limit ------------------------------------------------------------------------
 
