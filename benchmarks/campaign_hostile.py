@@ -18,9 +18,11 @@ Three surfaces, each a hypothesis property whose cases are counted by the status
   observations must be forecast: the stream survived), or cancelled midway.
 - ``http``: bodies outside the schema on the inference and repository routes: deep nesting, huge
   numbers and exponents, long strings, invalid UTF-8, duplicate keys, wrong content types, chunked,
-  truncated and malformed chunked bodies, slow senders; on raw sockets so the framing is the client's.
+  truncated and malformed chunked bodies, slow senders; one in five offering to switch to HTTP/2
+  (``Upgrade: h2c``); on raw sockets so the framing is the client's.
 
-What every case must get: a documented 4xx, 503 or 504, or a valid answer (HTTP); a status other
+What every case must get: a documented 4xx, 503 or 504, or a valid answer, and a valid forecast sent
+as JSON by length, chunked or slowly a 200 (HTTP); a status other
 than UNKNOWN / INTERNAL / DATA_LOSS (gRPC), with no traceback in its details; a per-message stream
 status other than INTERNAL, and a forecast after the good second. After the campaign the server's
 open streams and requests are back to zero, its threads to their count before, its memory within a
@@ -690,11 +692,15 @@ def http_case(draw) -> dict:
                                                                      "multipart/form-data; boundary=x",
                                                                      "application/json; charset=latin-1"]))
     framing = draw(st.sampled_from(["length"] * 4 + ["chunked", "bad chunks", "truncated", "slow", "gzip lie"]))
-    return {"path": path, "body": body, "what": what, "content_type": content_type, "framing": framing}
+    offer = draw(st.sampled_from([False] * 4 + [True]))  # to switch to HTTP/2, as Java's HttpClient does
+    return {"path": path, "body": body, "what": what, "content_type": content_type, "framing": framing, "offer": offer}
 
 
-def _head(method: str, path: str, headers: dict) -> bytes:
-    lines = [f"{method} {path} HTTP/1.1", "Host: 127.0.0.1", "Connection: close"]
+def _head(method: str, path: str, headers: dict, offer: bool = False) -> bytes:
+    connection = "close, Upgrade, HTTP2-Settings" if offer else "close"
+    lines = [f"{method} {path} HTTP/1.1", "Host: 127.0.0.1", f"Connection: {connection}"]
+    if offer:
+        lines += ["Upgrade: h2c", "HTTP2-Settings: AAMAAABkAARAAAAAAAIAAAAA"]
     lines += [f"{k}: {v}" for k, v in headers.items()]
     return ("\r\n".join(lines) + "\r\n\r\n").encode()
 
@@ -732,7 +738,7 @@ def _send_framed(sock: socket.socket, case: dict, headers: dict) -> None:
     body, framing = case["body"], case["framing"]
     if framing in ("chunked", "bad chunks"):
         headers["Transfer-Encoding"] = "chunked"
-        sock.sendall(_head("POST", case["path"], headers))
+        sock.sendall(_head("POST", case["path"], headers, case.get("offer", False)))
         pieces = [body[i:i + 4096] for i in range(0, len(body), 4096)]
         for i, piece in enumerate(pieces):
             # bad chunks: sizes that are not hex, negative, past 64 bits, or one short of the data
@@ -741,11 +747,11 @@ def _send_framed(sock: socket.socket, case: dict, headers: dict) -> None:
         sock.sendall(b"0\r\n\r\n")
     elif framing == "truncated":
         headers["Content-Length"] = str(len(body) + 100)
-        sock.sendall(_head("POST", case["path"], headers) + body)
+        sock.sendall(_head("POST", case["path"], headers, case.get("offer", False)) + body)
         sock.shutdown(socket.SHUT_WR)
     elif framing == "slow":
         headers["Content-Length"] = str(len(body))
-        sock.sendall(_head("POST", case["path"], headers))
+        sock.sendall(_head("POST", case["path"], headers, case.get("offer", False)))
         step = max(1, len(body) // 8)
         for i in range(0, len(body), step):
             sock.sendall(body[i:i + step])
@@ -754,7 +760,13 @@ def _send_framed(sock: socket.socket, case: dict, headers: dict) -> None:
         headers["Content-Length"] = str(len(body))
         if framing == "gzip lie":
             headers["Content-Encoding"] = "gzip"
-        sock.sendall(_head("POST", case["path"], headers) + body)
+        sock.sendall(_head("POST", case["path"], headers, case.get("offer", False)) + body)
+
+
+def _should_forecast(case: dict) -> bool:
+    """A valid forecast body, sent as JSON and framed as HTTP/1.1 allows: it must be answered."""
+    return (case["path"] == "/v1/forecast" and case["what"] == "valid" and case["content_type"] == "application/json"
+            and case["framing"] in ("length", "chunked", "slow"))
 
 
 def check_http(port: int, tally: Tally, case: dict) -> int | None:
@@ -763,7 +775,8 @@ def check_http(port: int, tally: Tally, case: dict) -> int | None:
     took = time.monotonic() - started
     label = "closed" if status is None else status
     tally.count("http", label)
-    where = f"{case['path']} {case['what']} {case['framing']} {case['content_type']}: {case['body'][:60]!r}"
+    offer = " offering h2c" if case.get("offer") else ""
+    where = f"{case['path']} {case['what']} {case['framing']}{offer} {case['content_type']}: {case['body'][:60]!r}"
     tally.slowest("http", took, where)
     if status is None:
         if case["framing"] not in ("truncated", "bad chunks"):
@@ -771,6 +784,8 @@ def check_http(port: int, tally: Tally, case: dict) -> int | None:
         return None
     if status not in HTTP_FINE:
         tally.fail("http", f"{status} {body[:200]!r} for {where}")
+    elif status != 200 and _should_forecast(case):
+        tally.fail("http", f"{status} {body[:200]!r} for a valid forecast request: {where}")
     elif 400 <= status < 500 and status not in (405, 408, 431) and not body.startswith(b'{"error"') and not (
             status == 400 and case["framing"] == "bad chunks"):  # uvicorn's own "Invalid HTTP request received."
         tally.fail("http", f"{status} without a JSON error body: {body[:120]!r} for {where}")
