@@ -197,6 +197,18 @@ def test_unknown_route_and_method(client):
     assert response.status_code == 405 and response.json()["code"] == "method_not_allowed"
 
 
+@pytest.mark.parametrize("path", ["/v2/health/ready", "/v2/health/live", "/v1/models", "/v2/models/interact",
+                                  "/v1/nothing", "/v1/forecast"])
+def test_head_is_answered_as_get_without_the_body(client, path):
+    # health checkers and curl -I send HEAD; every server must take it where it takes GET (RFC 9110)
+    head, get = client.head(path), client.get(path)
+    assert (head.status_code, head.content) == (get.status_code, b"")
+    assert head.headers["content-length"] == str(len(get.content))
+    assert head.headers["content-type"] == get.headers["content-type"]
+    if path == "/v1/forecast":
+        assert head.status_code == 405 and head.headers["allow"] == "POST"
+
+
 def test_server_survives_everything(server, client, good):
     metrics = client.get("/metrics").text
     assert 'code="internal"' not in metrics

@@ -43,6 +43,7 @@ def test_not_ready_until_warm(server, comad_window):
     with httpx.Client(base_url=server.url, timeout=5.0) as client:
         first = client.get("/v2/health/ready")
         assert first.status_code == 400 and first.json() == {"ready": False}
+        assert client.head("/v2/health/ready").status_code == 400  # a checker sending HEAD sees the same
         assert client.get("/v2/health/live").status_code == 200
         early = client.post("/v1/forecast", json=forecast_body(comad_window, 1))
         assert early.status_code == 503 and "Retry-After" in early.headers

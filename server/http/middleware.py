@@ -11,6 +11,10 @@ unexpected failures included, carries ``X-Request-ID`` and is logged and traced:
 
 An exception that escapes the app before it answered is answered here with the standard error body
 (500, ``internal``) and logged with the request id, rather than left to the server's default page.
+
+``HEAD`` is answered as ``GET`` without the body (RFC 9110 section 9.3.2, which every server must
+support): the routes see ``GET``; uvicorn, which still sees ``HEAD``, writes only the head. Health
+checkers and ``curl -I`` send it; FastAPI's routes take only the methods they declare.
 """
 
 from __future__ import annotations
@@ -79,6 +83,7 @@ class RequestMiddleware:
                 info,
             )
         started = False
+        routed = {**scope, "method": "GET"} if scope["method"] == "HEAD" else scope
 
         async def send_with_id(message):
             nonlocal started
@@ -89,13 +94,13 @@ class RequestMiddleware:
             await send(message)
 
         try:
-            await self.app(scope, receive, send_with_id)
+            await self.app(routed, receive, send_with_id)
         except Exception as error:
             if started:
                 raise
             response = error_response(error)  # logs it, with the request id
             info.code = info.code or "internal"
-            await response(scope, receive, send_with_id)
+            await response(routed, receive, send_with_id)
         finally:
             request_context.end(token)
             status = info.status or 500
@@ -104,7 +109,7 @@ class RequestMiddleware:
                 client = scope.get("client")
                 log_request(info, status, failed=failed, client=f"{client[0]}:{client[1]}" if client else None)
             if span is not None:
-                template = route_template(scope, self.routes)
+                template = route_template(routed, self.routes)
                 if template:
                     span.update_name(f"{scope['method']} {template}")
                 attributes = {"http.response.status_code": status}
