@@ -736,9 +736,13 @@ def send_http(port: int, case: dict) -> tuple[int | None, bytes]:
 
 def _send_framed(sock: socket.socket, case: dict, headers: dict) -> None:
     body, framing = case["body"], case["framing"]
+
+    def head() -> bytes:  # once the framing's headers are in
+        return _head("POST", case["path"], headers, case.get("offer", False))
+
     if framing in ("chunked", "bad chunks"):
         headers["Transfer-Encoding"] = "chunked"
-        sock.sendall(_head("POST", case["path"], headers, case.get("offer", False)))
+        sock.sendall(head())
         pieces = [body[i:i + 4096] for i in range(0, len(body), 4096)]
         for i, piece in enumerate(pieces):
             # bad chunks: sizes that are not hex, negative, past 64 bits, or one short of the data
@@ -747,11 +751,11 @@ def _send_framed(sock: socket.socket, case: dict, headers: dict) -> None:
         sock.sendall(b"0\r\n\r\n")
     elif framing == "truncated":
         headers["Content-Length"] = str(len(body) + 100)
-        sock.sendall(_head("POST", case["path"], headers, case.get("offer", False)) + body)
+        sock.sendall(head() + body)
         sock.shutdown(socket.SHUT_WR)
     elif framing == "slow":
         headers["Content-Length"] = str(len(body))
-        sock.sendall(_head("POST", case["path"], headers, case.get("offer", False)))
+        sock.sendall(head())
         step = max(1, len(body) // 8)
         for i in range(0, len(body), step):
             sock.sendall(body[i:i + step])
@@ -760,7 +764,7 @@ def _send_framed(sock: socket.socket, case: dict, headers: dict) -> None:
         headers["Content-Length"] = str(len(body))
         if framing == "gzip lie":
             headers["Content-Encoding"] = "gzip"
-        sock.sendall(_head("POST", case["path"], headers, case.get("offer", False)) + body)
+        sock.sendall(head() + body)
 
 
 def _should_forecast(case: dict) -> bool:
